@@ -1,0 +1,125 @@
+"""Checkpoints: the trainer's orbax CheckpointManager directories and exported planners.
+
+Two layouts are understood by :func:`load_params`:
+
+- a **training directory** written by ``mrrd_jax.train``: ``<dir>/config.json`` plus orbax
+  step folders ``<dir>/<step>/{state,history}``; the EMA weights of the latest step are loaded;
+- an **exported planner** (what ships in ``mrrd_jax/assets/model``): ``<dir>/config.json``,
+  ``<dir>/params/`` (an orbax PyTree checkpoint of the EMA weights) and ``model_card.json``.
+
+Every failure names the path and the problem: missing files, unreadable JSON, a config that
+does not describe the stored weights (shape mismatch), or unreadable array data.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from flax import nnx
+
+from mrrd_jax.config import ConfigError, PlannerConfig
+from mrrd_jax.model import create_model
+
+CONFIG_FILE = "config.json"
+CARD_FILE = "model_card.json"
+PARAMS_DIR = "params"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint cannot be read, or does not match the configuration."""
+
+
+def read_config(path: str | Path) -> PlannerConfig:
+    path = Path(path)
+    cfg_file = path / CONFIG_FILE
+    if not path.exists():
+        raise CheckpointError(f"checkpoint directory {path} does not exist")
+    if not cfg_file.is_file():
+        raise CheckpointError(f"{path}: no {CONFIG_FILE}; not a mrrd_jax checkpoint directory")
+    try:
+        return PlannerConfig.from_json(cfg_file.read_text(), where=str(cfg_file))
+    except ConfigError as exc:
+        raise CheckpointError(f"{cfg_file}: invalid config ({exc})") from exc
+
+
+def write_config(path: str | Path, cfg: PlannerConfig) -> None:
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    (path / CONFIG_FILE).write_text(cfg.to_json())
+
+
+def abstract_params(cfg: PlannerConfig) -> Any:
+    """Shape/dtype pytree of the model parameters for ``cfg`` (nothing is allocated)."""
+    model = nnx.eval_shape(lambda: create_model(cfg.model, jax.random.key(0)))
+    _, params = nnx.split(model, nnx.Param)
+    return params
+
+
+def _shape_mismatches(expected: Any, found: Any) -> list[str]:
+    exp = {jax.tree_util.keystr(k): v.shape for k, v in jax.tree_util.tree_flatten_with_path(expected)[0]}
+    got = {jax.tree_util.keystr(k): np.shape(v) for k, v in jax.tree_util.tree_flatten_with_path(found)[0]}
+    problems = []
+    for name in sorted(set(exp) | set(got)):
+        if name not in got:
+            problems.append(f"missing {name}")
+        elif name not in exp:
+            problems.append(f"unexpected {name}")
+        elif tuple(exp[name]) != tuple(got[name]):
+            problems.append(f"{name}: expected shape {tuple(exp[name])}, found {tuple(got[name])}")
+    return problems
+
+
+def check_params_match(cfg: PlannerConfig, params: Any, where: str) -> None:
+    problems = _shape_mismatches(abstract_params(cfg), params)
+    if problems:
+        shown = "; ".join(problems[:5]) + (f"; ... ({len(problems)} in all)" if len(problems) > 5 else "")
+        raise CheckpointError(f"{where}: weights do not match the config's model ({shown})")
+
+
+def export_params(path: str | Path, params: Any, cfg: PlannerConfig, card: dict | None = None) -> Path:
+    """Write an exported planner directory (config, EMA weights, optional model card)."""
+    path = Path(path).resolve()
+    check_params_match(cfg, params, str(path))
+    write_config(path, cfg)
+    target = path / PARAMS_DIR
+    if target.exists():
+        import shutil
+
+        shutil.rmtree(target)
+    ckptr = ocp.StandardCheckpointer()
+    ckptr.save(target, jax.tree.map(np.asarray, params))
+    ckptr.wait_until_finished()
+    if card is not None:
+        (path / CARD_FILE).write_text(json.dumps(card, indent=2, sort_keys=True))
+    return path
+
+
+def _restore_pytree(item_dir: Path, target: Any, where: str) -> Any:
+    try:
+        ckptr = ocp.StandardCheckpointer()
+        return ckptr.restore(item_dir, target)
+    except Exception as exc:  # orbax raises many types; report them under one name
+        raise CheckpointError(f"{where}: cannot restore weights from {item_dir} ({type(exc).__name__}: {exc})") from exc
+
+
+def load_params(path: str | Path) -> tuple[PlannerConfig, Any]:
+    """Load (config, EMA params) from an exported planner or a training directory."""
+    path = Path(path).resolve()
+    cfg = read_config(path)
+    target = abstract_params(cfg)
+    if (path / PARAMS_DIR).is_dir():
+        params = _restore_pytree(path / PARAMS_DIR, target, str(path))
+    else:
+        from mrrd_jax import train as train_lib
+
+        params = train_lib.restore_ema_params(path, cfg)
+    check_params_match(cfg, params, str(path))
+    leaves = jax.tree.leaves(params)
+    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
+        raise CheckpointError(f"{path}: weights contain NaN or infinite values")
+    return cfg, params

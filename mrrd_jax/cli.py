@@ -1,0 +1,65 @@
+"""Command line: ``mrrd-jax {train,bench,...}``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train the diffusion model (DDPM) on walking data")
+    p.add_argument("--data", default="auto", help="'synthetic', 'auto' (real data if found, else synthetic) or a data folder laid out like shared/data/eth_ucy")
+    p.add_argument("--no-extra", action="store_true", help="real data: ETH only (eth + hotel), without the UCY zara3/uni_examples scenes")
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps (default: TrainConfig.steps)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", default="runs/train", help="run directory (checkpoints, config, loss curve); rerun to resume")
+    p.add_argument("--no-resume", action="store_true", help="start from scratch even if --out holds checkpoints")
+    p.add_argument("--export", default=None, help="also export the final EMA weights as a planner directory with a model card")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def cmd_train(args) -> int:
+    from mrrd_jax.config import PlannerConfig, TrainConfig, replace
+    from mrrd_jax.training_data import training_banks
+    from mrrd_jax.workflows import train_and_export
+
+    tc = TrainConfig()
+    changes = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size, "learning_rate": args.lr, "seed": args.seed}.items() if v is not None}
+    for name in ("steps", "batch_size"):
+        if name in changes and changes[name] < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {changes[name]}")
+    tc = replace(tc, **changes)
+    if "steps" in changes:
+        tc = replace(tc, checkpoint_every=min(tc.checkpoint_every, max(tc.steps // 4, 1)), val_every=min(tc.val_every, max(tc.steps // 4, 1)), log_every=min(tc.log_every, max(tc.steps // 20, 1)), warmup_steps=min(tc.warmup_steps, max(tc.steps // 10, 1)))
+    cfg = PlannerConfig(train=tc)
+    train_bank, val_bank, data_info = training_banks(args.data, horizon=cfg.model.horizon, u_max=cfg.model.u_max, extra=not args.no_extra, seed=tc.seed)
+    print(f"data: {data_info['source']} ({data_info['train_tracks']} train tracks, {data_info['train_window_starts']} window starts)", flush=True)
+    result = train_and_export(cfg, train_bank, val_bank, data_info, args.out, export=args.export, resume=not args.no_resume, progress=not args.no_progress)
+    print(json.dumps(result["summary"], indent=2))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="mrrd-jax", description="JAX Multi-Robot Rolling Diffusion")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_train(sub)
+    args = parser.parse_args(argv)
+    from mrrd_jax.checkpoint import CheckpointError
+    from mrrd_jax.config import ConfigError
+    from mrrd_jax.data.eth_ucy import DataError
+
+    try:
+        return {"train": cmd_train}[args.command](args)
+    except (DataError, CheckpointError, ConfigError) as exc:
+        print(f"mrrd-jax {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,178 @@
+"""DDPM pieces as pure functions: noise schedule, forward noising, loss, one reverse step.
+
+Conventions
+-----------
+Paths live in *normalised* units inside the diffusion: ``x = (path - start) / position_scale``,
+so every path starts at the origin. Conditioning is by inpainting: the first ``n_pins``
+waypoints are overwritten with their known values in the noisy input at every step, in
+training and in sampling, and excluded from the loss. ``n_pins`` is per path: 1 pins the
+start only; 2 also pins waypoint 1 = start + velocity * dt, which keeps the robot's velocity
+continuous from one rolling-horizon segment to the next (DESIGN errata). Training draws
+``n_pins`` at random so one model serves both, and the model is told which (a flag in its
+context), since a velocity of zero "known" differs from "unknown".
+
+Sampling may use fewer steps than training by *respacing* (Nichol & Dhariwal 2021): a subset
+of the training steps is kept and the betas recomputed from the kept cumulative alphas, so a
+model trained with S = 25 steps can be sampled with 10.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mrrd_jax.config import DiffusionConfig
+
+
+@struct.dataclass
+class Schedule:
+    """Per sampling-step coefficients; index k runs over the K kept steps (K = S unrespaced)."""
+
+    timesteps: jax.Array  # (K,) int32, training step index fed to the model at sampling step k
+    alphas_cumprod: jax.Array  # (K,) float32, cumulative product of (1 - beta) up to step k
+    alphas_cumprod_prev: jax.Array  # (K,) float32, the same for step k - 1 (1.0 at k = 0)
+    betas: jax.Array  # (K,) float32, beta_k of the (respaced) chain
+    posterior_variance: jax.Array  # (K,) float32, variance of q(x_{k-1} | x_k, x_0)
+    posterior_coef_x0: jax.Array  # (K,) float32, weight of x_0 in the posterior mean
+    posterior_coef_xt: jax.Array  # (K,) float32, weight of x_k in the posterior mean
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.timesteps.shape[0])
+
+
+def training_alphas_cumprod(cfg: DiffusionConfig) -> np.ndarray:
+    """(S,) cumulative alphas of the training chain (float64 numpy)."""
+    s = cfg.steps
+    if s < 2:
+        raise ValueError(f"diffusion.steps must be >= 2, got {s}")
+    if cfg.schedule == "cosine":
+        offset = 0.008
+        f = lambda t: math.cos((t / s + offset) / (1 + offset) * math.pi / 2) ** 2
+        betas = np.array([min(1 - f(i + 1) / f(i), 0.999) for i in range(s)], dtype=np.float64)
+    elif cfg.schedule == "linear":
+        betas = np.linspace(cfg.beta_start, cfg.beta_end, s, dtype=np.float64)
+    else:
+        raise ValueError(f"diffusion.schedule must be 'cosine' or 'linear', got {cfg.schedule!r}")
+    return np.cumprod(1.0 - betas)
+
+
+def make_schedule(cfg: DiffusionConfig, sample_steps: int | None = None) -> Schedule:
+    """Build the training schedule, or a respaced one with ``sample_steps`` kept steps."""
+    full = training_alphas_cumprod(cfg)
+    s = cfg.steps
+    if sample_steps is None or sample_steps == s:
+        kept = np.arange(s)
+    else:
+        if not 1 <= sample_steps <= s:
+            raise ValueError(f"sample_steps must be in [1, {s}], got {sample_steps}")
+        kept = np.unique(np.round(np.linspace(0, s - 1, sample_steps)).astype(np.int64))
+    ab = full[kept]
+    ab_prev = np.concatenate([[1.0], ab[:-1]])
+    betas = 1.0 - ab / ab_prev
+    post_var = betas * (1.0 - ab_prev) / (1.0 - ab)
+    coef_x0 = betas * np.sqrt(ab_prev) / (1.0 - ab)
+    coef_xt = (1.0 - ab_prev) * np.sqrt(1.0 - betas) / (1.0 - ab)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    return Schedule(
+        timesteps=jnp.asarray(kept, jnp.int32),
+        alphas_cumprod=f32(ab),
+        alphas_cumprod_prev=f32(ab_prev),
+        betas=f32(betas),
+        posterior_variance=f32(post_var),
+        posterior_coef_x0=f32(coef_x0),
+        posterior_coef_xt=f32(coef_xt),
+    )
+
+
+def apply_pins(x: jax.Array, pins: jax.Array, n_pins: jax.Array | int | None = None) -> jax.Array:
+    """Overwrite the leading waypoints with known values.
+
+    x: (..., H, 2); pins: (..., P, 2); n_pins: None (all P pinned) or (...,) int in [1, P],
+    the number of leading pins that apply to each path (1: start only; 2: start and velocity).
+    """
+    p = pins.shape[-2]
+    if n_pins is None:
+        return x.at[..., :p, :].set(pins)
+    idx = jnp.arange(p)
+    use = idx < jnp.asarray(n_pins)[..., None]  # (..., P)
+    head = jnp.where(use[..., None], pins, x[..., :p, :])
+    return x.at[..., :p, :].set(head)
+
+
+def q_sample(x0: jax.Array, k: jax.Array, noise: jax.Array, sched: Schedule) -> jax.Array:
+    """Forward noising: x0 (B, H, 2), k (B,) step indices, noise like x0."""
+    ab = sched.alphas_cumprod[k][:, None, None]
+    return jnp.sqrt(ab) * x0 + jnp.sqrt(1.0 - ab) * noise
+
+
+# eps_fn(x_t (B,H,2), t (B,) model step index, goal (B,2), urgency (B,), n_pins (B,)) -> eps (B,H,2)
+EpsFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+def diffusion_loss(
+    eps_fn: EpsFn,
+    key: jax.Array,
+    x0: jax.Array,
+    goal: jax.Array,
+    urgency: jax.Array,
+    n_pins: jax.Array,
+    sched: Schedule,
+    max_pins: int,
+) -> jax.Array:
+    """Epsilon-prediction MSE over the non-pinned waypoints (scalar).
+
+    x0: (B, H, 2) clean normalised paths; goal: (B, 2) normalised; urgency: (B,) int32;
+    n_pins: (B,) int32 in [1, max_pins], how many leading waypoints are given to the model.
+    ``eps_fn`` receives ``n_pins`` too (it tells the model whether the velocity is known).
+    """
+    k_step, k_noise = jax.random.split(key)
+    b, h, _ = x0.shape
+    k = jax.random.randint(k_step, (b,), 0, sched.num_steps)
+    noise = jax.random.normal(k_noise, x0.shape, x0.dtype)
+    x_t = apply_pins(q_sample(x0, k, noise, sched), x0[:, :max_pins], n_pins)
+    eps = eps_fn(x_t, sched.timesteps[k], goal, urgency, n_pins)
+    weight = (jnp.arange(h)[None, :] >= n_pins[:, None]).astype(x0.dtype)[..., None]  # (B, H, 1)
+    return jnp.sum(weight * (eps - noise) ** 2) / (2.0 * jnp.sum(weight))
+
+
+def predict_x0(x_t: jax.Array, eps: jax.Array, sched: Schedule, k: jax.Array) -> jax.Array:
+    ab = sched.alphas_cumprod[k]
+    return (x_t - jnp.sqrt(1.0 - ab) * eps) / jnp.sqrt(ab)
+
+
+def posterior_mean_variance(
+    x_t: jax.Array, eps: jax.Array, sched: Schedule, k: jax.Array, clip: float = 0.0
+) -> tuple[jax.Array, jax.Array]:
+    """Mean (like x_t) and scalar variance of p(x_{k-1} | x_k) for the scalar step index k."""
+    x0 = predict_x0(x_t, eps, sched, k)
+    if clip > 0:
+        x0 = jnp.clip(x0, -clip, clip)
+    mean = sched.posterior_coef_x0[k] * x0 + sched.posterior_coef_xt[k] * x_t
+    return mean, sched.posterior_variance[k]
+
+
+def reverse_step(
+    x_t: jax.Array,
+    eps: jax.Array,
+    sched: Schedule,
+    k: jax.Array,
+    noise: jax.Array,
+    pins: jax.Array,
+    n_pins: jax.Array | None = None,
+    mean_shift: jax.Array | float = 0.0,
+    clip: float = 0.0,
+) -> jax.Array:
+    """One ancestral step x_k -> x_{k-1}, with an optional guidance shift of the mean.
+
+    ``noise`` (like x_t) is scaled by the posterior std, and dropped at k == 0.
+    ``mean_shift`` is added to the mean before the noise (guidance: -eta * var * grad J).
+    """
+    mean, var = posterior_mean_variance(x_t, eps, sched, k, clip)
+    std = jnp.where(k > 0, jnp.sqrt(var), 0.0)
+    return apply_pins(mean + mean_shift + std * noise, pins, n_pins)

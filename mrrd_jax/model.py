@@ -1,0 +1,166 @@
+"""Temporal U-net (Flax NNX) that predicts the noise added to a normalised path segment.
+
+Inputs, all batched on a leading axis B:
+
+- ``x``: (B, H, 2) noisy path, offsets from the start divided by ``ModelConfig.position_scale``;
+- ``t``: (B,) int32 diffusion step index in [0, S);
+- ``goal``: (B, 2) goal offset from the start divided by ``ModelConfig.goal_scale``;
+- ``urgency``: (B,) int32 urgency in waypoints, clamped to [u_min, u_max) by
+  :func:`urgency_index` before the table lookup (never indexed out of range);
+- ``n_pins``: (B,) int32, 1 if only the start is pinned, 2 if waypoint 1 (the velocity) is too.
+
+A context vector (step embedding + goal MLP + urgency embedding, merged by a context MLP) is
+injected into every residual block by FiLM (per-channel scale and shift).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from mrrd_jax.config import ModelConfig
+
+
+def mish(x: jax.Array) -> jax.Array:
+    return x * jnp.tanh(jax.nn.softplus(x))
+
+
+def sinusoidal_embedding(t: jax.Array, dim: int) -> jax.Array:
+    """(B,) step indices -> (B, dim) sinusoidal features."""
+    half = dim // 2
+    freqs = jnp.exp(-math.log(10000.0) * jnp.arange(half, dtype=jnp.float32) / max(half - 1, 1))
+    angles = t.astype(jnp.float32)[:, None] * freqs[None, :]
+    return jnp.concatenate([jnp.sin(angles), jnp.cos(angles)], axis=-1)
+
+
+def urgency_index(urgency: jax.Array, cfg: ModelConfig) -> jax.Array:
+    """Clamp urgencies (waypoints) to the trained range and turn them into table rows.
+
+    JAX would clamp an out-of-range gather silently; the clamp here is explicit so the
+    behaviour is documented: u < u_min plans as u_min (fastest trained), u >= u_max as u_max - 1.
+    """
+    u = jnp.clip(jnp.asarray(urgency, jnp.int32), cfg.u_min, cfg.u_max - 1)
+    return u - cfg.u_min
+
+
+class MLP2(nnx.Module):
+    """Linear -> Mish -> Linear."""
+
+    def __init__(self, d_in: int, d_hidden: int, d_out: int, *, rngs: nnx.Rngs):
+        self.l1 = nnx.Linear(d_in, d_hidden, rngs=rngs)
+        self.l2 = nnx.Linear(d_hidden, d_out, rngs=rngs)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return self.l2(mish(self.l1(x)))
+
+
+class ResidualBlock(nnx.Module):
+    """Two (conv, GroupNorm, Mish) layers with FiLM from the context and a residual path."""
+
+    def __init__(self, c_in: int, c_out: int, cfg: ModelConfig, *, rngs: nnx.Rngs):
+        k = cfg.kernel_size
+        self.conv1 = nnx.Conv(c_in, c_out, kernel_size=(k,), padding="SAME", rngs=rngs)
+        self.norm1 = nnx.GroupNorm(c_out, num_groups=cfg.groups, rngs=rngs)
+        self.film = nnx.Linear(cfg.context_dim, 2 * c_out, rngs=rngs)
+        self.conv2 = nnx.Conv(c_out, c_out, kernel_size=(k,), padding="SAME", rngs=rngs)
+        self.norm2 = nnx.GroupNorm(c_out, num_groups=cfg.groups, rngs=rngs)
+        self.skip = (
+            nnx.Conv(c_in, c_out, kernel_size=(1,), rngs=rngs) if c_in != c_out else None
+        )
+
+    def __call__(self, x: jax.Array, ctx: jax.Array) -> jax.Array:
+        h = mish(self.norm1(self.conv1(x)))
+        scale, shift = jnp.split(self.film(mish(ctx)), 2, axis=-1)
+        h = h * (1.0 + scale[:, None, :]) + shift[:, None, :]
+        h = mish(self.norm2(self.conv2(h)))
+        return h + (self.skip(x) if self.skip is not None else x)
+
+
+class TemporalUNet(nnx.Module):
+    """Noise predictor epsilon_theta(x_t, t, goal, urgency) over (B, H, 2) paths."""
+
+    def __init__(self, cfg: ModelConfig, *, rngs: nnx.Rngs):
+        levels = len(cfg.channel_mults)
+        if cfg.horizon % (2 ** (levels - 1)) != 0:
+            raise ValueError(
+                f"model.horizon={cfg.horizon} must be divisible by 2**(levels-1)={2 ** (levels - 1)}"
+            )
+        self.cfg = cfg
+        d = cfg.context_dim
+        self.step_dim = 32
+        self.step_mlp = MLP2(self.step_dim, d, d, rngs=rngs)
+        self.goal_mlp = MLP2(3, d, d, rngs=rngs)  # goal (2) + velocity-known flag (1)
+        self.urgency_table = nnx.Embed(cfg.num_urgencies, d, rngs=rngs)
+        self.context = MLP2(3 * d, d, d, rngs=rngs)
+
+        chans = [cfg.base_channels * m for m in cfg.channel_mults]
+        self.inp = nnx.Conv(2, chans[0], kernel_size=(cfg.kernel_size,), padding="SAME", rngs=rngs)
+        down, downsample = [], []
+        c_prev = chans[0]
+        for i, c in enumerate(chans):
+            down.append(
+                nnx.List([ResidualBlock(c_prev, c, cfg, rngs=rngs), ResidualBlock(c, c, cfg, rngs=rngs)])
+            )
+            c_prev = c
+            if i < levels - 1:
+                downsample.append(nnx.Conv(c, c, kernel_size=(3,), strides=(2,), padding="SAME", rngs=rngs))
+        self.down = nnx.List(down)
+        self.downsample = nnx.List(downsample)
+        self.mid = nnx.List([ResidualBlock(c_prev, c_prev, cfg, rngs=rngs), ResidualBlock(c_prev, c_prev, cfg, rngs=rngs)])
+        up, upsample = [], []
+        for i in reversed(range(levels)):
+            c = chans[i]
+            up.append(
+                nnx.List([ResidualBlock(c_prev + c, c, cfg, rngs=rngs), ResidualBlock(c, c, cfg, rngs=rngs)])
+            )
+            c_prev = c
+            if i > 0:
+                upsample.append(
+                    nnx.ConvTranspose(c, chans[i - 1], kernel_size=(4,), strides=(2,), padding="SAME", rngs=rngs)
+                )
+                c_prev = chans[i - 1]
+        self.up = nnx.List(up)
+        self.upsample = nnx.List(upsample)
+        self.out_block = ResidualBlock(c_prev, chans[0], cfg, rngs=rngs)
+        self.out = nnx.Conv(chans[0], 2, kernel_size=(1,), rngs=rngs, kernel_init=nnx.initializers.zeros)
+
+    def embed_context(self, t: jax.Array, goal: jax.Array, urgency: jax.Array, n_pins: jax.Array) -> jax.Array:
+        """(B,), (B, 2), (B,), (B,) -> (B, context_dim)."""
+        e_t = self.step_mlp(sinusoidal_embedding(t, self.step_dim))
+        vel_known = (jnp.asarray(n_pins) >= 2).astype(goal.dtype)[:, None]
+        e_g = self.goal_mlp(jnp.concatenate([goal, vel_known], axis=-1))
+        e_u = self.urgency_table(urgency_index(urgency, self.cfg))
+        return self.context(jnp.concatenate([e_t, e_g, e_u], axis=-1))
+
+    def __call__(
+        self, x: jax.Array, t: jax.Array, goal: jax.Array, urgency: jax.Array, n_pins: jax.Array
+    ) -> jax.Array:
+        ctx = self.embed_context(t, goal, urgency, n_pins)
+        h = self.inp(x)
+        skips = []
+        for i, blocks in enumerate(self.down):
+            for block in blocks:
+                h = block(h, ctx)
+            skips.append(h)
+            if i < len(self.downsample):
+                h = self.downsample[i](h)
+        for block in self.mid:
+            h = block(h, ctx)
+        for i, blocks in enumerate(self.up):
+            h = jnp.concatenate([h, skips.pop()], axis=-1)
+            for block in blocks:
+                h = block(h, ctx)
+            if i < len(self.upsample):
+                h = self.upsample[i](h)
+        return self.out(self.out_block(h, ctx))
+
+
+def create_model(cfg: ModelConfig, key: jax.Array) -> TemporalUNet:
+    return TemporalUNet(cfg, rngs=nnx.Rngs(params=key))
+
+
+def count_params(params) -> int:
+    return int(sum(x.size for x in jax.tree.leaves(params)))

@@ -1,0 +1,87 @@
+"""Human motion predictors: the humans' next H positions from a crowd timeline.
+
+Every predictor has the signature ``predict(crowd, t0, horizon) -> (positions, present)``
+with crowd positions (M, T, 2), a current step t0 (may be traced) and a static horizon
+H; it returns positions (M, H, 2) m and present (M, H) bool, where index 0 is the current
+step t0. Only information up to step t0 is used, except by the oracle `predict_perfect`.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from mrrd_jax.world.crowds import Crowd
+
+Predictor = Callable[[Crowd, jax.Array, int], tuple[jax.Array, jax.Array]]
+
+
+def _check_horizon(horizon: int) -> None:
+    if not isinstance(horizon, int) or horizon < 1:
+        raise ValueError(f"predictor: horizon must be a positive int, got {horizon!r}")
+
+
+def _current_step(crowd: Crowd, t0) -> jax.Array:
+    """t0 as int32, clipped explicitly to [0, T - 1]."""
+    return jnp.clip(jnp.asarray(t0, jnp.int32), 0, crowd.present.shape[-1] - 1)
+
+
+def predict_perfect(crowd: Crowd, t0: jax.Array | int, horizon: int) -> tuple[jax.Array, jax.Array]:
+    """The replay's own steps t0, ..., t0 + H - 1 (oracle prediction).
+
+    t0 is clipped to [0, T - 1]. Steps past the end of the timeline are reported absent
+    (present False, position held at the last step) rather than clamped.
+
+    Returns:
+      positions (M, H, 2) m, present (M, H) bool.
+    """
+    _check_horizon(horizon)
+    steps = crowd.present.shape[-1]
+    t = _current_step(crowd, t0) + jnp.arange(horizon)
+    inside = t < steps
+    idx = jnp.minimum(t, steps - 1)
+    positions = jnp.take(crowd.positions, idx, axis=-2)
+    present = jnp.take(crowd.present, idx, axis=-1) & inside
+    return positions, present
+
+
+def predict_constant_velocity(
+    crowd: Crowd, t0: jax.Array | int, horizon: int, dt: float = 0.1
+) -> tuple[jax.Array, jax.Array]:
+    """Straight-line extrapolation at the velocity between steps t0 - 1 and t0.
+
+    A human present at t0 stays present for the whole prediction; one present at t0 but
+    not at t0 - 1 (or t0 = 0) gets zero velocity. Humans absent at t0 are absent
+    throughout. t0 is clipped to [0, T - 1].
+
+    Returns:
+      positions (M, H, 2) m, present (M, H) bool.
+    """
+    _check_horizon(horizon)
+    t = _current_step(crowd, t0)
+    prev = jnp.maximum(t - 1, 0)
+    p_now = jnp.take(crowd.positions, t, axis=-2)  # (M, 2)
+    p_prev = jnp.take(crowd.positions, prev, axis=-2)
+    here = jnp.take(crowd.present, t, axis=-1)  # (M,)
+    moving = here & jnp.take(crowd.present, prev, axis=-1) & (t > 0)
+    velocity = jnp.where(moving[..., None], (p_now - p_prev) / dt, 0.0)  # m/s
+    times = dt * jnp.arange(horizon, dtype=p_now.dtype)  # s
+    positions = p_now[..., None, :] + times[:, None] * velocity[..., None, :]
+    present = jnp.broadcast_to(here[..., None], here.shape + (horizon,))
+    return positions, present
+
+
+PREDICTORS: dict[str, Predictor] = {
+    "perfect": predict_perfect,
+    "constant_velocity": predict_constant_velocity,
+}
+
+
+def get_predictor(name: str) -> Predictor:
+    """The predictor called `name` (one of PREDICTORS)."""
+    try:
+        return PREDICTORS[name]
+    except KeyError:
+        raise ValueError(f"unknown predictor {name!r}; choose one of {sorted(PREDICTORS)}") from None

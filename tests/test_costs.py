@@ -1,0 +1,235 @@
+"""Tests for mrrd_jax.costs: hand-computed guidance costs, finite gradients, jit/vmap."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mrrd_jax.costs import (
+    CostParams,
+    CostTerms,
+    GuidanceWeights,
+    constraint_cost,
+    cost_terms,
+    human_cost,
+    obstacle_cost,
+    safe_norm,
+    total_cost,
+)
+from mrrd_jax.world.maps import get_map, make_map
+
+ATOL = 1e-5
+
+
+def _line_path(horizon=10):
+    """(H, 2): waypoint u at (u, 0) m."""
+    return jnp.stack([jnp.arange(horizon, dtype=jnp.float32), jnp.zeros(horizon)], axis=-1)
+
+
+def _finite(tree):
+    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
+
+
+# ------------------------------------------------------------------ constraint cost
+
+
+def _one(path, centre, time, radius, half_window):
+    return float(
+        constraint_cost(path, jnp.asarray([centre], jnp.float32), jnp.asarray([time], jnp.int32),
+                        jnp.asarray([True]), radius, half_window)
+    )
+
+
+def test_constraint_window_clipped_at_start_and_end():
+    path = _line_path(10)
+    # window [-2, 2] ∩ [0, 9] = {0, 1, 2}: distances 0, 1, 2 -> 2.5 + 1.5 + 0.5
+    assert _one(path, (0.0, 0.0), 0, 2.5, 2) == pytest.approx(4.5, abs=ATOL)
+    # window [7, 11] ∩ [0, 9] = {7, 8, 9}: distances 2, 1, 0
+    assert _one(path, (9.0, 0.0), 9, 2.5, 2) == pytest.approx(4.5, abs=ATOL)
+    # time beyond the horizon: window [9, 15] -> only u = 9 at distance 0
+    assert _one(path, (9.0, 0.0), 12, 1.0, 3) == pytest.approx(1.0, abs=ATOL)
+    # time far outside: nothing
+    assert _one(path, (9.0, 0.0), 40, 1.0, 3) == 0.0
+
+
+def test_constraint_window_excludes_steps_outside():
+    path = _line_path(10)
+    # t0 = 0: only u = 5 counts although the sphere (r = 5) covers most of the path
+    assert _one(path, (5.0, 0.0), 5, 5.0, 0) == pytest.approx(5.0, abs=ATOL)
+    # interior window {4, 5, 6}: distances 1, 0, 1 -> 0.5 + 1.5 + 0.5
+    assert _one(path, (5.0, 0.0), 5, 1.5, 1) == pytest.approx(2.5, abs=ATOL)
+
+
+def test_constraint_sum_mask_and_per_constraint_radius():
+    path = _line_path(10)
+    centres = jnp.asarray([[0.0, 0.0], [9.0, 0.0], [5.0, 0.0]])
+    times = jnp.asarray([0, 9, 5], jnp.int32)
+    mask = jnp.asarray([True, True, False])
+    got = constraint_cost(path, centres, times, mask, 2.5, 2)
+    assert float(got) == pytest.approx(9.0, abs=ATOL)  # masked third adds nothing
+    radii = jnp.asarray([2.5, 1.5, 9.0])  # (C,): second -> u 7, 8, 9 at 2, 1, 0 -> 0 + 0.5 + 1.5
+    got = constraint_cost(path, centres, times, mask, radii, 2)
+    assert float(got) == pytest.approx(6.5, abs=ATOL)
+    empty = constraint_cost(path, jnp.zeros((0, 2)), jnp.zeros((0,), jnp.int32), jnp.zeros((0,), bool), 0.9, 7)
+    assert float(empty) == 0.0
+
+
+def test_constraint_grad_finite_at_centre():
+    path = _line_path(10)
+    centres = jnp.asarray([[3.0, 0.0]])  # waypoint 3 sits exactly on the centre
+    fn = lambda p: constraint_cost(p, centres, jnp.asarray([3]), jnp.asarray([True]), 0.9, 7)
+    g = jax.grad(fn)(path)
+    assert _finite(g)
+    # waypoint 3 (d = 0): zero gradient; waypoints 4 (d = 1 > r) none; none elsewhere beyond r
+    np.testing.assert_array_equal(g[3], [0.0, 0.0])
+    assert float(jnp.abs(g).sum()) == 0.0
+    # a waypoint inside the sphere is pushed outward (descending the cost moves away)
+    g2 = jax.grad(fn)(path.at[3].set(jnp.asarray([3.5, 0.0])))
+    assert float(g2[3, 0]) < 0.0
+
+
+# ------------------------------------------------------------------ human cost
+
+
+def _humans_at(points, horizon=1):
+    """(M, H, 2) humans standing still at the given points."""
+    pts = jnp.asarray(points, jnp.float32)
+    return jnp.broadcast_to(pts[:, None, :], (pts.shape[0], horizon, 2))
+
+
+def test_human_penalty_top_m_rank_weights():
+    path = jnp.zeros((1, 2))
+    # distances 0.4, 0.05, 0.65, 0.2, 0.6 (shuffled); P = 0.3, 0.6525, 0.05, 0.5, 0.1
+    humans = _humans_at([[0.4, 0.0], [0.0, 0.05], [-0.65, 0.0], [0.0, -0.2], [0.6, 0.0]])
+    mask = jnp.ones((5, 1), bool)
+    got = float(human_cost(path, humans, mask))
+    assert got == pytest.approx(3 * 0.6525 + 2 * 0.5 + 1 * 0.3, abs=ATOL)
+    # top_m = 1 keeps only the largest, weight 1
+    assert float(human_cost(path, humans, mask, top_m=1)) == pytest.approx(0.6525, abs=ATOL)
+    # top_m = 5: weights 5..1 over all
+    expected5 = 5 * 0.6525 + 4 * 0.5 + 3 * 0.3 + 2 * 0.1 + 1 * 0.05
+    assert float(human_cost(path, humans, mask, top_m=5)) == pytest.approx(expected5, abs=ATOL)
+
+
+def test_human_masked_cost_nothing():
+    path = jnp.zeros((1, 2))
+    humans = _humans_at([[0.4, 0.0], [0.0, 0.05], [-0.65, 0.0], [0.0, -0.2], [0.6, 0.0]])
+    mask = jnp.asarray([[True], [False], [True], [True], [True]])
+    got = float(human_cost(path, humans, mask))
+    assert got == pytest.approx(3 * 0.5 + 2 * 0.3 + 1 * 0.1, abs=ATOL)
+    assert float(human_cost(path, humans, jnp.zeros((5, 1), bool))) == 0.0
+
+
+def test_human_fewer_than_top_m_and_none():
+    path = jnp.zeros((1, 2))
+    two = _humans_at([[0.4, 0.0], [0.2, 0.0]])
+    assert float(human_cost(path, two, jnp.ones((2, 1), bool))) == pytest.approx(3 * 0.5 + 2 * 0.3, abs=ATOL)
+    none = float(human_cost(path, jnp.zeros((0, 1, 2)), jnp.zeros((0, 1), bool)))
+    assert none == 0.0
+    far = _humans_at([[5.0, 0.0]])
+    assert float(human_cost(path, far, jnp.ones((1, 1), bool))) == 0.0
+
+
+def test_human_cost_sums_over_steps_with_per_step_presence():
+    path = jnp.zeros((3, 2))
+    humans = _humans_at([[0.2, 0.0], [0.4, 0.0]], horizon=3)
+    mask = jnp.asarray([[True, False, True], [True, True, False]])
+    # step 0: both -> 3*0.5 + 2*0.3; step 1: only the far -> 3*0.3; step 2: only the near -> 3*0.5
+    expected = (1.5 + 0.6) + 0.9 + 1.5
+    assert float(human_cost(path, humans, mask)) == pytest.approx(expected, abs=ATOL)
+
+
+def test_human_grad_finite_at_zero_distance():
+    path = jnp.zeros((2, 2))
+    humans = _humans_at([[0.0, 0.0], [0.05, 0.0], [0.0, 0.0], [3.0, 0.0]], horizon=2)
+    g = jax.grad(human_cost)(path, humans, jnp.ones((4, 2), bool))
+    assert _finite(g)
+    g_h = jax.grad(human_cost, argnums=1)(path, humans, jnp.ones((4, 2), bool))
+    assert _finite(g_h)
+
+
+# ------------------------------------------------------------------ obstacle cost
+
+
+def test_obstacle_cost_values():
+    m = get_map("simple")
+    far = jnp.asarray([[0.0, 0.0], [0.0, 5.0], [-5.0, 1.2]])  # sdf 4.1, >4, 0.3: all beyond 0.17
+    assert float(obstacle_cost(far, m)) == 0.0
+    path = jnp.asarray([[-5.0, 0.0], [-5.0, 1.0], [0.0, 0.0]])  # sdf -0.9, 0.1, 4.1
+    expected = (0.02 + 0.15 + 0.9) + (0.02 + 0.15 - 0.1)
+    assert float(obstacle_cost(path, m)) == pytest.approx(expected, abs=ATOL)
+    assert float(obstacle_cost(path, m, kappa=2.0)) == pytest.approx(2 * expected, abs=ATOL)
+    assert float(obstacle_cost(path, get_map("empty"))) == 0.0
+
+
+def test_obstacle_grad_finite_and_pushes_out():
+    m = make_map(circles=[[0.0, 0.0, 1.0]], boxes=[[4.0, 0.0, 1.0, 1.0]])
+    path = jnp.asarray([[0.0, 0.0], [0.5, 0.0], [4.0, 0.0], [5.0, 1.0]])  # centre, inside, box centre, corner
+    g = jax.grad(obstacle_cost, argnums=0)(path, m)
+    assert _finite(g)
+    assert float(g[1, 0]) < 0.0  # descending moves the inside point outward (+x)
+
+
+# ------------------------------------------------------------------ total cost
+
+
+def _scene():
+    path = _line_path(8) * 0.5 - jnp.asarray([5.0, 0.0])  # x from -5 to -1.5: crosses a circle of "simple"
+    centres = jnp.asarray([[-4.0, 0.0], [0.0, 0.0]])
+    times = jnp.asarray([2, 0], jnp.int32)
+    cmask = jnp.asarray([True, False])
+    humans = jnp.stack([path + jnp.asarray([0.0, 0.3]), path + jnp.asarray([0.0, -0.5]), path])
+    hmask = jnp.ones((3, 8), bool)
+    return dict(path=path, centres=centres, times=times, constraint_mask=cmask, humans=humans,
+                human_mask=hmask, world_map=get_map("simple"))
+
+
+def test_total_cost_is_weighted_sum_of_terms():
+    s = _scene()
+    path = s.pop("path")
+    params = CostParams()
+    terms = cost_terms(path, params=params, **s)
+    assert isinstance(terms, CostTerms)
+    assert all(float(t) > 0.0 for t in terms)
+    expected_c = constraint_cost(path, s["centres"], s["times"], s["constraint_mask"], 0.9, 7)
+    np.testing.assert_allclose(terms.constraint, expected_c, rtol=1e-6)
+    w = GuidanceWeights(constraint=2.0, human=0.5, obstacle=3.0)
+    got = total_cost(path, weights=w, params=params, **s)
+    np.testing.assert_allclose(got, 2.0 * terms.constraint + 0.5 * terms.human + 3.0 * terms.obstacle, rtol=1e-6)
+    default = total_cost(path, **s)
+    np.testing.assert_allclose(default, sum(terms), rtol=1e-6)
+
+
+def test_total_cost_grad_finite_with_degenerate_distances():
+    s = _scene()
+    path = s.pop("path")
+    g = jax.grad(lambda p: total_cost(p, **s))(path)  # human 2 sits exactly on the path; waypoint 0 at circle centre
+    assert g.shape == path.shape and _finite(g)
+    assert float(jnp.abs(g).sum()) > 0.0
+
+
+def test_total_cost_jit_and_vmap_over_paths_and_weights():
+    s = _scene()
+    path = s.pop("path")
+    paths = jnp.stack([path, path + 1.0, path - 1.0])
+
+    @jax.jit
+    def batched(paths, w):
+        return jax.vmap(jax.grad(lambda p: total_cost(p, weights=w, **s)))(paths)
+
+    g = batched(paths, GuidanceWeights(1.0, 1.0, 1.0))
+    assert g.shape == (3, 8, 2) and _finite(g)
+    ws = GuidanceWeights(jnp.asarray([1.0, 0.0]), jnp.asarray([1.0, 0.0]), jnp.asarray([1.0, 0.0]))
+    vals = jax.vmap(lambda w: total_cost(path, weights=w, **s))(ws)
+    assert float(vals[1]) == 0.0 and float(vals[0]) > 0.0
+    np.testing.assert_allclose(g[0], jax.grad(lambda p: total_cost(p, **s))(path), rtol=1e-5, atol=1e-6)
+
+
+def test_safe_norm_reexported_and_safe():
+    assert float(safe_norm(jnp.asarray([[3.0, 4.0]]))[0]) == pytest.approx(5.0)
+    assert _finite(jax.grad(lambda x: safe_norm(x).sum())(jnp.zeros((3, 2))))
+
+
+def test_human_cost_rejects_bad_top_m():
+    with pytest.raises(ValueError, match="top_m must be >= 1"):
+        human_cost(jnp.zeros((1, 2)), jnp.zeros((1, 1, 2)), jnp.ones((1, 1), bool), top_m=0)

@@ -1,0 +1,352 @@
+"""Crowds: slicing and masks, the UCY replay catalogue, the social-force simulator and the
+human motion predictors."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mrrd_jax.data.eth_ucy import Track
+from mrrd_jax.world.crowds import (
+    Crowd,
+    CrowdError,
+    build_timelines,
+    crowd_slice,
+    empty_crowd,
+    ucy_catalogue,
+    ucy_windows,
+)
+from mrrd_jax.world.maps import get_map, sdf
+from mrrd_jax.world.predictors import (
+    PREDICTORS,
+    get_predictor,
+    predict_constant_velocity,
+    predict_perfect,
+)
+from mrrd_jax.world.social_force import (
+    SocialForceParams,
+    init_social_force,
+    simulate_social_force,
+    social_force_step,
+)
+
+
+def _data_root() -> Path | None:
+    env = os.environ.get("MRRD_DATA")
+    root = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data" / "eth_ucy"
+    return root if root.is_dir() else None
+
+
+needs_data = pytest.mark.skipif(_data_root() is None, reason="ETH/UCY data folder not available")
+
+
+def _ramp_crowd(m: int = 3, t: int = 10) -> Crowd:
+    """positions[i, k] = (k, 10 i); present everywhere except human 1 before step 4."""
+    k = jnp.arange(t, dtype=jnp.float32)
+    pos = jnp.stack([jnp.broadcast_to(k, (m, t)), jnp.broadcast_to(10.0 * jnp.arange(m)[:, None], (m, t))], axis=-1)
+    present = jnp.ones((m, t), bool).at[1, :4].set(False)
+    return Crowd(positions=pos, present=present)
+
+
+# ---------------------------------------------------------------------------------------
+# Crowd and slicing
+# ---------------------------------------------------------------------------------------
+
+
+def test_crowd_slice_values_and_masks():
+    c = _ramp_crowd()
+    s = crowd_slice(c, 2, 4)
+    assert s.positions.shape == (3, 4, 2) and s.present.shape == (3, 4)
+    np.testing.assert_array_equal(s.positions[0, :, 0], [2, 3, 4, 5])
+    np.testing.assert_array_equal(s.present[1], [False, False, True, True])
+    assert c.capacity == 3 and c.steps == 10
+
+
+def test_crowd_slice_jit_with_traced_start_and_clamping():
+    c = _ramp_crowd()
+    sliced = jax.jit(crowd_slice, static_argnums=2)
+    np.testing.assert_array_equal(sliced(c, jnp.int32(5), 3).positions[0, :, 0], [5, 6, 7])
+    # explicit clamp: past the end -> last `length` steps; negative -> first steps
+    np.testing.assert_array_equal(sliced(c, jnp.int32(9), 3).positions[0, :, 0], [7, 8, 9])
+    np.testing.assert_array_equal(sliced(c, jnp.int32(-4), 3).positions[0, :, 0], [0, 1, 2])
+
+
+def test_crowd_slice_keeps_batch_axes_and_rejects_bad_length():
+    c = _ramp_crowd()
+    batched = jax.tree_util.tree_map(lambda x: jnp.stack([x, x + 1]), c)
+    s = crowd_slice(batched, 1, 2)
+    assert s.positions.shape == (2, 3, 2, 2)
+    np.testing.assert_array_equal(s.positions[1, 0, :, 0], [2, 3])
+    with pytest.raises(CrowdError, match="length must be an int in"):
+        crowd_slice(c, 0, 11)
+
+
+def test_empty_crowd_is_absent_and_finite():
+    c = empty_crowd(4, 7)
+    assert c.positions.shape == (4, 7, 2) and not bool(c.present.any())
+    assert bool(jnp.all(jnp.isfinite(c.positions)))
+
+
+# ---------------------------------------------------------------------------------------
+# Replay timelines from tracks (no data needed)
+# ---------------------------------------------------------------------------------------
+
+
+def test_build_timelines_aligns_recentres_and_holds_placeholders():
+    dt = 0.1
+    a = Track("s", 1, np.arange(5) * dt + 1.0, np.stack([np.arange(5.0), np.zeros(5)], axis=1))  # steps 10-14
+    b = Track("s", 2, np.arange(3) * dt + 1.2, np.array([[0.0, 4.0], [0.0, 5.0], [0.0, 6.0]]))  # steps 12-14
+    (tl,) = build_timelines([b, a], dt)
+    assert tl.first_step == 10 and tl.present.shape == (2, 5)
+    np.testing.assert_array_equal(tl.ped_ids, [1, 2])
+    np.testing.assert_array_equal(tl.present[1], [False, False, True, True, True])
+    # occupied box x in [0, 4], y in [0, 6] -> centre (2, 3) moves to the origin
+    np.testing.assert_allclose(tl.positions[0, :, 0], np.arange(5.0) - 2.0)
+    np.testing.assert_allclose(tl.positions[1, 2], [-2.0, 1.0])
+    # before entering, ped 2 holds its first known position
+    np.testing.assert_allclose(tl.positions[1, 0], [-2.0, 1.0])
+
+
+def test_build_timelines_merges_split_pieces_into_one_row():
+    dt = 0.1
+    p1 = Track("s", 7, np.array([0.0, 0.1]), np.array([[0.0, 0.0], [1.0, 0.0]]))
+    p2 = Track("s", 7, np.array([0.4, 0.5]), np.array([[4.0, 0.0], [5.0, 0.0]]))
+    (tl,) = build_timelines([p1, p2], dt)
+    np.testing.assert_array_equal(tl.present[0], [True, True, False, False, True, True])
+    np.testing.assert_allclose(tl.positions[0, 2:4, 0], [1.0 - 2.5, 1.0 - 2.5])  # held across the gap
+
+
+# ---------------------------------------------------------------------------------------
+# UCY catalogue (needs data)
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def spheres_catalogue():
+    root = _data_root()
+    if root is None:
+        pytest.skip("ETH/UCY data folder not available")
+    return ucy_catalogue(root, 12, m=get_map("spheres"), seed=3)
+
+
+@needs_data
+def test_catalogue_shapes_counts_and_masks(spheres_catalogue):
+    c = spheres_catalogue
+    assert c.positions.shape == (12, 24, 208, 2) and c.present.shape == (12, 24, 208)
+    assert bool(jnp.all(jnp.isfinite(c.positions)))
+    n0 = np.asarray(c.present[:, :, 0].sum(axis=1))
+    assert np.all((n0 >= 10) & (n0 <= 20)), n0
+    # slots are ordered by entry: everyone present at step 0 comes first
+    present = np.asarray(c.present)
+    for w in range(12):
+        assert present[w, : n0[w], 0].all() and not present[w, n0[w] :, 0].any()
+    # a slot never present is a pure padding slot at the origin
+    never = ~present.any(axis=2)
+    assert np.all(np.asarray(c.positions)[never] == 0.0)
+
+
+@needs_data
+def test_catalogue_humans_move_at_data_speeds(spheres_catalogue):
+    pos = np.asarray(spheres_catalogue.positions)
+    present = np.asarray(spheres_catalogue.present)
+    both = present[..., 1:] & present[..., :-1]
+    speed = np.linalg.norm(np.diff(pos, axis=2), axis=-1) / 0.1
+    assert 0.5 <= np.median(speed[both]) <= 1.6
+    # absent steps are held still (finite placeholders), never fly around
+    neither = ~present[..., 1:] & ~present[..., :-1]
+    assert np.all(speed[neither] == 0.0)
+
+
+@needs_data
+def test_catalogue_humans_clear_of_obstacles_and_inside_bounds(spheres_catalogue):
+    m = get_map("spheres")
+    present = np.asarray(spheres_catalogue.present)
+    pos = np.asarray(spheres_catalogue.positions)[present]
+    assert np.asarray(sdf(m, jnp.asarray(pos))).min() >= 0.3
+    assert np.abs(pos).max() <= 10.0 - 0.3
+
+
+@needs_data
+def test_catalogue_reproducible_under_seed(spheres_catalogue):
+    root = _data_root()
+    again = ucy_catalogue(root, 12, m=get_map("spheres"), seed=3)
+    np.testing.assert_array_equal(again.positions, spheres_catalogue.positions)
+    np.testing.assert_array_equal(again.present, spheres_catalogue.present)
+    other = ucy_catalogue(root, 12, m=get_map("spheres"), seed=4)
+    assert not np.array_equal(other.positions, spheres_catalogue.positions)
+
+
+@needs_data
+def test_catalogue_every_scene_gives_candidates_and_too_many_windows_fail():
+    root = _data_root()
+    _, windows = ucy_windows(root)
+    scenes = {w.scene for w in windows}
+    assert {"zara1", "zara2"} <= scenes and any(s.startswith("univ/") for s in scenes)
+    with pytest.raises(CrowdError, match="give only"):
+        ucy_catalogue(root, 100000)
+
+
+def test_catalogue_missing_or_malformed_data_folder(tmp_path):
+    with pytest.raises(CrowdError, match="data folder not found"):
+        ucy_catalogue(tmp_path / "nowhere", 2)
+    with pytest.raises(CrowdError, match="cannot load scene 'zara1'"):
+        ucy_catalogue(tmp_path, 2)  # folder exists, files missing
+    (tmp_path / "zara1").mkdir()
+    (tmp_path / "zara1" / "crowds_zara01.txt").write_text("0 1 2.0\n")
+    with pytest.raises(CrowdError, match="expected 4 numeric columns"):
+        ucy_catalogue(tmp_path, 2, scenes=("zara1",))
+
+
+def test_catalogue_rejects_bad_arguments():
+    with pytest.raises(CrowdError, match="n_windows"):
+        ucy_catalogue(None, 0)
+    with pytest.raises(CrowdError, match="exceeds capacity"):
+        ucy_catalogue(None, 2, max_humans=30, capacity=24)
+
+
+# ---------------------------------------------------------------------------------------
+# Social force
+# ---------------------------------------------------------------------------------------
+
+
+def _pairwise_min(positions: np.ndarray) -> float:
+    """Smallest centre distance over time between different humans; positions (M, T, 2)."""
+    d = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+    d[np.arange(len(positions)), np.arange(len(positions))] = np.inf
+    return float(d.min())
+
+
+@pytest.fixture(scope="module")
+def sf_run():
+    return simulate_social_force(jax.random.PRNGKey(0), 10, 200, get_map("spheres"), SocialForceParams(), 12)
+
+
+def test_social_force_humans_keep_apart_and_obey_speed(sf_run):
+    pos = np.asarray(sf_run.positions)
+    assert pos.shape == (12, 200, 2)
+    assert np.all(np.isfinite(pos))
+    present = np.asarray(sf_run.present)
+    assert present[:10].all() and not present[10:].any()
+    humans = pos[:10]
+    assert _pairwise_min(humans) > 0.3
+    speed = np.linalg.norm(np.diff(humans, axis=1), axis=-1) / 0.1
+    assert speed.max() <= 2.0 + 1e-4
+    assert 0.8 < np.median(speed) < 1.6
+    assert np.asarray(sdf(get_map("spheres"), jnp.asarray(humans))).min() > 0.0
+    assert np.abs(humans).max() <= 10.0 - 0.3 + 1e-5
+    # padding slots never move
+    assert np.all(pos[10:] == pos[10:, :1])
+
+
+def test_social_force_deterministic_and_vmappable(sf_run):
+    m = get_map("spheres")
+    again = simulate_social_force(jax.random.PRNGKey(0), 10, 200, m, SocialForceParams(), 12)
+    np.testing.assert_array_equal(again.positions, sf_run.positions)
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    counts = jnp.array([3, 5])
+    batch = jax.vmap(lambda k, n: simulate_social_force(k, n, 20, m, SocialForceParams(), 6))(keys, counts)
+    assert batch.positions.shape == (2, 6, 20, 2)
+    np.testing.assert_array_equal(batch.present[:, :, 0].sum(axis=1), [3, 5])
+    single = simulate_social_force(keys[1], 5, 20, m, SocialForceParams(), 6)
+    np.testing.assert_allclose(batch.positions[1], single.positions, atol=1e-5)
+    assert not np.allclose(batch.positions[0], batch.positions[1])
+
+
+def test_init_social_force_spacing_and_clearance():
+    m = get_map("spheres")
+    s = init_social_force(jax.random.PRNGKey(2), 20, 24, m, SocialForceParams(), min_spacing=1.0)
+    pos = np.asarray(s.pos)[:20]
+    assert _pairwise_min(pos[:, None]) >= 1.0
+    assert np.asarray(sdf(m, s.pos[:20])).min() >= 0.3
+    assert np.asarray(sdf(m, s.goal[:20])).min() >= 0.3
+    np.testing.assert_array_equal(s.present, np.arange(24) < 20)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(s.vel)[:20], axis=1), np.asarray(s.desired_speed)[:20], rtol=1e-5)
+    with pytest.raises(ValueError, match="n_humans=30"):
+        init_social_force(jax.random.PRNGKey(2), 30, 24, m)
+
+
+def _walker(goal_x: float = 9.0):
+    """One human at the origin walking along +x at 1.3 m/s towards (goal_x, 0)."""
+    m = get_map("empty")
+    s = init_social_force(jax.random.PRNGKey(0), 1, 1, m)
+    s = s.replace(
+        pos=jnp.zeros((1, 2)),
+        vel=jnp.array([[1.3, 0.0]]),
+        goal=jnp.array([[goal_x, 0.0]]),
+        desired_speed=jnp.array([1.3]),
+    )
+    return s, m
+
+
+_step = jax.jit(social_force_step)
+
+
+def test_social_force_robot_repulsion_only_when_enabled():
+    s, m = _walker()
+    robot = jnp.array([[0.6, 0.05]])
+    ignore = _step(s, SocialForceParams(), m, robot, jnp.array([True]))
+    free = _step(s, SocialForceParams(), m, jnp.zeros((1, 2)), jnp.array([False]))
+    np.testing.assert_allclose(ignore.pos, free.pos, atol=1e-6)
+    np.testing.assert_allclose(free.pos, [[0.13, 0.0]], atol=1e-5)  # already at desired speed
+    react = _step(s, SocialForceParams(robot_strength=5.0), m, robot, jnp.array([True]))
+    assert float(react.vel[0, 0]) < 1.3 - 0.1  # slowed down by the robot ahead
+    masked = _step(s, SocialForceParams(robot_strength=5.0), m, robot, jnp.array([False]))
+    np.testing.assert_allclose(masked.pos, free.pos, atol=1e-6)
+
+
+def test_social_force_redraws_reached_goal():
+    s, m = _walker(goal_x=0.2)
+    nxt = _step(s, SocialForceParams(), m, jnp.zeros((1, 2)), jnp.array([False]))
+    assert float(jnp.linalg.norm(nxt.goal[0] - jnp.array([0.2, 0.0]))) > 1e-3
+    assert float(jnp.abs(nxt.goal).max()) <= 9.0
+
+
+# ---------------------------------------------------------------------------------------
+# Predictors
+# ---------------------------------------------------------------------------------------
+
+
+def test_predict_perfect_equals_slice_and_masks_past_the_end():
+    c = _ramp_crowd()
+    pos, present = jax.jit(predict_perfect, static_argnums=2)(c, jnp.int32(2), 4)
+    s = crowd_slice(c, 2, 4)
+    np.testing.assert_array_equal(pos, s.positions)
+    np.testing.assert_array_equal(present, s.present)
+    pos, present = predict_perfect(c, 8, 4)
+    np.testing.assert_array_equal(present[0], [True, True, False, False])
+    np.testing.assert_array_equal(pos[0, :, 0], [8, 9, 9, 9])
+
+
+def test_constant_velocity_extrapolates_straight_walker_exactly():
+    t = np.arange(40)
+    walker = np.stack([0.1 * 1.2 * t - 3.0, 0.1 * -0.5 * t + 1.0], axis=-1)  # 1.2, -0.5 m/s
+    c = Crowd(positions=jnp.asarray(walker[None], jnp.float32), present=jnp.ones((1, 40), bool))
+    pos, present = jax.jit(predict_constant_velocity, static_argnums=2)(c, jnp.int32(5), 32)
+    np.testing.assert_allclose(pos[0], walker[5:37], atol=1e-5)
+    assert bool(present.all())
+
+
+def test_constant_velocity_entry_and_absence():
+    c = _ramp_crowd()  # human 1 enters at step 4
+    pos, present = predict_constant_velocity(c, 4, 3)
+    np.testing.assert_allclose(pos[1], [[4, 10], [4, 10], [4, 10]])  # just entered: zero velocity
+    np.testing.assert_allclose(pos[0, :, 0], [4, 5, 6])
+    assert bool(present.all())
+    _, present = predict_constant_velocity(c, 2, 3)
+    assert not bool(present[1].any())
+    pos, _ = predict_constant_velocity(c, 0, 2)  # no previous step: zero velocity
+    np.testing.assert_allclose(pos[0, :, 0], [0, 0])
+
+
+def test_get_predictor():
+    assert get_predictor("perfect") is predict_perfect
+    assert set(PREDICTORS) == {"perfect", "constant_velocity"}
+    with pytest.raises(ValueError, match="unknown predictor 'oracle'"):
+        get_predictor("oracle")
+    with pytest.raises(ValueError, match="horizon"):
+        predict_perfect(_ramp_crowd(), 0, 0)

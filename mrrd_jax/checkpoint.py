@@ -3,7 +3,8 @@
 Two layouts are understood by :func:`load_params`:
 
 - a **training directory** written by ``mrrd_jax.train``: ``<dir>/config.json`` plus orbax
-  step folders ``<dir>/<step>/{state,history}``; the EMA weights of the latest step are loaded;
+  step folders ``<dir>/checkpoints/<step>/{state,history}``; the EMA weights of the latest step
+  are loaded;
 - an **exported planner** (what ships in ``mrrd_jax/assets/model``): ``<dir>/config.json``,
   ``<dir>/params/`` (an orbax PyTree checkpoint of the EMA weights) and ``model_card.json``.
 
@@ -111,7 +112,12 @@ def load_params(path: str | Path) -> tuple[PlannerConfig, Any]:
     """Load (config, EMA params) from an exported planner or a training directory."""
     path = Path(path).resolve()
     cfg = read_config(path)
-    target = abstract_params(cfg)
+    try:
+        target = abstract_params(cfg)
+    except Exception as exc:  # e.g. groups not dividing the channels, a string where an int belongs
+        raise CheckpointError(
+            f"{path / CONFIG_FILE}: the model config cannot build a model ({type(exc).__name__}: {exc})"
+        ) from exc
     if (path / PARAMS_DIR).is_dir():
         params = _restore_pytree(path / PARAMS_DIR, target, str(path))
     else:

@@ -43,18 +43,62 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="one full trial on the bundled defaults: metrics table, demo.gif, metrics.json")
+    p.add_argument("--out", default="mrrd_demo", help="output folder (default ./mrrd_demo)")
+    p.add_argument("--robots", type=int, default=6)
+    p.add_argument("--map", default="empty", help="empty, simple, spheres, spheres_sparse or a JSON map file")
+    p.add_argument("--crowd", default="auto", choices=("auto", "ucy", "social_force"), help="auto: UCY replay if the data folder is found, else social force")
+    p.add_argument("--data", default=None, help="ETH/UCY data folder (default: MRRD_DATA or ../shared/data/eth_ucy)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-gif", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def cmd_demo(args) -> int:
+    from mrrd_jax.demo import format_metrics, run_demo
+
+    if args.robots < 1:
+        raise SystemExit(f"--robots must be >= 1, got {args.robots}")
+    _check_writable(args.out)
+    summary = run_demo(args.out, robots=args.robots, map_name=args.map, crowd=args.crowd, data=args.data,
+                       seed=args.seed, gif=not args.no_gif, progress=not args.no_progress)
+    print(format_metrics(summary))
+    print(f"wrote {Path(args.out) / 'metrics.json'}" + ("" if args.no_gif else f", {Path(args.out) / 'demo.gif'}") + f", {Path(args.out) / 'trial.png'}")
+    return 0
+
+
+def _check_writable(out: str) -> None:
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".mrrd_write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise SystemExit(f"--out {out}: not writable ({exc})")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mrrd-jax", description="JAX Multi-Robot Rolling Diffusion")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
+    _add_demo(sub)
     args = parser.parse_args(argv)
     from mrrd_jax.checkpoint import CheckpointError
     from mrrd_jax.config import ConfigError
     from mrrd_jax.data.eth_ucy import DataError
+    from mrrd_jax.validation import InputError
+    from mrrd_jax.world.crowds import CrowdError
+    from mrrd_jax.world.maps import MapError
+    from mrrd_jax.world.scenarios import ScenarioError
 
+    commands = {"train": cmd_train, "demo": cmd_demo}
+    if "bench" in globals() or "cmd_bench" in globals():
+        commands["bench"] = globals()["cmd_bench"]
     try:
-        return {"train": cmd_train}[args.command](args)
-    except (DataError, CheckpointError, ConfigError) as exc:
+        return commands[args.command](args)
+    except (DataError, CheckpointError, ConfigError, InputError, CrowdError, MapError, ScenarioError) as exc:
         print(f"mrrd-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -120,6 +120,46 @@ class TrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class SamplerConfig:
+    """Guided sampling over robots x urgencies (paper "Denoising and Guidance", "Model Inference").
+
+    Guidance rule (documented deviation from the printed Eq. 2, which *adds* the gradient of a
+    cost): at each guided step the posterior mean moves *down* the cost gradient,
+    ``mean -= step_m * clip(grad_world J)``, with the gradient taken of J on the path in metres
+    and clipped per waypoint to norm 1, so ``guidance_step`` is the largest move of one waypoint
+    in metres per inner step. With ``scale_by_variance`` the step is also multiplied by the
+    posterior variance, as printed in the paper.
+    """
+
+    samples: int = 16  # B, urgencies (samples) per robot
+    steps: int = 10  # S at sampling time (respaced from the training steps)
+    guidance_step: float = 0.05  # m per inner guidance step and waypoint (after clipping)
+    guidance_inner_steps: int = 2  # gradient steps per guided denoising step
+    guide_fraction: float = 0.5  # guide only the last fraction of the denoising steps
+    final_guidance_steps: int = 4  # gradient-only steps on the finished sample (no model call)
+    scale_by_variance: bool = False  # multiply the step by the posterior variance (paper's Eq. 2)
+    weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
+    weight_human: float = 1.0  # lambda for the human distance cost
+    weight_obstacle: float = 1.0  # lambda for the obstacle cost
+    constraint_radius: float = 0.9  # m, r of a sphere constraint
+    constraint_half_window: int = 4  # steps, t0 of a sphere constraint
+    constraint_slots: int = 8  # C, sphere constraints a robot can hold in one search
+    u_max: int = 200  # waypoints; largest urgency of the spread
+    urgency_lambda: float = 10.0  # waypoints per metre for u_min near the goal
+    delta_close: float = 4.0  # m; u_min = lambda * min(|s - g|, delta_close)
+
+    def __post_init__(self):
+        if self.samples < 1:
+            raise ConfigError(f"sampler.samples must be >= 1, got {self.samples}")
+        if self.steps < 1:
+            raise ConfigError(f"sampler.steps must be >= 1, got {self.steps}")
+        if not 0.0 <= self.guide_fraction <= 1.0:
+            raise ConfigError(f"sampler.guide_fraction must be in [0, 1], got {self.guide_fraction}")
+        if self.constraint_slots < 1:
+            raise ConfigError(f"sampler.constraint_slots must be >= 1, got {self.constraint_slots}")
+
+
+@dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """Everything needed to rebuild a trained model: stored as JSON next to every checkpoint."""
 
@@ -156,3 +196,26 @@ class PlannerConfig:
 def replace(cfg: T, **changes: Any) -> T:
     """`dataclasses.replace` re-exported for convenience."""
     return dataclasses.replace(cfg, **changes)
+
+
+@dataclasses.dataclass(frozen=True)
+class CBSConfig:
+    """Bounds of the conflict-based search over sphere constraints (paper Alg. 2, `mrrd_jax.cbs`).
+
+    The search stops at the first node with zero robot-robot collisions, when no open node is
+    left, after ``max_expansions`` expansions, or (Python driver only) when ``time_budget_s``
+    has elapsed. It never raises and never loops forever: an unsolved search falls back to the
+    best node found, where robots still in conflict hold their position.
+    """
+
+    max_expansions: int = 24  # most nodes expanded (each expansion = one 2-row diffusion call)
+    node_capacity: int = 64  # K, node slots in the tree; >= 1 + 2 * max_expansions never drops a child
+    time_budget_s: float | None = None  # s, wall-clock cap of the Python driver (None: no cap); ignored when compiled
+
+    def __post_init__(self):
+        if isinstance(self.max_expansions, bool) or not isinstance(self.max_expansions, int) or self.max_expansions < 0:
+            raise ConfigError(f"cbs.max_expansions must be an int >= 0, got {self.max_expansions!r}")
+        if isinstance(self.node_capacity, bool) or not isinstance(self.node_capacity, int) or self.node_capacity < 1:
+            raise ConfigError(f"cbs.node_capacity must be an int >= 1, got {self.node_capacity!r}")
+        if self.time_budget_s is not None and not (float(self.time_budget_s) > 0.0):
+            raise ConfigError(f"cbs.time_budget_s must be > 0 or None, got {self.time_budget_s!r}")

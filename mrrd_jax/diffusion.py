@@ -71,7 +71,10 @@ def make_schedule(cfg: DiffusionConfig, sample_steps: int | None = None) -> Sche
     else:
         if not 1 <= sample_steps <= s:
             raise ValueError(f"sample_steps must be in [1, {s}], got {sample_steps}")
-        kept = np.unique(np.round(np.linspace(0, s - 1, sample_steps)).astype(np.int64))
+        if sample_steps == 1:
+            kept = np.array([s - 1])  # one step must start from the noisiest step and land on x0
+        else:
+            kept = np.unique(np.round(np.linspace(0, s - 1, sample_steps)).astype(np.int64))
     ab = full[kept]
     ab_prev = np.concatenate([[1.0], ab[:-1]])
     betas = 1.0 - ab / ab_prev

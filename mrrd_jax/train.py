@@ -228,6 +228,10 @@ def train(
     if resume and mngr.latest_step() is not None:
         state, history = _restore(mngr, cfg, out_dir)
     else:
+        # starting over: drop earlier steps, else orbax silently skips every save at a step
+        # <= the old latest one and the directory keeps serving the old run's weights
+        for old_step in mngr.all_steps():
+            mngr.delete(old_step)
         state, history = init_state(cfg), []
     start_step = int(state.step)
     step_fn = make_train_step(cfg)

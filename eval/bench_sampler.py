@@ -1,0 +1,174 @@
+"""Guided sampler benchmark (issue 3 acceptance), one process, compile time reported apart.
+
+    python eval/bench_sampler.py [--cases 200] [--out eval/results/bench_sampler.json] [--quick]
+
+1. Feasibility: ``--cases`` single-robot cases on the spheres map among 15 social-force humans
+   (perfect prediction); infeasible-sample rate of the guided batch vs the unguided batch
+   with the same keys, and whether the selected path is feasible whenever any sample is.
+2. Root generation time for 6, 9, 12, 15 robots at the default (B, S) and at the reference
+   configuration (B = 64, S = 25).
+3. XLA's FLOP count of one root call divided by its time, against a measured matmul rate.
+4. Quality vs time sweep over B and S.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mrrd_jax.config import SamplerConfig, WorldConfig  # noqa: E402
+from mrrd_jax.planner import load_planner  # noqa: E402
+from mrrd_jax.sampler import RobotQuery, SceneInputs, compiled_generate, make_query  # noqa: E402
+from mrrd_jax.world.scenarios import make_scenarios  # noqa: E402
+
+WORLD = WorldConfig()
+
+
+def single_robot_cases(n_cases: int, seed: int):
+    sc = make_scenarios(seed, n_cases, 1, "spheres", "social_force", n_humans=(15, 15))
+    h = WORLD.horizon
+    humans = sc.crowd.positions[:, :, :h]  # (T, M, H, 2)
+    present = sc.crowd.present[:, :, :h]
+    queries = jax.vmap(lambda s, g: make_query_arrays(s, g))(sc.starts, sc.goals)
+    scenes = SceneInputs(humans=humans, human_mask=present, world_map=sc.map)
+    return queries, scenes
+
+
+def make_query_arrays(start, goal, slots: int = 8) -> RobotQuery:
+    n = start.shape[0]
+    return RobotQuery(
+        start=start, velocity=jnp.zeros_like(start), goal=goal, active=jnp.ones((n,), bool),
+        robot_id=jnp.arange(n, dtype=jnp.int32), c_centres=jnp.zeros((n, slots, 2)),
+        c_times=jnp.zeros((n, slots), jnp.int32), c_mask=jnp.zeros((n, slots), bool),
+    )
+
+
+def feasibility(planner, cfg: SamplerConfig, n_cases: int, seed: int = 100) -> dict:
+    queries, scenes = single_robot_cases(n_cases, seed)
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_cases)
+    out = {}
+    for guided in (False, True):
+        fn = compiled_generate(planner.graphdef, planner.config, cfg, WORLD, guided)
+        batch = jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0)))
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(batch(planner.params, keys, queries, scenes))
+        wall = time.perf_counter() - t0
+        feas = np.asarray(res.feasible)[:, 0]  # (cases, B)
+        chosen_ok = feas[np.arange(n_cases), np.asarray(res.choice)[:, 0]]
+        any_ok = feas.any(axis=1)
+        out["guided" if guided else "unguided"] = {
+            "infeasible_sample_rate": float(1.0 - feas.mean()),
+            "human_collision_rate": float(np.asarray(res.human_collision).mean()),
+            "obstacle_collision_rate": float(np.asarray(res.obstacle_collision).mean()),
+            "out_of_bounds_rate": float(np.asarray(res.out_of_bounds).mean()),
+            "cases_with_a_feasible_sample": float(any_ok.mean()),
+            "selected_feasible_whenever_any": bool(np.all(chosen_ok[any_ok])),
+            "mean_chosen_urgency": float(np.asarray(res.chosen_urgency).mean()),
+            "wall_s_including_compile": wall,
+        }
+    return out
+
+
+def root_query(n_robots: int, seed: int):
+    sc = make_scenarios(seed, 1, n_robots, "empty", "social_force", n_humans=(15, 15))
+    h = WORLD.horizon
+    q = make_query_arrays(sc.starts[0], sc.goals[0])
+    scene = SceneInputs(humans=sc.crowd.positions[0, :, :h], human_mask=sc.crowd.present[0, :, :h], world_map=jax.tree.map(lambda a: a[0], sc.map))
+    return q, scene
+
+
+def time_root(planner, cfg: SamplerConfig, n_robots: int, repeats: int) -> dict:
+    fn = compiled_generate(planner.graphdef, planner.config, cfg, WORLD, True)
+    q, scene = root_query(n_robots, seed=n_robots)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(planner.params, jax.random.PRNGKey(0), q, scene))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(planner.params, jax.random.PRNGKey(r + 1), q, scene))
+        times.append(time.perf_counter() - t0)
+    flops = None
+    try:
+        cost = fn.lower(planner.params, jax.random.PRNGKey(0), q, scene).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+        flops = float(cost.get("flops", float("nan")))
+    except Exception as exc:  # cost analysis is best effort across backends
+        flops = f"unavailable: {exc}"
+    med = float(np.median(times))
+    row = {"robots": n_robots, "samples": cfg.samples, "steps": cfg.steps, "compile_s": compile_s,
+           "median_s": med, "p90_s": float(np.percentile(times, 90)), "min_s": float(np.min(times))}
+    if isinstance(flops, float):
+        row["xla_flops"] = flops
+        row["achieved_gflops"] = flops / med / 1e9
+    return row
+
+
+def matmul_rate(n: int = 1024, repeats: int = 10) -> float:
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n))
+    f = jax.jit(lambda x: x @ x)
+    jax.block_until_ready(f(a))
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        jax.block_until_ready(f(a))
+    return 2 * n**3 * repeats / (time.perf_counter() - t0) / 1e9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cases", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="fewer cases/repeats, no sweep (smoke run)")
+    ap.add_argument("--model", default=None, help="planner directory (default: the bundled model)")
+    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "bench_sampler.json"))
+    args = ap.parse_args()
+    if args.quick:
+        args.cases, args.repeats = 20, 2
+    planner = load_planner(args.model)
+    default = SamplerConfig()
+    result = {
+        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                    "jax": jax.__version__, "backend": jax.default_backend(), "devices": len(jax.devices())},
+        "model": planner.path,
+        "default_sampler": dataclasses.asdict(default),
+        "matmul_gflops": matmul_rate(),
+    }
+    print("feasibility...", flush=True)
+    result["feasibility"] = feasibility(planner, default, args.cases)
+    print(json.dumps(result["feasibility"], indent=1), flush=True)
+    print("root timing...", flush=True)
+    result["root_default"] = [time_root(planner, default, n, args.repeats) for n in (6, 9, 12, 15)]
+    ref = dataclasses.replace(default, samples=64, steps=25)
+    result["root_reference_B64_S25"] = [time_root(planner, ref, n, max(2, args.repeats // 3)) for n in (6, 9, 12, 15)]
+    print(json.dumps(result["root_default"], indent=1), flush=True)
+    if not args.quick:
+        sweep = []
+        for b in (8, 16, 32, 64):
+            for s in (10, 25):
+                cfg = dataclasses.replace(default, samples=b, steps=s)
+                feas = feasibility(planner, cfg, min(args.cases, 100), seed=500)["guided"]
+                t = time_root(planner, cfg, 15, max(2, args.repeats // 3))
+                sweep.append({"samples": b, "steps": s, "infeasible_sample_rate": feas["infeasible_sample_rate"],
+                              "cases_with_a_feasible_sample": feas["cases_with_a_feasible_sample"],
+                              "mean_chosen_urgency": feas["mean_chosen_urgency"], "root_15_robots_median_s": t["median_s"]})
+                print(sweep[-1], flush=True)
+        result["sweep_B_S"] = sweep
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

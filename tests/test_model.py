@@ -1,0 +1,160 @@
+"""Tests of mrrd_jax.model: the temporal U-net and its conditioning."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import nnx
+
+from conftest import TINY_HORIZON, tiny_model_config
+from mrrd_jax.model import TemporalUNet, count_params, create_model, sinusoidal_embedding, urgency_index
+
+B = 4  # batch used by every forward call here (one compile)
+
+
+@pytest.fixture(scope="module")
+def mcfg():
+    return tiny_model_config()
+
+
+@pytest.fixture(scope="module")
+def forward(mcfg):
+    """Jitted forward of a tiny model whose zero-initialised output layer is randomised.
+
+    The real output layer starts at zero (so the untrained model predicts eps = 0); with it,
+    every conditioning test would compare zeros with zeros.
+    """
+    model = create_model(mcfg, jax.random.PRNGKey(0))
+    model.out.kernel[...] = 0.3 * jax.random.normal(jax.random.PRNGKey(1), model.out.kernel.shape)
+    graphdef, state = nnx.split(model)
+
+    @jax.jit
+    def fwd(x, t, goal, urgency, n_pins):
+        return nnx.merge(graphdef, state)(x, t, goal, urgency, n_pins)
+
+    return fwd
+
+
+def _inputs(mcfg, seed=0):
+    kx, kg = jax.random.split(jax.random.PRNGKey(seed))
+    x = jax.random.normal(kx, (B, mcfg.horizon, 2))
+    t = jnp.array([0, 3, 5, 9], jnp.int32)
+    goal = jax.random.normal(kg, (B, 2))
+    urgency = jnp.array([20, 25, 30, 40], jnp.int32)
+    n_pins = jnp.array([1, 2, 1, 2], jnp.int32)
+    return x, t, goal, urgency, n_pins
+
+
+def _max_diff(a, b) -> float:
+    return float(jnp.max(jnp.abs(a - b)))
+
+
+def test_output_shape_and_finite(forward, mcfg):
+    out = forward(*_inputs(mcfg))
+    assert out.shape == (B, TINY_HORIZON, 2)
+    assert out.dtype == jnp.float32
+    assert bool(jnp.all(jnp.isfinite(out)))
+
+
+def test_untrained_model_predicts_zero_noise(mcfg):
+    # the output convolution is zero-initialised: the initial loss is the zero-noise baseline 1.0
+    model = create_model(mcfg, jax.random.PRNGKey(0))
+    out = model(*_inputs(mcfg))
+    np.testing.assert_array_equal(np.asarray(out), 0.0)
+
+
+def test_output_depends_on_goal(forward, mcfg):
+    x, t, goal, u, n = _inputs(mcfg)
+    base = forward(x, t, goal, u, n)
+    moved = forward(x, t, goal + jnp.array([0.5, -0.3]), u, n)
+    assert _max_diff(base, moved) > 1e-4
+
+
+def test_output_depends_on_urgency(forward, mcfg):
+    x, t, goal, u, n = _inputs(mcfg)
+    base = forward(x, t, goal, u, n)
+    other = forward(x, t, goal, u + 5, n)  # all still inside [u_min, u_max)
+    assert _max_diff(base, other) > 1e-4
+
+
+def test_output_depends_on_n_pins(forward, mcfg):
+    x, t, goal, u, n = _inputs(mcfg)
+    base = forward(x, t, goal, u, n)
+    flipped = forward(x, t, goal, u, 3 - n)  # 1 <-> 2: velocity known / unknown
+    per_row = jnp.max(jnp.abs(base - flipped), axis=(1, 2))
+    assert bool(jnp.all(per_row > 1e-5)), per_row
+
+
+def test_output_depends_on_step(forward, mcfg):
+    x, t, goal, u, n = _inputs(mcfg)
+    assert _max_diff(forward(x, t, goal, u, n), forward(x, t + 1, goal, u, n)) > 1e-4
+
+
+def test_rows_are_independent(forward, mcfg):
+    # GroupNorm normalises per sample: changing row 0 must not change rows 1..B-1
+    x, t, goal, u, n = _inputs(mcfg)
+    base = forward(x, t, goal, u, n)
+    changed = forward(x.at[0].multiply(3.0), t, goal.at[0].set(5.0), u.at[0].set(47), n)
+    assert _max_diff(base[0], changed[0]) > 1e-4
+    np.testing.assert_allclose(np.asarray(base[1:]), np.asarray(changed[1:]), rtol=0, atol=1e-6)
+
+
+def test_out_of_range_urgency_is_clamped_to_the_trained_range(forward, mcfg):
+    x, t, goal, _, n = _inputs(mcfg)
+    lo, hi = mcfg.u_min, mcfg.u_max - 1
+    at_lo = forward(x, t, goal, jnp.full((B,), lo, jnp.int32), n)
+    below = forward(x, t, goal, jnp.full((B,), lo - 10, jnp.int32), n)
+    at_hi = forward(x, t, goal, jnp.full((B,), hi, jnp.int32), n)
+    above = forward(x, t, goal, jnp.full((B,), 10_000, jnp.int32), n)
+    np.testing.assert_array_equal(np.asarray(below), np.asarray(at_lo))
+    np.testing.assert_array_equal(np.asarray(above), np.asarray(at_hi))
+    assert _max_diff(at_lo, at_hi) > 1e-4
+
+
+def test_urgency_index_clamps_explicitly(mcfg):
+    n = mcfg.u_max - mcfg.u_min
+    u = jnp.array([-5, 0, mcfg.u_min - 1, mcfg.u_min, mcfg.u_min + 7, mcfg.u_max - 1, mcfg.u_max, 10**6])
+    idx = urgency_index(u, mcfg)
+    assert idx.dtype == jnp.int32
+    np.testing.assert_array_equal(np.asarray(idx), [0, 0, 0, 0, 7, n - 1, n - 1, n - 1])
+    assert int(jnp.min(idx)) >= 0 and int(jnp.max(idx)) < mcfg.num_urgencies
+
+
+def test_horizon_not_divisible_by_downsampling_raises():
+    cfg = tiny_model_config(horizon=18, channel_mults=(1, 2, 4))  # 18 % 4 != 0
+    with pytest.raises(ValueError, match=r"horizon=18 must be divisible by 2\*\*\(levels-1\)=4"):
+        create_model(cfg, jax.random.PRNGKey(0))
+
+
+def test_horizon_divisible_builds():
+    cfg = tiny_model_config(horizon=20, channel_mults=(1, 2, 4), u_min=20)  # 20 % 4 == 0
+    assert isinstance(create_model(cfg, jax.random.PRNGKey(0)), TemporalUNet)
+
+
+def test_init_is_deterministic_under_key(mcfg):
+    p0 = nnx.state(create_model(mcfg, jax.random.PRNGKey(3)), nnx.Param)
+    p1 = nnx.state(create_model(mcfg, jax.random.PRNGKey(3)), nnx.Param)
+    p2 = nnx.state(create_model(mcfg, jax.random.PRNGKey(4)), nnx.Param)
+    leaves0, leaves1, leaves2 = (jax.tree.leaves(p) for p in (p0, p1, p2))
+    assert all(np.array_equal(a, b) for a, b in zip(leaves0, leaves1))
+    assert not all(np.array_equal(a, b) for a, b in zip(leaves0, leaves2))
+
+
+def test_count_params_matches_leaf_sizes(mcfg):
+    params = nnx.state(create_model(mcfg, jax.random.PRNGKey(0)), nnx.Param)
+    expected = sum(int(np.prod(x.shape)) for x in jax.tree.leaves(params))
+    assert count_params(params) == expected > 0
+    # the urgency table has one row per trained urgency
+    model = create_model(mcfg, jax.random.PRNGKey(0))
+    assert model.urgency_table.embedding.shape == (mcfg.num_urgencies, mcfg.context_dim)
+
+
+def test_sinusoidal_embedding_shape_and_values():
+    e = sinusoidal_embedding(jnp.array([0, 1, 7]), 8)
+    assert e.shape == (3, 8)
+    # step 0: sin(0) = 0 for the first half, cos(0) = 1 for the second
+    np.testing.assert_allclose(np.asarray(e[0]), [0, 0, 0, 0, 1, 1, 1, 1], atol=1e-7)
+    # highest frequency is 1 rad per step
+    np.testing.assert_allclose(float(e[2, 0]), np.sin(7.0), rtol=1e-6)

@@ -1,0 +1,292 @@
+"""plan_segment / plan_segment_compiled: inputs, drivers, vmap, retracing, fallback, quality.
+
+Mechanics tests use a tiny randomly initialised U-net (its paths are meaningless but the search,
+drivers and fallback must behave the same); quality tests use the bundled model and skip when it
+is absent (set MRRD_TEST_PLANNER to a model directory to run them against another export).
+"""
+
+import functools
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import nnx
+
+from mrrd_jax import segment
+from mrrd_jax.cbs import find_conflicts
+from mrrd_jax.config import CBSConfig, ConfigError, ModelConfig, PlannerConfig, SamplerConfig, WorldConfig
+from mrrd_jax.planner import BUNDLED_MODEL, load_planner, planner_from_params
+from mrrd_jax.sampler import compiled_generate
+from mrrd_jax.segment import (
+    STATUS_AT_GOAL,
+    STATUS_HOLDING,
+    STATUS_INACTIVE,
+    STATUS_NAMES,
+    PlanConfig,
+    SegmentState,
+    plan_segment,
+    plan_segment_compiled,
+    state_inputs,
+)
+from mrrd_jax.model import create_model
+from mrrd_jax.validation import InputError
+
+TINY = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4))
+SAMPLER = SamplerConfig(samples=4, steps=3, guidance_inner_steps=1, final_guidance_steps=1)
+CONFIG = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=3, node_capacity=7))
+WORLD = WorldConfig()
+H = 32
+
+
+@pytest.fixture(scope="module")
+def tiny_planner():
+    _, params = nnx.split(create_model(TINY.model, jax.random.PRNGKey(0)), nnx.Param)
+    return planner_from_params(TINY, params)
+
+
+@pytest.fixture(scope="module")
+def compiled_single(tiny_planner):
+    """The compiled driver for one state, jitted once for the module."""
+    return jax.jit(_compiled(tiny_planner))
+
+
+@pytest.fixture(scope="module")
+def model_planner():
+    path = os.environ.get("MRRD_TEST_PLANNER")
+    if path:
+        return load_planner(path)
+    if not (BUNDLED_MODEL / "config.json").exists():
+        pytest.skip(f"quality test: the bundled model is not exported yet ({BUNDLED_MODEL} has no config.json; "
+                    "run train/train_bundled.py)")
+    return load_planner()
+
+
+def _crowded(seed: int = 0, n: int = 6) -> SegmentState:
+    """n robots on a 0.6 m grid heading ~6 m across the group; robots 0 and 1 start 0.6 m apart
+    and run into each other at 3.5 m/s, so they collide within the pinned first step (waypoint 1
+    = start + v dt): the search is certainly needed and cannot separate that pair."""
+    rng = np.random.default_rng(seed)
+    grid = np.stack(np.meshgrid(np.arange(3) * 0.6, np.arange((n + 2) // 3) * 0.6), -1).reshape(-1, 2)[:n]
+    starts = grid - grid.mean(0) + rng.uniform(-0.05, 0.05, (n, 2))
+    goals = -starts * 6.0 / np.linalg.norm(starts, axis=1, keepdims=True).clip(0.3)
+    velocities = np.zeros((n, 2))
+    velocities[0], velocities[1] = [3.5, 0.0], [-3.5, 0.0]
+    humans = rng.uniform(-8, 8, (3, 1, 2)) + rng.normal(0, 1, (3, 1, 2)) * 0.1 * np.arange(H)[None, :, None]
+    return SegmentState.create(starts, goals, humans=humans, velocities=velocities)
+
+
+def _compiled(planner, config=CONFIG):
+    return functools.partial(plan_segment_compiled, graphdef=planner.graphdef, planner_config=planner.config, config=config)
+
+
+def _min_pair_distance(paths) -> float:
+    from mrrd_jax.collisions import pairwise_min_distance
+
+    n = paths.shape[0]
+    return float(jnp.min(pairwise_min_distance(jnp.asarray(paths), jnp.ones((n,), bool), WORLD.substeps)))
+
+
+# ------------------------------------------------------------------ SegmentState.create
+
+
+def test_create_defaults_and_obstacles():
+    s = SegmentState.create([[0, 0], [1, 1]], [[5, 3], [1, 6]], obstacles=[[-5, 5, 1.0]], map="simple")
+    assert s.positions.shape == (2, 2) and s.velocities.shape == (2, 2)
+    np.testing.assert_array_equal(np.asarray(s.velocities), 0.0)
+    assert s.humans.shape == (0, H, 2) and s.human_mask.shape == (0, H)
+    assert np.asarray(s.robot_mask).tolist() == [True, True]
+    circles = np.asarray(s.world_map.circles)[np.asarray(s.world_map.circle_mask)]
+    np.testing.assert_allclose(circles, [[-5, 0, 0.9], [5, 0, 0.9], [-5, 5, 1.0]])
+    h = SegmentState.create([[0, 0]], [[5, 0]], humans=np.zeros((4, 16, 2)), human_mask=np.ones((4, 16), bool))
+    assert h.horizon == 16
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(positions=[[np.nan, 0.0]], goals=[[1.0, 0.0]]), r"positions: contains NaN"),
+        (dict(positions=np.zeros((0, 2)), goals=np.zeros((0, 2))), r"positions: no robots \(N = 0\)"),
+        (dict(positions=[[0.0, 0.0], [2.0, 0.0]], goals=[[1.0, 1.0]]), r"goals: expected shape \(2, 2\)"),
+        (dict(positions=[[0.0, 0.0, 0.0]], goals=[[1.0, 1.0]]), r"positions: expected shape \(\*, 2\)"),
+        (dict(positions=[[0.0, 0.0]], goals=[[1.0, 1.0]], velocities=[[0.0, np.inf]]), r"velocities: contains NaN"),
+        (dict(positions=[[0.0, 0.0]], goals=[[12.0, 0.0]]), r"goals\[0\] = \[12.0, 0.0\] is outside the workspace"),
+        (dict(positions=[[-5.0, 0.1]], goals=[[1.0, 1.0]], map="simple"), r"positions\[0\] .* obstacle"),
+        (dict(positions=[[0.0, 0.0]], goals=[[3.0, 3.05]], obstacles=[[3, 3, 0.5]]), r"goals\[0\] .* obstacle"),
+        (dict(positions=[[0.0, 0.0], [0.2, 0.0]], goals=[[5.0, 0.0], [-5.0, 0.0]]),
+         r"positions\[0\] and positions\[1\] are 0.200 m apart"),
+        (dict(positions=[[0.0, 0.0]], goals=[[1.0, 1.0]], humans=np.zeros((2, H, 3))), r"humans: expected shape"),
+        (dict(positions=[[0.0, 0.0]], goals=[[1.0, 1.0]], humans=np.zeros((2, H, 2)), human_mask=np.ones((2, 5))),
+         r"human_mask: expected shape \(2, 32\)"),
+        (dict(positions=[[0.0, 0.0]], goals=[[1.0, 1.0]], humans=np.full((1, H, 2), np.nan)), r"humans: contains NaN"),
+        (dict(positions=[[0.0, 0.0]], goals=[[1.0, 1.0]], obstacles=[[1, 1, -1.0]]), r"obstacles\[0\]: radius"),
+        (dict(positions=[[0.0, 0.0]], goals=[[1.0, 1.0]], map="nowhere"), r"map: unknown map 'nowhere'"),
+    ],
+)
+def test_create_rejects_bad_input(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        SegmentState.create(**kwargs)
+
+
+def test_allow_start_collisions_and_padding_robots():
+    s = SegmentState.create([[0.0, 0.0], [0.2, 0.0]], [[5.0, 0.0], [-5.0, 0.0]], allow_start_collisions=True)
+    assert s.positions.shape == (2, 2)
+    # a padding robot may sit anywhere (even in an obstacle or on another robot)
+    p = SegmentState.create([[0.0, 0.0], [-5.0, 0.0]], [[5.0, 3.0], [-5.0, 0.0]], map="simple", robot_mask=[True, False])
+    assert np.asarray(p.robot_mask).tolist() == [True, False]
+
+
+def test_plan_segment_rejects_bad_state_and_config(tiny_planner):
+    short = SegmentState.create([[0.0, 0.0]], [[5.0, 0.0]], horizon=16)
+    with pytest.raises(InputError, match=r"state.humans: horizon 16 differs from the planner's H = 32"):
+        plan_segment(short, tiny_planner, config=CONFIG)
+    with pytest.raises(InputError, match="state: expected a SegmentState"):
+        plan_segment({"positions": [[0, 0]]}, tiny_planner, config=CONFIG)
+    with pytest.raises(ConfigError, match="config: expected a PlanConfig"):
+        plan_segment(short, tiny_planner, config=CBSConfig())
+    with pytest.raises(ConfigError, match="PlanConfig.cbs"):
+        PlanConfig(cbs=SAMPLER)
+
+
+# ------------------------------------------------------------------ drivers (tiny random model)
+
+
+def test_conflict_free_input_returns_root_paths_and_statuses(tiny_planner):
+    # robot 0 moves, robot 1 is within the goal tolerance, robot 2 is padding: far apart, no conflict
+    state = SegmentState.create([[-8.0, -8.0], [8.0, 8.0], [0.0, 8.0]], [[-4.0, -8.0], [8.1, 8.0], [0.0, 0.0]],
+                                robot_mask=[True, True, False])
+    key = jax.random.PRNGKey(3)
+    plan, tree = plan_segment(state, tiny_planner, key, CONFIG, return_tree=True)
+    query, scene = state_inputs(state, SAMPLER.constraint_slots)
+    root = compiled_generate(tiny_planner.graphdef, tiny_planner.config, SAMPLER, WORLD)(
+        tiny_planner.params, jax.random.fold_in(key, 0), query, scene)
+    assert int(plan.expansions) == 0 and bool(plan.solved) and int(plan.best_node) == 0
+    assert int(tree.n_used) == 1 and int(tree.solution) == 0
+    np.testing.assert_allclose(np.asarray(plan.paths), np.asarray(root.path), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(plan.urgency), np.asarray(root.chosen_urgency))
+    status = np.asarray(plan.status)
+    assert status[1] == STATUS_AT_GOAL and status[2] == STATUS_INACTIVE
+    np.testing.assert_array_equal(np.asarray(plan.paths[1]), np.tile([[8.0, 8.0]], (H, 1)))
+    np.testing.assert_array_equal(np.asarray(plan.paths[2]), np.tile([[0.0, 8.0]], (H, 1)))
+
+
+def test_search_is_bounded_and_fallback_is_safe(tiny_planner):
+    state = _crowded(0)
+    plan, tree = plan_segment(state, tiny_planner, jax.random.PRNGKey(0), CONFIG, return_tree=True)
+    assert int(plan.expansions) > 0, "the crowded scene should need the search"
+    assert int(plan.expansions) <= CONFIG.cbs.max_expansions and int(tree.n_used) <= CONFIG.cbs.node_capacity
+    status = np.asarray(plan.status)
+    assert set(status.tolist()) <= set(STATUS_NAMES)
+    assert np.all(np.isfinite(np.asarray(plan.paths)))
+    start = np.asarray(state.positions)
+    paths = np.asarray(plan.paths)
+    np.testing.assert_allclose(paths[:, 0], start, atol=1e-5)
+    held = status == STATUS_HOLDING
+    np.testing.assert_allclose(paths[held], np.broadcast_to(start[held, None], paths[held].shape), atol=0)
+    assert bool(plan.solved) == (int(plan.search_conflicts) == 0) == (not held.any())
+    assert int(plan.remaining_conflicts) == 0  # valid starts: holding always separates the robots
+    assert _min_pair_distance(paths) >= WORLD.robot_robot_distance
+
+
+def test_drivers_agree(tiny_planner, compiled_single):
+    state = _crowded(1)
+    key = jax.random.PRNGKey(7)
+    py = plan_segment(state, tiny_planner, key, CONFIG)
+    co = compiled_single(tiny_planner.params, key, state)
+    assert int(py.expansions) > 0
+    for name in ("expansions", "status", "urgency", "solved", "remaining_conflicts", "search_conflicts", "best_node"):
+        np.testing.assert_array_equal(np.asarray(getattr(py, name)), np.asarray(getattr(co, name)), err_msg=name)
+    np.testing.assert_allclose(np.asarray(py.paths), np.asarray(co.paths), atol=1e-5)
+
+
+def test_vmap_over_states_matches_single_calls(tiny_planner, compiled_single):
+    states = [_crowded(seed) for seed in range(8)]
+    keys = jax.random.split(jax.random.PRNGKey(11), 8)
+    batch = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+    fn = _compiled(tiny_planner)
+    many = jax.jit(jax.vmap(fn, in_axes=(None, 0, 0)))(tiny_planner.params, keys, batch)
+    for b in range(8):
+        one = compiled_single(tiny_planner.params, keys[b], states[b])
+        assert int(many.expansions[b]) == int(one.expansions)
+        np.testing.assert_array_equal(np.asarray(many.status[b]), np.asarray(one.status))
+        np.testing.assert_allclose(np.asarray(many.paths[b]), np.asarray(one.paths), atol=1e-5)
+
+
+def test_no_retracing_across_calls(tiny_planner):
+    cfg = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=2, node_capacity=5))  # programs of its own
+    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(cfg))
+    for seed in range(3):
+        plan_segment(_crowded(seed + 20), tiny_planner, jax.random.PRNGKey(seed), cfg)
+    # a time budget does not change the compiled code either
+    budget = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=2, node_capacity=5, time_budget_s=60.0))
+    plan_segment(_crowded(30), tiny_planner, jax.random.PRNGKey(9), budget)
+    assert progs.root._cache_size() == 1
+    assert progs.step._cache_size() == 1
+    assert progs.finish._cache_size() == 1
+
+
+def test_deterministic_under_a_key(tiny_planner):
+    state = _crowded(2)
+    a = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG)
+    b = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG)
+    c = plan_segment(state, tiny_planner, jax.random.PRNGKey(6), CONFIG)
+    np.testing.assert_array_equal(np.asarray(a.paths), np.asarray(b.paths))
+    assert not np.array_equal(np.asarray(a.paths), np.asarray(c.paths))
+
+
+def test_time_budget_stops_before_expanding(tiny_planner):
+    cfg = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=3, node_capacity=7, time_budget_s=1e-9))
+    plan = plan_segment(_crowded(0), tiny_planner, jax.random.PRNGKey(0), cfg)
+    assert int(plan.expansions) == 0 and not bool(plan.solved)
+    assert int(plan.remaining_conflicts) == 0 and (np.asarray(plan.status) == STATUS_HOLDING).any()
+
+
+# ------------------------------------------------------------------ quality (bundled model)
+
+QUALITY = PlanConfig(sampler=SamplerConfig(samples=8, steps=5), cbs=CBSConfig(max_expansions=12, node_capacity=25))
+
+
+def test_head_on_swap_is_resolved(model_planner):
+    state = SegmentState.create([[-3.0, 0.0], [3.0, 0.0]], [[3.0, 0.0], [-3.0, 0.0]])
+    plan, tree = plan_segment(state, model_planner, jax.random.PRNGKey(0), QUALITY, return_tree=True)
+    assert bool(plan.solved) and int(plan.remaining_conflicts) == 0
+    assert int(plan.expansions) <= QUALITY.cbs.max_expansions
+    assert _min_pair_distance(plan.paths) >= WORLD.robot_robot_distance
+    np.testing.assert_allclose(np.asarray(plan.paths[:, 0]), np.asarray(state.positions), atol=1e-5)
+    assert np.all(np.asarray(plan.status) == segment.STATUS_OK)
+
+
+def test_constraints_are_honoured_by_the_replanned_robot(model_planner):
+    state = SegmentState.create([[-3.0, 0.0], [3.0, 0.0]], [[3.0, 0.0], [-3.0, 0.0]])
+    _, tree = plan_segment(state, model_planner, jax.random.PRNGKey(0), QUALITY, return_tree=True)
+    assert int(tree.n_used) > 1, "the head-on swap should need at least one expansion"
+    r, t0 = QUALITY.sampler.constraint_radius, QUALITY.sampler.constraint_half_window
+    checked = 0
+    for node in range(1, int(tree.n_used)):
+        parent = int(tree.parent[node])
+        added = np.asarray(tree.c_mask[node]) & ~np.asarray(tree.c_mask[parent])  # the new constraint
+        for robot, slot in np.argwhere(added):
+            p = np.asarray(tree.c_centres[node, robot, slot])
+            t = int(tree.c_times[node, robot, slot])
+            window = np.asarray(tree.paths[node, robot, max(t - t0, 0): t + t0 + 1])
+            d = np.linalg.norm(window - p, axis=-1).min()
+            # the sphere (r = 0.9 m) is (nearly) honoured: measured 0.90-1.5 m with the 5000-step model
+            assert d > 0.7 * r, (node, robot, d)
+            checked += 1
+    assert checked == int(tree.n_used) - 1
+
+
+def test_adversarial_crossing_stops_within_bounds(model_planner):
+    n = 15
+    angle = 2 * np.pi * np.arange(n) / n
+    starts = 5.0 * np.stack([np.cos(angle), np.sin(angle)], 1)
+    cfg = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=6, node_capacity=13))
+    state = SegmentState.create(starts, -starts)
+    plan, tree = plan_segment(state, model_planner, jax.random.PRNGKey(0), cfg, return_tree=True)
+    assert int(plan.expansions) <= 6 and int(tree.n_used) <= 13
+    assert plan.paths.shape == (n, H, 2) and np.all(np.isfinite(np.asarray(plan.paths)))
+    assert set(np.asarray(plan.status).tolist()) <= set(STATUS_NAMES)
+    assert int(plan.remaining_conflicts) == 0
+    query = state_inputs(state, SAMPLER.constraint_slots)[0]
+    assert int(find_conflicts(plan.paths, query, WORLD).count) == 0

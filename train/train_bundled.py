@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -33,7 +34,10 @@ def main() -> None:
     train_bank, val_bank, info = training_banks(args.data, horizon=cfg.model.horizon, u_max=cfg.model.u_max, extra=True)
     print(json.dumps(info, indent=2), flush=True)
     result = train_and_export(cfg, train_bank, val_bank, info, args.out, export=args.export)
-    write_markdown_card(Path(args.export))
+    export = Path(args.export)
+    for name, target in (("loss.png", "loss.png"), ("history.json", "training_history.json")):
+        shutil.copyfile(Path(args.out) / name, export / target)
+    write_markdown_card(export)
     print(json.dumps(result["summary"], indent=2))
 
 

@@ -79,11 +79,29 @@ def _check_writable(out: str) -> None:
         raise SystemExit(f"--out {out}: not writable ({exc})")
 
 
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="measure training steps/s and unguided sampling paths/s on this machine")
+    p.add_argument("--out", default="eval/results/bench_foundation.json", help="where to write the JSON (also printed)")
+    p.add_argument("--quick", action="store_true", help="fewer steps, batches and repeats (a smoke run, noisy numbers)")
+    p.add_argument("--note", default=None, help="free text stored with the numbers (e.g. what else was running)")
+
+
+def cmd_bench(args) -> int:
+    from mrrd_jax.bench import QUICK, run_bench
+
+    kwargs = dict(QUICK) if args.quick else {}
+    result = run_bench(out=args.out, note=args.note, **kwargs)
+    print(json.dumps(result, indent=2))
+    print(f"written to {Path(args.out).resolve()}", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mrrd-jax", description="JAX Multi-Robot Rolling Diffusion")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
     _add_demo(sub)
+    _add_bench(sub)
     args = parser.parse_args(argv)
     from mrrd_jax.checkpoint import CheckpointError
     from mrrd_jax.config import ConfigError
@@ -93,9 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     from mrrd_jax.world.maps import MapError
     from mrrd_jax.world.scenarios import ScenarioError
 
-    commands = {"train": cmd_train, "demo": cmd_demo}
-    if "bench" in globals() or "cmd_bench" in globals():
-        commands["bench"] = globals()["cmd_bench"]
+    commands = {"train": cmd_train, "demo": cmd_demo, "bench": cmd_bench}
     try:
         return commands[args.command](args)
     except (DataError, CheckpointError, ConfigError, InputError, CrowdError, MapError, ScenarioError) as exc:

@@ -133,20 +133,30 @@ class SamplerConfig:
 
     samples: int = 16  # B, urgencies (samples) per robot
     steps: int = 10  # S at sampling time (respaced from the training steps)
-    guidance_step: float = 0.05  # m per inner guidance step and waypoint (after clipping)
+    guidance_step: float = 0.1  # m per inner guidance step and waypoint (after clipping)
     guidance_inner_steps: int = 2  # gradient steps per guided denoising step
     guide_fraction: float = 0.5  # guide only the last fraction of the denoising steps
     final_guidance_steps: int = 4  # gradient-only steps on the finished sample (no model call)
     scale_by_variance: bool = False  # multiply the step by the posterior variance (paper's Eq. 2)
+    smoothing: float = 10.0  # lambda of the second-difference (Whittaker) smoother applied to every
+    #                          sample before the feasibility check; 0 disables. Raw samples carry
+    #                          ~1 cm of waypoint jitter (mean |acc| ~3.8 m/s^2 vs 0.46 in the data);
+    #                          10 gives ~0.24 m/s^2 (measured; see the sampler docs)
     weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
-    weight_human: float = 1.0  # lambda for the human distance cost
-    weight_obstacle: float = 1.0  # lambda for the obstacle cost
+    weight_human: float = 3.0  # lambda for the human distance cost
+    weight_obstacle: float = 3.0  # lambda for the obstacle cost
+    obstacle_margin: float = 0.2  # m, M_coll: the obstacle cost starts at SDF < robot radius + this (paper: 0.02;
+    #                               0.2 measured better: eval/bench_sampler.py, guidance tuning seeds 900+)
     constraint_radius: float = 0.9  # m, r of a sphere constraint
     constraint_half_window: int = 4  # steps, t0 of a sphere constraint
     constraint_slots: int = 8  # C, sphere constraints a robot can hold in one search
     u_max: int = 200  # waypoints; largest urgency of the spread
     urgency_lambda: float = 10.0  # waypoints per metre for u_min near the goal
     delta_close: float = 4.0  # m; u_min = lambda * min(|s - g|, delta_close)
+    max_speed: float = 1.3  # m/s; u_min is raised to |s - g| / (max_speed * dt) so the fastest sample
+    #                         never asks for more than a brisk walk (None-equivalent: a large value).
+    #                         The paper's rule alone asks for 2.5 m/s toward a 10 m goal (u = 40),
+    #                         faster than any walker in the training data.
 
     def __post_init__(self):
         if self.samples < 1:

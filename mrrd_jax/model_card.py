@@ -88,4 +88,7 @@ def write_markdown_card(export_dir) -> None:
             f"{r['median_step_speed_mps']:.2f} | {r['frac_samples_step_over_3mps']:.3f} |"
         )
     lines += ["", "Checks: " + ", ".join(f"{k}: {'pass' if v else 'FAIL'}" for k, v in s["checks"].items()), ""]
+    if (export_dir / "loss.png").exists():
+        lines += ["![loss curve](loss.png)", ""]
+    lines += ["Reproduce: `python train/train_bundled.py` (about 30 min on 2 CPU cores).", ""]
     (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))

@@ -125,17 +125,44 @@ class SampleBatch:
     at_goal: jax.Array  # (N,) bool, robot was already within the goal tolerance: holds position
 
 
-def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: ModelConfig) -> jax.Array:
+def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: ModelConfig, dt: float = 0.1) -> jax.Array:
     """(N, 2), (N, 2) -> (N, B) int32 urgencies linear in [u_min, u_max), clamped to training range.
 
-    u_min = lambda * min(|s - g|, delta_close) (paper "Model Inference"); it can fall below H near
-    the goal, and the model only knows [mc.u_min, mc.u_max): the clamp is explicit.
+    u_min = lambda * min(|s - g|, delta_close) (paper "Model Inference"), raised to
+    |s - g| / (max_speed * dt) so the fastest sample stays at walking speed (see
+    SamplerConfig.max_speed). u_min can fall below H near the goal, and the model only knows
+    [mc.u_min, mc.u_max): the clamp is explicit.
     """
     d = jnp.linalg.norm(goal - start, axis=-1)
     u_lo = cfg.urgency_lambda * jnp.minimum(d, cfg.delta_close)
+    u_lo = jnp.minimum(jnp.maximum(u_lo, d / (cfg.max_speed * dt)), cfg.u_max - 1)
     frac = jnp.arange(cfg.samples, dtype=jnp.float32) / cfg.samples
     u = jnp.floor(u_lo[:, None] + (cfg.u_max - u_lo[:, None]) * frac[None, :]).astype(jnp.int32)
     return jnp.clip(u, mc.u_min, mc.u_max - 1)
+
+
+def smoothing_matrices(horizon: int, pinned: int, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Whittaker smoother with the first ``pinned`` waypoints fixed.
+
+    Minimises |x_F - y_F|^2 + lam |D2 x|^2 over the free waypoints F (D2: second differences
+    over the whole path, pinned values included), so x_F = A y_F + B x_P. Constants and straight
+    lines pass unchanged (D2 annihilates them), so it commutes with the start-offset/scale map.
+    Returns A (F, F) and B (F, P) as float32.
+    """
+    d2 = np.zeros((horizon - 2, horizon))
+    for i in range(horizon - 2):
+        d2[i, i : i + 3] = (1.0, -2.0, 1.0)
+    dp, df = d2[:, :pinned], d2[:, pinned:]
+    a = np.linalg.inv(np.eye(horizon - pinned) + lam * df.T @ df)
+    b = -lam * a @ df.T @ dp
+    return a.astype(np.float32), b.astype(np.float32)
+
+
+def smooth_paths(x: jax.Array, a: np.ndarray, b: np.ndarray) -> jax.Array:
+    """x (R, H, 2) -> smoothed copy; the leading P = b.shape[1] waypoints are kept exactly."""
+    p = b.shape[1]
+    free = jnp.einsum("ij,rjd->rid", a, x[:, p:]) + jnp.einsum("ij,rjd->rid", b, x[:, :p])
+    return jnp.concatenate([x[:, :p], free], axis=1)
 
 
 def _clip_per_waypoint(g: jax.Array, max_norm: float = 1.0) -> jax.Array:
@@ -149,6 +176,7 @@ def _cost_params(cfg: SamplerConfig, world: WorldConfig) -> tuple[GuidanceWeight
         constraint_radius=cfg.constraint_radius,
         constraint_half_window=cfg.constraint_half_window,
         robot_radius=world.robot_radius,
+        obstacle_margin=cfg.obstacle_margin,
     )
     return weights, params
 
@@ -167,7 +195,7 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
         model = nnx.merge(graphdef, params)
         n = query.start.shape[0]
         b = cfg.samples
-        urg = urgency_spread(query.start, query.goal, cfg, mc)  # (N, B)
+        urg = urgency_spread(query.start, query.goal, cfg, mc, world.dt)  # (N, B)
 
         def rows(a):  # (N, ...) -> (N*B, ...)
             return jnp.repeat(a, b, axis=0)
@@ -216,6 +244,9 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
             def final(_, x):
                 return descend(x, cfg.guidance_step)
             x = jax.lax.fori_loop(0, cfg.final_guidance_steps, final, x)
+        if cfg.smoothing > 0:
+            # the smoothed path is what gets checked, selected and executed
+            x = smooth_paths(x, *smoothing_matrices(horizon, max_pins, cfg.smoothing))
         paths = (start_r[:, None, :] + scale * x).reshape(n, b, horizon, 2)
 
         collide_h = jax.vmap(lambda p: robot_human_collision(

@@ -43,7 +43,7 @@ def train_and_export(cfg: PlannerConfig, train_bank, val_bank, data_info: dict, 
             "parameters": count_params(ema),
             "config": cfg.to_dict(),
             "data": data_info,
-            "training": {**summary, "batch_size": cfg.train.batch_size, "loss_curve": "loss.png in the run directory"},
+            "training": {**summary, "batch_size": cfg.train.batch_size, "loss_curve": "loss.png"},
             "sample_statistics": sample_statistics(planner),
             "machine": {"platform": platform.platform(), "processor": platform.processor(), "jax_backend": jax.default_backend(), "devices": len(jax.devices())},
         }

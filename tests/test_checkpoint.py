@@ -15,6 +15,10 @@ from mrrd_jax.checkpoint import CARD_FILE, CONFIG_FILE, PARAMS_DIR, CheckpointEr
 from mrrd_jax.planner import Planner, load_planner, planner_from_params
 from mrrd_jax.train import CHECKPOINT_DIR
 
+# A failed orbax restore leaves callbacks on a closed asyncio loop; they surface later, in
+# whichever test runs when they are collected, as "Exception ignored ... Event loop is closed".
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
 N = 256  # samples per Planner.sample call (the model card's count: one compile for both)
 
 
@@ -149,7 +153,7 @@ def test_config_with_other_depth_raises(tmp_path, exported):
 def test_training_directory_with_other_config_raises_mentioning_shapes(tmp_path, trained_run):
     path = _copy(trained_run["out_dir"], tmp_path / "run")
     _edit_config(path, "model", base_channels=16)
-    with pytest.raises(CheckpointError, match=rf"{path}"):
+    with pytest.raises(CheckpointError, match=rf"{path}: cannot restore training checkpoint .*Requested shape.*not compatible with the stored shape"):
         load_params(path)
 
 
@@ -288,3 +292,15 @@ def test_planner_from_params_matches_loaded_planner(planner, tiny_cfg, ema):
     fresh = planner_from_params(tiny_cfg, ema)
     key = jax.random.PRNGKey(5)
     np.testing.assert_array_equal(fresh.sample(key, [1, 1], [2, 2], 35, N), planner.sample(key, [1, 1], [2, 2], 35, N))
+
+
+def test_bench_sampling_reports_throughput(planner):
+    from mrrd_jax.bench import bench_sampling, machine_info
+
+    row = bench_sampling(planner, N, None, repeats=1)
+    assert row["batch"] == N and row["denoising_steps"] == planner.config.diffusion.steps
+    assert row["finite"] is True and row["paths_per_s"] > 0 and row["first_call_s"] >= row["compile_s"] >= 0
+    info = machine_info()
+    assert info["jax_backend"] == jax.default_backend() and info["device_count"] >= 1
+    with pytest.raises(ValueError, match="repeats must be >= 1"):
+        bench_sampling(planner, N, None, repeats=0)

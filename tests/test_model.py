@@ -158,3 +158,16 @@ def test_sinusoidal_embedding_shape_and_values():
     np.testing.assert_allclose(np.asarray(e[0]), [0, 0, 0, 0, 1, 1, 1, 1], atol=1e-7)
     # highest frequency is 1 rad per step
     np.testing.assert_allclose(float(e[2, 0]), np.sin(7.0), rtol=1e-6)
+
+
+def test_mish_matches_textbook_form_and_is_finite():
+    from mrrd_jax.model import mish
+
+    x = jnp.concatenate([jnp.linspace(-30.0, 30.0, 2001), jnp.array([-1e4, -100.0, 0.0, 19.99, 20.0, 20.01, 100.0, 1e4])])
+    textbook = x * jnp.tanh(jax.nn.softplus(x))
+    got = mish(x)
+    assert bool(jnp.all(jnp.isfinite(got)))
+    np.testing.assert_allclose(np.asarray(got), np.asarray(textbook), rtol=2e-6, atol=1e-6)
+    grad = jax.vmap(jax.grad(mish))(x)
+    assert bool(jnp.all(jnp.isfinite(grad)))
+    np.testing.assert_allclose(float(jax.grad(mish)(0.0)), 0.6, rtol=1e-6)  # tanh(log 2) = 0.6

@@ -45,7 +45,7 @@ def _humans(m=4, seed=1):
 
 
 def test_urgency_spread_linear_and_clamped():
-    cfg = SamplerConfig(samples=8)
+    cfg = SamplerConfig(samples=8, max_speed=100.0)
     mc = ModelConfig()
     start = jnp.zeros((3, 2))
     goal = jnp.array([[10.0, 0.0], [2.0, 0.0], [0.5, 0.0]])
@@ -56,6 +56,9 @@ def test_urgency_spread_linear_and_clamped():
     # 2 m: u_min = 20 < H: clamped to the trained minimum 32
     assert u[1, 0] == mc.u_min and np.all(np.diff(u[1]) >= 0)
     assert u.max() <= mc.u_max - 1 and u.min() >= mc.u_min
+    # the walking-speed floor: 10 m at <= 1.5 m/s needs >= 66.7 waypoints
+    slow = np.asarray(urgency_spread(start, goal, SamplerConfig(samples=8, max_speed=1.5), mc))  # explicit, not the default
+    assert slow[0, 0] == 66 and slow[1, 0] == 32
 
 
 def test_pins_shapes_and_no_nan(tiny_planner):
@@ -133,12 +136,20 @@ def test_no_retracing_for_equal_shapes(tiny_planner):
     assert compiled_generate(tiny_planner.graphdef, tiny_planner.config, cfg, WORLD, True) is fn
 
 
-def test_guidance_pushes_away_from_a_human_standing_on_the_path(tiny_planner):
-    """Same key, same model: the guided batch keeps more distance from a human at the start's side."""
+@pytest.fixture(scope="module")
+def bundled():
+    from mrrd_jax.planner import load_planner
+
+    return load_planner()
+
+
+def test_guidance_pushes_away_from_a_human_standing_on_the_path(bundled):
+    """Same key, bundled model: the guided batch keeps more distance from a human on the way."""
+    tiny_planner = bundled
     q = make_query([[0.0, 0.0]], [[8.0, 0.0]], [[1.0, 0.0]])
-    human = np.broadcast_to(np.array([0.6, 0.0]), (1, 32, 2))
+    human = np.broadcast_to(np.array([1.5, 0.15]), (1, 32, 2))  # slightly off-axis: a head-on centre has no lateral gradient
     sc = make_scene(human)
-    cfg = SamplerConfig(samples=8, steps=4, guidance_step=0.1, guidance_inner_steps=2, guide_fraction=1.0)
+    cfg = SamplerConfig(samples=8, steps=10)
     guided = _fn(tiny_planner, cfg, True)(tiny_planner.params, jax.random.PRNGKey(0), q, sc)
     plain = _fn(tiny_planner, cfg, False)(tiny_planner.params, jax.random.PRNGKey(0), q, sc)
 
@@ -146,6 +157,21 @@ def test_guidance_pushes_away_from_a_human_standing_on_the_path(tiny_planner):
         return np.linalg.norm(np.asarray(p)[0, :, 2:] - human[0, 2:][None], axis=-1).min(axis=-1).mean()
 
     assert min_dist(guided.paths) > min_dist(plain.paths) + 0.05
+    assert np.asarray(guided.human_collision).mean() < np.asarray(plain.human_collision).mean()
+
+
+def test_smoothing_keeps_pins_and_straight_lines():
+    from mrrd_jax.sampler import smooth_paths, smoothing_matrices
+
+    a, b = smoothing_matrices(32, 2, 10.0)
+    line = jnp.asarray(np.stack([np.linspace(0, 3, 32), np.linspace(1, -2, 32)], -1)[None], jnp.float32)
+    np.testing.assert_allclose(np.asarray(smooth_paths(line, a, b)), np.asarray(line), atol=1e-4)
+    rng = np.random.default_rng(0)
+    noisy = line + jnp.asarray(rng.normal(0, 0.01, line.shape), jnp.float32)
+    out = np.asarray(smooth_paths(noisy, a, b))
+    np.testing.assert_array_equal(out[:, :2], np.asarray(noisy)[:, :2])
+    rough = lambda p: np.abs(np.diff(p, 2, axis=1)).mean()
+    assert rough(out) < 0.3 * rough(np.asarray(noisy))
 
 
 @pytest.mark.parametrize(

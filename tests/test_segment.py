@@ -153,9 +153,12 @@ def test_plan_segment_rejects_bad_state_and_config(tiny_planner):
 
 
 def test_conflict_free_input_returns_root_paths_and_statuses(tiny_planner):
-    # robot 0 moves, robot 1 is within the goal tolerance, robot 2 is padding: far apart, no conflict
-    state = SegmentState.create([[-8.0, -8.0], [8.0, 8.0], [0.0, 8.0]], [[-4.0, -8.0], [8.1, 8.0], [0.0, 0.0]],
-                                robot_mask=[True, True, False])
+    # robots 0, 3-5 move, robot 1 is within the goal tolerance, robot 2 is padding; all far apart
+    # (N = 6, M = 3 like every tiny-model test here, so the module compiles one set of programs)
+    starts = [[-8.0, -8.0], [8.0, 8.0], [0.0, 8.0], [8.0, -8.0], [-8.0, 8.0], [0.0, -8.0]]
+    goals = [[-4.0, -8.0], [8.1, 8.0], [0.0, 0.0], [8.0, -4.0], [-8.0, 4.0], [0.0, -4.0]]
+    humans = np.broadcast_to(np.array([[-3.0, 0.0], [0.0, 0.0], [3.0, 0.0]])[:, None], (3, H, 2))  # standing
+    state = SegmentState.create(starts, goals, humans=humans, robot_mask=[True, True, False, True, True, True])
     key = jax.random.PRNGKey(3)
     plan, tree = plan_segment(state, tiny_planner, key, CONFIG, return_tree=True)
     query, scene = state_inputs(state, SAMPLER.constraint_slots)
@@ -214,12 +217,12 @@ def test_vmap_over_states_matches_single_calls(tiny_planner, compiled_single):
 
 
 def test_no_retracing_across_calls(tiny_planner):
-    cfg = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=2, node_capacity=5))  # programs of its own
-    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(cfg))
+    # every tiny-model test of this module plans N = 6 robots, M = 3 humans with CONFIG: one trace each
+    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(CONFIG))
     for seed in range(3):
-        plan_segment(_crowded(seed + 20), tiny_planner, jax.random.PRNGKey(seed), cfg)
+        plan_segment(_crowded(seed + 20), tiny_planner, jax.random.PRNGKey(seed), CONFIG)
     # a time budget does not change the compiled code either
-    budget = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=2, node_capacity=5, time_budget_s=60.0))
+    budget = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=3, node_capacity=7, time_budget_s=60.0))
     plan_segment(_crowded(30), tiny_planner, jax.random.PRNGKey(9), budget)
     assert progs.root._cache_size() == 1
     assert progs.step._cache_size() == 1

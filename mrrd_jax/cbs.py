@@ -183,9 +183,19 @@ def make_root(
     key: the search key; the root samples with fold_in(key, 0), expansion e with fold_in(key, e + 1).
     query: N robots; its constraint slots (C) fix the tree's C and are ignored (the root is unconstrained).
     """
-    n, slots = query.start.shape[0], query.c_mask.shape[1]
     free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
     batch = generate(params, jax.random.fold_in(key, 0), free, scene)
+    return root_from_batch(batch, query, capacity, world)
+
+
+def root_from_batch(batch, query: RobotQuery, capacity: int, world: WorldConfig) -> CBSTree:
+    """Root node from an already generated SampleBatch of all N robots (unconstrained).
+
+    Split from :func:`make_root` so the sequential ablation can generate robot by robot
+    (one compiled 1-robot call each, from Python) and build the same root.
+    """
+    n, slots = query.start.shape[0], query.c_mask.shape[1]
+    free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
     horizon = batch.path.shape[1]
     movable = movable_robots(query, world)
     feasible = batch.any_feasible | ~movable

@@ -96,12 +96,42 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _add_eval(sub) -> None:
+    from mrrd_jax.evaluate import CROWDS, PLANNERS, PREDICTORS
+
+    p = sub.add_parser("eval", help="evaluate many trials of one setting; writes summary.json, trials.npz, table.md")
+    p.add_argument("--map", default="empty", help="empty, simple, spheres, spheres_sparse or a JSON map file")
+    p.add_argument("--robots", type=int, default=6)
+    p.add_argument("--trials", type=int, default=50)
+    p.add_argument("--crowd", default="ucy", choices=CROWDS)
+    p.add_argument("--predictor", default="perfect", choices=PREDICTORS)
+    p.add_argument("--planner", default="mrrd", choices=PLANNERS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data", default=None, help="ETH/UCY data folder (default: MRRD_DATA or ../shared/data/eth_ucy)")
+    p.add_argument("--samples", type=int, default=None, help="override the sampler's samples per robot (B)")
+    p.add_argument("--steps", type=int, default=None, help="override the sampler's denoising steps (S)")
+    p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def cmd_eval(args) -> int:
+    from mrrd_jax.evaluate import EvalOptions, run_eval
+
+    opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
+                      planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps)
+    summary = run_eval(opt, args.out, progress=not args.no_progress)
+    print((Path(args.out) / "table.md").read_text())
+    print(json.dumps({k: summary[k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc", "arrival", "trials")}, default=float))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mrrd-jax", description="JAX Multi-Robot Rolling Diffusion")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
     _add_demo(sub)
     _add_bench(sub)
+    _add_eval(sub)
     args = parser.parse_args(argv)
     from mrrd_jax.checkpoint import CheckpointError
     from mrrd_jax.config import ConfigError
@@ -111,10 +141,12 @@ def main(argv: list[str] | None = None) -> int:
     from mrrd_jax.world.maps import MapError
     from mrrd_jax.world.scenarios import ScenarioError
 
-    commands = {"train": cmd_train, "demo": cmd_demo, "bench": cmd_bench}
+    from mrrd_jax.evaluate import EvalError
+
+    commands = {"train": cmd_train, "demo": cmd_demo, "bench": cmd_bench, "eval": cmd_eval}
     try:
         return commands[args.command](args)
-    except (DataError, CheckpointError, ConfigError, InputError, CrowdError, MapError, ScenarioError) as exc:
+    except (DataError, CheckpointError, ConfigError, InputError, CrowdError, MapError, ScenarioError, EvalError) as exc:
         print(f"mrrd-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -171,6 +171,9 @@ def trial_metrics_arrays(
       personal_space: m, outer radius of the personal-space band (static).
 
     Definitions (A = a robot's arrival index; T - 1 when it never arrives):
+      * the episode ends at max_i A_i when every robot arrived (Alg. 1 stops there), else at
+        T - 1; humans count as absent after the episode end (robot-human metrics only; robots
+        are parked at goals at least 1 m apart then).
       * gr: |x_{T-1} - g| averaged over real robots.
       * tt: max_i A_i * dt if every real robot arrived, else (T - 1) * dt (the cap).
       * acc / jerk: see `_smoothness`: per robot the mean of |a_t| for t = 1 .. A - 1 (second
@@ -191,6 +194,13 @@ def trial_metrics_arrays(
     substeps, dt = world.substeps, world.dt
     t_len = positions.shape[1]
     n_real = jnp.sum(robot_mask, dtype=jnp.int32)
+
+    # The episode ends when the last robot arrives (paper Alg. 1 stops there); humans that walk
+    # on afterwards meet robots that are no longer executing, so they are not counted.
+    arr0 = _arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
+    all_in = jnp.all(~robot_mask | (arr0 >= 0))
+    episode_end = jnp.where(all_in, jnp.max(jnp.where(robot_mask, arr0, 0), initial=0), t_len - 1)
+    human_present = human_present & (jnp.arange(t_len)[None, :] <= episode_end)
 
     # collisions (dense)
     pair = pairwise_min_distance(positions, robot_mask, substeps)  # (N, N), inf off-mask

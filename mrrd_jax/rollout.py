@@ -108,15 +108,17 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     first = jnp.argmax(close, axis=0)  # (N,) first close step (0 if none)
     stop_pos = steps[first, jnp.arange(steps.shape[1])]  # (N, 2)
     held = jnp.where(reached[..., None], stop_pos[None], steps)
+    # robots that arrived earlier follow their plan as is: it holds them at the goal, or steps
+    # them aside from a human who would walk into them (see the sampler's at_goal rule)
     already = carry.arrived[None, :, None]
-    executed = jnp.where(already, carry.position[None], held)  # (K, N, 2)
+    executed = jnp.where(already, steps, held)  # (K, N, 2)
     newly = ~carry.arrived & reached[-1]
     step_index = iteration * k + 1 + first
     arrival_step = jnp.where(newly, step_index, carry.arrival_step).astype(jnp.int32)
     velocity = (executed[-1] - executed[-2]) / world.dt
     new = Carry(
         position=executed[-1],
-        velocity=jnp.where(carry.arrived[:, None] | reached[-1][:, None], 0.0, velocity),
+        velocity=jnp.where(newly[:, None], 0.0, velocity),
         arrived=carry.arrived | reached[-1],
         arrival_step=arrival_step,
         key=carry.key,

@@ -123,6 +123,7 @@ class SampleBatch:
     chosen_urgency: jax.Array  # (N,) int32
     any_feasible: jax.Array  # (N,) bool, some sample of this robot was feasible
     at_goal: jax.Array  # (N,) bool, robot was already within the goal tolerance: holds position
+    #                     (or, if holding would collide with a predicted human, takes a feasible sample)
 
 
 def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: ModelConfig, dt: float = 0.1) -> jax.Array:
@@ -264,7 +265,11 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
         chosen = jnp.take_along_axis(paths, choice[:, None, None, None], axis=1)[:, 0]
         at_goal = jnp.linalg.norm(query.goal - query.start, axis=-1) < world.goal_tolerance
         hold = jnp.broadcast_to(query.start[:, None, :], (n, horizon, 2))
-        holding = at_goal | ~query.active
+        # a robot at its goal holds, unless a (non-reactive) human would walk into it and some
+        # sample avoids that: then it steps aside and the goal pulls it back next segment
+        hold_hit = collide_h(hold)
+        evade = at_goal & hold_hit & jnp.any(feasible, axis=1)
+        holding = (at_goal & ~evade) | ~query.active
         path = jnp.where(holding[:, None, None], hold, chosen)
         return SampleBatch(
             paths=paths, urgency=urg, human_collision=hum, obstacle_collision=obs, out_of_bounds=oob,

@@ -31,9 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mrrd_jax.cbs import CBSTree, best_node, cbs_step, find_conflicts, hold_conflicting, make_root
+from mrrd_jax.cbs import CBSTree, best_node, cbs_step, find_conflicts, hold_conflicting, make_root, root_from_batch
 from mrrd_jax.config import CBSConfig, ConfigError, SamplerConfig, WorldConfig
-from mrrd_jax.sampler import RobotQuery, SceneInputs, build_generate
+from mrrd_jax.sampler import RobotQuery, SceneInputs, build_generate, generate_sequential
 from mrrd_jax.validation import InputError, as_array, check_finite, points
 from mrrd_jax.world.maps import CIRCLE_CAPACITY, Map, MapError, get_map, make_map, sdf
 
@@ -254,6 +254,9 @@ class _Programs(NamedTuple):
     root: object  # jitted (params, key, state) -> CBSTree
     step: object  # jitted (params, key, state, tree) -> CBSTree
     finish: object  # jitted (tree, state) -> SegmentPlan
+    generate: object  # jitted sampler (params, key, query, scene) -> SampleBatch (sequential root)
+    inputs: object  # jitted state -> (RobotQuery, SceneInputs)
+    root_from_batch: object  # jitted (batch, state) -> CBSTree
 
 
 @functools.lru_cache(maxsize=32)
@@ -273,7 +276,11 @@ def _programs(graphdef, planner_config, config: PlanConfig) -> _Programs:
     def end(tree, state):
         return finish(tree, state_inputs(state, slots)[0], world)
 
-    return _Programs(jax.jit(root), jax.jit(step), jax.jit(end))
+    def from_batch(batch, state):
+        return root_from_batch(batch, state_inputs(state, slots)[0], capacity, world)
+
+    return _Programs(jax.jit(root), jax.jit(step), jax.jit(end), jax.jit(generate),
+                     jax.jit(lambda state: state_inputs(state, slots)), jax.jit(from_batch))
 
 
 @functools.lru_cache(maxsize=1)
@@ -318,8 +325,20 @@ def _check_state(state, horizon: int) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
+def _sequential_root(progs: _Programs, params, key, state: SegmentState) -> CBSTree:
+    """The paper's "no parallelization" ablation: the root generated robot by robot.
+
+    Each robot is one call of the compiled 1-robot sampler (same key folding, so the samples
+    equal the batched root's up to float rounding); the tree is then built as usual.
+    """
+    query, scene = progs.inputs(state)
+    free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
+    batch = generate_sequential(progs.generate, params, jax.random.fold_in(key, 0), free, scene)
+    return progs.root_from_batch(batch, state)
+
+
 def plan_segment(state: SegmentState, planner=None, key: jax.Array | None = None, config: PlanConfig | None = None,
-                 *, return_tree: bool = False):
+                 *, return_tree: bool = False, sequential_root: bool = False):
     """Plan one segment with the Python-driven search.
 
     state: a :class:`SegmentState` (from :meth:`SegmentState.create`); planner: a
@@ -328,6 +347,8 @@ def plan_segment(state: SegmentState, planner=None, key: jax.Array | None = None
     Returns a :class:`SegmentPlan` (and the final :class:`CBSTree` with ``return_tree=True``).
     Stops at the first conflict-free node, when no node is open, after
     ``config.cbs.max_expansions`` expansions or once ``config.cbs.time_budget_s`` has passed.
+    ``sequential_root=True`` generates the root robot by robot (the paper's ablation
+    "Ours (No Parallelization)"); everything else is identical.
     """
     config = _check_config(config)
     planner = default_planner() if planner is None else planner
@@ -336,7 +357,10 @@ def plan_segment(state: SegmentState, planner=None, key: jax.Array | None = None
     progs = _programs(planner.graphdef, planner.config, _search_config(config))
     budget = config.cbs.time_budget_s
     t0 = time.perf_counter()
-    tree = progs.root(planner.params, key, state)
+    if sequential_root:
+        tree = _sequential_root(progs, planner.params, key, state)
+    else:
+        tree = progs.root(planner.params, key, state)
     while True:
         done, expansions = jax.device_get((tree.done, tree.expansions))
         if done or expansions >= config.cbs.max_expansions:

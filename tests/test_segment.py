@@ -293,3 +293,21 @@ def test_adversarial_crossing_stops_within_bounds(model_planner):
     assert int(plan.remaining_conflicts) == 0
     query = state_inputs(state, SAMPLER.constraint_slots)[0]
     assert int(find_conflicts(plan.paths, query, WORLD).count) == 0
+
+
+def test_sequential_root_matches_parallel_root():
+    """The no-parallelization ablation builds the same root (same keys) robot by robot."""
+    from mrrd_jax.config import CBSConfig, ModelConfig, PlannerConfig, SamplerConfig
+    from mrrd_jax.planner import planner_from_params
+    from mrrd_jax.segment import PlanConfig, SegmentState, plan_segment
+    from mrrd_jax.train import init_state
+
+    tiny = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4))
+    planner = planner_from_params(tiny, init_state(tiny).params)
+    cfg = PlanConfig(sampler=SamplerConfig(samples=2, steps=2), cbs=CBSConfig(max_expansions=0, node_capacity=4))
+    state = SegmentState.create([[-3.0, 1.0], [3.0, -1.0], [0.0, 4.0]], [[3.0, 1.0], [-3.0, -1.0], [0.0, -4.0]])
+    key = jax.random.PRNGKey(5)
+    par = plan_segment(state, planner, key, cfg)
+    seq = plan_segment(state, planner, key, cfg, sequential_root=True)
+    np.testing.assert_allclose(np.asarray(par.paths), np.asarray(seq.paths), atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(par.status), np.asarray(seq.status))

@@ -131,6 +131,7 @@ def main() -> None:
     ap.add_argument("--cases", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--quick", action="store_true", help="fewer cases/repeats, no sweep (smoke run)")
+    ap.add_argument("--no-sweep", action="store_true", help="skip the B x S sweep")
     ap.add_argument("--model", default=None, help="planner directory (default: the bundled model)")
     ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "bench_sampler.json"))
     args = ap.parse_args()
@@ -153,7 +154,7 @@ def main() -> None:
     ref = dataclasses.replace(default, samples=64, steps=25)
     result["root_reference_B64_S25"] = [time_root(planner, ref, n, max(2, args.repeats // 3)) for n in (6, 9, 12, 15)]
     print(json.dumps(result["root_default"], indent=1), flush=True)
-    if not args.quick:
+    if not (args.quick or args.no_sweep):
         sweep = []
         for b in (8, 16, 32, 64):
             for s in (10, 25):

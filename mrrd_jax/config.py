@@ -131,7 +131,7 @@ class SamplerConfig:
     posterior variance, as printed in the paper.
     """
 
-    samples: int = 16  # B, urgencies (samples) per robot
+    samples: int = 8  # B, urgencies (samples) per robot (chosen by the B x S sweep, eval/results/bench_sampler_sweep.json)
     steps: int = 10  # S at sampling time (respaced from the training steps)
     guidance_step: float = 0.1  # m per inner guidance step and waypoint (after clipping)
     guidance_inner_steps: int = 2  # gradient steps per guided denoising step

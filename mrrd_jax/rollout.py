@@ -115,7 +115,8 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     newly = ~carry.arrived & reached[-1]
     step_index = iteration * k + 1 + first
     arrival_step = jnp.where(newly, step_index, carry.arrival_step).astype(jnp.int32)
-    velocity = (executed[-1] - executed[-2]) / world.dt
+    previous = executed[-2] if k > 1 else carry.position  # position one step before the last
+    velocity = (executed[-1] - previous) / world.dt
     new = Carry(
         position=executed[-1],
         velocity=jnp.where(newly[:, None], 0.0, velocity),
@@ -155,6 +156,32 @@ def _assemble(scenario: Scenario, carry: Carry, records: HorizonRecord, world: W
     )
 
 
+def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, horizon: int):
+    """(paths (N, H, 2), status (N,), expansions (), solved ()) of ``plan_fn``, or a hold when ``done``.
+
+    A hold keeps every robot at its position (status STATUS_AT_GOAL = 1, no expansion). The
+    planner runs in a ``lax.while_loop`` of at most one iteration rather than a ``lax.cond``:
+    under ``vmap`` a cond with a batched predicate becomes a select whose batching rule
+    broadcasts every operand, including the model weights closed over by ``plan_fn``, to the
+    trial axis (one copy of the weights per trial, every convolution turned into a grouped
+    convolution, which XLA's SPMD partitioner also fails to shard). A while_loop batches only
+    its carry and leaves closed-over constants unbatched; unbatched, it still skips the
+    planner once every robot has arrived.
+    """
+    n = state.positions.shape[0]
+    held = (jnp.broadcast_to(state.positions[:, None], (n, horizon, 2)), jnp.ones((n,), jnp.int32),
+            jnp.zeros((), jnp.int32), jnp.ones((), bool))
+
+    def body(carry):
+        p = plan_fn(key, state)
+        out = (p.paths.astype(held[0].dtype), p.status.astype(jnp.int32), jnp.asarray(p.expansions, jnp.int32),
+               jnp.asarray(p.solved, bool))
+        return (jnp.ones((), bool), out)
+
+    _, out = jax.lax.while_loop(lambda carry: ~carry[0], body, (jnp.asarray(done, bool), held))
+    return out
+
+
 def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor: str = "perfect"):
     """rollout(key, scenario) -> Rollout, pure and jittable; ``plan_fn(key, state) -> SegmentPlan``."""
     get_predictor(predictor)  # validate the name now, not inside jit
@@ -166,16 +193,7 @@ def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor:
             state = segment_inputs(carry, scenario, iteration, world, predictor)
             all_done = jnp.all(carry.arrived)
 
-            def plan(_):
-                p = plan_fn(sub, state)
-                return p.paths, p.status.astype(jnp.int32), jnp.asarray(p.expansions, jnp.int32), jnp.asarray(p.solved, bool)
-
-            def hold(_):
-                n = carry.position.shape[0]
-                paths = jnp.broadcast_to(carry.position[:, None], (n, world.horizon, 2))
-                return paths, jnp.ones((n,), jnp.int32), jnp.zeros((), jnp.int32), jnp.ones((), bool)
-
-            paths, status, expansions, solved = jax.lax.cond(all_done, hold, plan, None)
+            paths, status, expansions, solved = _plan_unless_done(plan_fn, sub, state, all_done, world.horizon)
             new, executed = execute(carry, paths, state.goals, iteration, world)
             rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions,
                                 solved=solved, planned_flag=~all_done)
@@ -200,9 +218,11 @@ def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), pred
     if not shard or len(devices) == 1:
         return jax.jit(batched)
     mesh = jax.sharding.Mesh(np.asarray(devices), ("trials",))
-    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("trials"))
-
-    jitted = jax.jit(batched, in_shardings=(spec, spec), out_shardings=spec)
+    spec = jax.sharding.PartitionSpec("trials")
+    # shard_map, not jit with in_shardings: every device runs the vmapped rollout on its own
+    # trials (no communication), so XLA never has to partition the model's convolutions
+    # (its SPMD partitioner rejects some batched convolutions, e.g. grouped ones)
+    jitted = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False))
 
     def run(keys, scenarios):
         t = keys.shape[0]

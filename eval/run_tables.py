@@ -1,0 +1,126 @@
+"""Reproduce the structure of the paper's Tables I-IV (and Fig. 4) with `mrrd-jax eval` cells.
+
+    python eval/run_tables.py [--trials 50] [--predictor perfect] [--tables 1 3] [--out eval/results/tables]
+
+Table I/II: empty map, 6, 9, 12, 15 robots. Table III/IV: 10 robots on empty, simple,
+spheres_sparse, spheres. UCY crowds (zara1, zara2, univ; never seen in training), perfect or
+constant-velocity prediction, seed 0 for every cell (the sampler was tuned on seeds 100, 500 and
+900 of `eval/bench_sampler.py`, never on these). Each cell is a resumable `run_eval` folder; the
+script then writes `<out>/<predictor>/RESULTS.md` with the paper's MRRD rows beside ours and the
+planning-time histogram `fig4_planning_times.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mrrd_jax.evaluate import EvalOptions, run_eval  # noqa: E402
+
+# The paper's MRRD ("Ours") rows: Tables I-IV.
+PAPER_T1 = {6: (0.00, 0.00, 1.00, 0.29), 9: (0.00, 0.04, 0.96, 0.24), 12: (0.00, 0.08, 0.92, 0.34), 15: (0.00, 0.08, 0.92, 0.37)}
+PAPER_T2 = {6: (2.9, 16.3, 0.046), 9: (3.3, 16.0, 0.051), 12: (4.3, 17.4, 0.046), 15: (8.8, 17.6, 0.046)}
+PAPER_T3 = {"empty": (0.00, 0.04, 0.00, 0.96, 0.50), "simple": (0.00, 0.10, 0.18, 0.72, 0.42),
+            "spheres_sparse": (0.00, 0.02, 0.12, 0.88, 0.54), "spheres": (0.00, 0.10, 0.30, 0.56, 0.52)}
+PAPER_T4 = {"empty": (3.7, 17.6, 0.049), "simple": (3.5, 17.6, 0.051), "spheres_sparse": (4.3, 17.6, 0.054), "spheres": (5.1, 17.4, 0.065)}
+
+
+def cells(tables):
+    if 1 in tables:
+        for n in (6, 9, 12, 15):
+            yield f"t1_empty_{n}", "empty", n
+    if 3 in tables:
+        for m in ("empty", "simple", "spheres_sparse", "spheres"):
+            yield f"t3_{m}_10", m, 10
+
+
+def fmt(x, nd=2):
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def write_results(out: Path, summaries: dict, predictor: str, trials: int) -> None:
+    import numpy as np
+
+    lines = [f"# MRRD reproduction: Tables I-IV ({predictor} prediction)", "",
+             f"{trials} trials per cell, UCY crowds (zara1, zara2, univ), seed 0, bundled model, default PlanConfig.",
+             f"Machine: {platform.processor() or platform.machine()} ({platform.platform()}), JAX CPU, 2 cores. "
+             "Paper: AMD Threadripper 3990X + RTX 3090 Ti.", ""]
+    any_s = next(iter(summaries.values()), None)
+    if any_s:
+        lines += [f"Collision semantics: {any_s.get('collision_semantics', '')}", ""]
+    t1 = {k: v for k, v in summaries.items() if k.startswith("t1_")}
+    if t1:
+        lines += ["## Table I/II: empty map", "",
+                  "| robots | R-R ours / paper | R-H ours / paper | SR ours / paper | GR (m) ours / paper | T_P (s) ours / paper | T_T (s) ours / paper | Acc ours / paper | arrived | halted |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for n in (6, 9, 12, 15):
+            s = t1.get(f"t1_empty_{n}")
+            if not s:
+                continue
+            p1, p2 = PAPER_T1[n], PAPER_T2[n]
+            lines.append(f"| {n} | {fmt(s['rr'])} / {p1[0]:.2f} | {fmt(s['rh'])} / {p1[1]:.2f} | {fmt(s['sr'])} / {p1[2]:.2f} | "
+                         f"{fmt(s['gr'])} / {p1[3]:.2f} | {fmt(s['tp'], 1)} / {p2[0]} | {fmt(s['tt'], 1)} / {p2[1]} | "
+                         f"{fmt(s['acc'], 3)} / {p2[2]:.3f} | {fmt(s.get('arrival'))} | {fmt(s.get('halted'))} |")
+        lines.append("")
+    t3 = {k: v for k, v in summaries.items() if k.startswith("t3_")}
+    if t3:
+        lines += ["## Table III/IV: 10 robots, obstacle maps", "",
+                  "| map | R-R ours / paper | R-H ours / paper | R-O ours / paper | SR ours / paper | GR (m) ours / paper | T_P (s) ours / paper | T_T (s) ours / paper | Acc ours / paper |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for m in ("empty", "simple", "spheres_sparse", "spheres"):
+            s = t3.get(f"t3_{m}_10")
+            if not s:
+                continue
+            p3, p4 = PAPER_T3[m], PAPER_T4[m]
+            lines.append(f"| {m} | {fmt(s['rr'])} / {p3[0]:.2f} | {fmt(s['rh'])} / {p3[1]:.2f} | {fmt(s['ro'])} / {p3[2]:.2f} | "
+                         f"{fmt(s['sr'])} / {p3[3]:.2f} | {fmt(s['gr'])} / {p3[4]:.2f} | {fmt(s['tp'], 1)} / {p4[0]} | "
+                         f"{fmt(s['tt'], 1)} / {p4[1]} | {fmt(s['acc'], 3)} / {p4[2]:.3f} |")
+        lines.append("")
+    lines += ["Acc here is the mean |second difference| / dt^2 of executed positions at dt = 0.1 s up to each robot's "
+              "arrival; the paper does not define its finite difference, and its public code differentiates at "
+              "dt = 5/32 s (DESIGN section 4), so the two are not directly comparable.", ""]
+    hist = {}
+    for name, s in summaries.items():
+        if name.startswith("t1_"):
+            times = [t for rec in (out / name / "trials.jsonl").read_text().splitlines() if rec.strip()
+                     for t in json.loads(rec)["planning_times"] if t is not None]
+            hist[f"{name.split('_')[-1]} robots"] = np.asarray(times)
+    if hist:
+        from mrrd_jax.viz import planning_time_histogram
+
+        planning_time_histogram(hist, out / "fig4_planning_times.png", budget=1.6)
+        lines += ["![planning times per horizon](fig4_planning_times.png)", ""]
+        for k, v in hist.items():
+            lines.append(f"- {k}: per-horizon planning time median {np.median(v):.2f} s, p95 {np.percentile(v, 95):.2f} s, "
+                         f"{np.mean(v > 1.6):.1%} of horizons over the 1.6 s budget ({v.size} horizons)")
+        lines.append("")
+    lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s`." % (trials, predictor), ""]
+    (out / "RESULTS.md").write_text("\n".join(lines))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity"))
+    ap.add_argument("--planner", default="mrrd")
+    ap.add_argument("--tables", type=int, nargs="+", default=[1, 3])
+    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "tables"))
+    args = ap.parse_args()
+    out = Path(args.out) / args.predictor
+    out.mkdir(parents=True, exist_ok=True)
+    summaries = {}
+    for name, m, n in cells(args.tables):
+        opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd="ucy", predictor=args.predictor, planner=args.planner, seed=0)
+        summaries[name] = run_eval(opt, out / name)
+        print(name, json.dumps({k: summaries[name][k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc")}, default=float), flush=True)
+        write_results(out, summaries, args.predictor, args.trials)
+
+
+if __name__ == "__main__":
+    main()

@@ -106,12 +106,23 @@ def _finite_trials(rollouts, n: int) -> np.ndarray:
     return np.isfinite(pos).all(axis=1) & np.isfinite(plan).all(axis=1)
 
 
-def _max_step_speed(rollouts, scenarios, n: int, dt: float) -> np.ndarray:
-    """(n,) m/s, fastest executed step of a real robot (NaN where non-finite)."""
+def _step_speeds(rollouts, scenarios, n: int, dt: float) -> np.ndarray:
+    """(n, N, L) m/s, speed of every executed step |x_{t+1} - x_t| / dt; 0 for padding robots."""
     pos = np.asarray(rollouts.positions)[:n]
     mask = np.asarray(scenarios.robot_mask)[:n]
-    speed = np.linalg.norm(np.diff(pos, axis=2), axis=-1) / dt  # (n, N, L)
-    return np.max(np.where(mask[..., None], speed, 0.0), axis=(1, 2))
+    speed = np.linalg.norm(np.diff(pos, axis=2), axis=-1) / dt
+    return np.where(mask[..., None], speed, 0.0)
+
+
+def _fast_steps(speed: np.ndarray, status: np.ndarray, execute: int, limit: float) -> list[dict]:
+    """Every executed step faster than ``limit`` m/s: trial, robot, step t (x_t -> x_{t+1}), its
+    index within the executed segment (0: the first step of a new plan) and the robot's status."""
+    out = []
+    for trial, robot, t in zip(*np.nonzero(speed > limit)):
+        horizon = int(t) // execute
+        out.append({"trial": int(trial), "robot": int(robot), "step": int(t), "step_in_segment": int(t) % execute,
+                    "speed_m_s": float(speed[trial, robot, t]), "status": STATUS_NAMES[int(status[trial, horizon, robot])]})
+    return out
 
 
 def run_chunk(rollout_batch, args, world, setting: dict, seed: int, n_trials: int, n_robots: int, capacity: int,
@@ -125,7 +136,8 @@ def run_chunk(rollout_batch, args, world, setting: dict, seed: int, n_trials: in
     jax.block_until_ready(out.positions)
     wall = time.perf_counter() - t0
     finite = _finite_trials(out, n)
-    speed = _max_step_speed(out, scen, n, world.dt)
+    speeds = _step_speeds(out, scen, n, world.dt)
+    speed = np.max(speeds, axis=(1, 2))
     metrics = [None] * n
     ok = np.flatnonzero(finite)
     if ok.size:
@@ -138,6 +150,7 @@ def run_chunk(rollout_batch, args, world, setting: dict, seed: int, n_trials: in
     counted = planned[:, :, None] & real[:, None, :]
     return {
         "wall_s": wall, "n": n, "finite": finite, "speed": speed, "metrics": metrics,
+        "fast_steps": _fast_steps(np.nan_to_num(speeds, nan=np.inf), status, world.execute, TELEPORT_SPEED),
         "status_counts": {STATUS_NAMES[c]: int(np.sum((status == c) & counted)) for c in STATUS_NAMES},
         "expansions": np.asarray(out.expansions)[:n][planned].tolist(),
         "unsolved_horizons": int(np.sum(~np.asarray(out.solved)[:n] & planned)),
@@ -179,7 +192,7 @@ def main(argv=None) -> dict:
     for s_idx, setting in enumerate(settings):
         row = {**setting, "trials": 0, "exceptions": 0, "nan_trials": 0, "teleport_trials": 0, "max_step_speed": 0.0,
                "status_counts": {name: 0 for name in STATUS_NAMES.values()}, "expansions": [],
-               "unsolved_horizons": 0, "planned_horizons": 0, "wall_s": 0.0}
+               "unsolved_horizons": 0, "planned_horizons": 0, "wall_s": 0.0, "fast_steps": []}
         trial_metrics = []
         done = 0
         while done < per_setting:
@@ -201,6 +214,7 @@ def main(argv=None) -> dict:
                 row["wall_s"] += chunk["wall_s"]
             row["nan_trials"] += int(np.sum(~chunk["finite"]))
             row["teleport_trials"] += int(np.sum(chunk["speed"] > TELEPORT_SPEED))
+            row["fast_steps"] += [{"seed": seed, "robots": n_robots, **f} for f in chunk["fast_steps"]]
             row["max_step_speed"] = max(row["max_step_speed"], float(np.nanmax(chunk["speed"])))
             for name, count in chunk["status_counts"].items():
                 row["status_counts"][name] += count

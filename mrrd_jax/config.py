@@ -131,7 +131,9 @@ class SamplerConfig:
     posterior variance, as printed in the paper.
     """
 
-    samples: int = 8  # B, urgencies (samples) per robot (chosen by the B x S sweep, eval/results/bench_sampler_sweep.json)
+    samples: int = 16  # B, urgencies per robot: B = 8 is 2x faster with the same per-sample feasibility
+    #                    (eval/results/bench_sampler_sweep.json), but in 9-robot UCY rollouts (20 trials,
+    #                    tuning seed 1000) B = 16 cut R-H from 0.35 to 0.10: safety wins the default
     steps: int = 10  # S at sampling time (respaced from the training steps)
     guidance_step: float = 0.1  # m per inner guidance step and waypoint (after clipping)
     guidance_inner_steps: int = 2  # gradient steps per guided denoising step

@@ -99,8 +99,14 @@ def segment_inputs(carry: Carry, scenario: Scenario, iteration, world: WorldConf
     )
 
 
-def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: WorldConfig) -> tuple[Carry, jax.Array]:
-    """Execute the first K steps of ``paths`` (N, H, 2); robots stop once within tolerance."""
+def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: WorldConfig,
+            humans: jax.Array | None = None, human_mask: jax.Array | None = None) -> tuple[Carry, jax.Array]:
+    """Execute the first K steps of ``paths`` (N, H, 2); robots stop once within tolerance.
+
+    With the predicted ``humans`` (M, H, 2) / ``human_mask`` (M, H), a robot only stops early at
+    its goal when the stopped trajectory is predicted collision-free (or its plan is not
+    either): stopping deviates from the checked plan and a human may be walking through.
+    """
     k = world.execute
     steps = jnp.swapaxes(paths[:, 1 : k + 1], 0, 1)  # (K, N, 2)
     close = jnp.linalg.norm(steps - goals[None], axis=-1) < world.goal_tolerance  # (K, N)
@@ -108,6 +114,17 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     first = jnp.argmax(close, axis=0)  # (N,) first close step (0 if none)
     stop_pos = steps[first, jnp.arange(steps.shape[1])]  # (N, 2)
     held = jnp.where(reached[..., None], stop_pos[None], steps)
+    if humans is not None:
+        from mrrd_jax.collisions import robot_human_collision
+
+        def hits(traj):  # (K, N, 2) -> (N,) bool, with the current position as step 0
+            full = jnp.concatenate([carry.position[None], traj], axis=0)
+            return jax.vmap(lambda p: robot_human_collision(
+                p, humans[:, : k + 1], human_mask[:, : k + 1], world.robot_human_distance, world.substeps))(
+                jnp.swapaxes(full, 0, 1))
+
+        keep_going = hits(held) & ~hits(steps)
+        held = jnp.where(keep_going[None, :, None], steps, held)
     # robots that arrived earlier follow their plan as is: it holds them at the goal, or steps
     # them aside from a human who would walk into them (see the sampler's at_goal rule)
     already = carry.arrived[None, :, None]
@@ -194,7 +211,7 @@ def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor:
             all_done = jnp.all(carry.arrived)
 
             paths, status, expansions, solved = _plan_unless_done(plan_fn, sub, state, all_done, world.horizon)
-            new, executed = execute(carry, paths, state.goals, iteration, world)
+            new, executed = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask)
             rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions,
                                 solved=solved, planned_flag=~all_done)
             return new, rec
@@ -264,6 +281,7 @@ def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: Worl
             n = carry.position.shape[0]
             paths = jnp.broadcast_to(carry.position[:, None], (n, world.horizon, 2))
             status, expansions, solved, ran = jnp.ones((n,), jnp.int32), 0, True, False
+            state = prepare(carry, scenario, it)
         else:
             state = prepare(carry, scenario, it)
             t0 = time.perf_counter()
@@ -271,7 +289,7 @@ def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: Worl
             jax.block_until_ready(p.paths)
             times[it] = time.perf_counter() - t0
             paths, status, expansions, solved, ran = p.paths, p.status, p.expansions, p.solved, True
-        carry, executed = advance(carry, paths, scenario.goals, it)
+        carry, executed = advance(carry, paths, scenario.goals, it, state.humans, state.human_mask)
         recs.append(HorizonRecord(executed=executed, planned=paths, status=jnp.asarray(status, jnp.int32),
                                   expansions=jnp.asarray(expansions, jnp.int32), solved=jnp.asarray(solved, bool),
                                   planned_flag=jnp.asarray(ran)))
@@ -288,6 +306,6 @@ def _host_fns(world: WorldConfig, predictor: str):
     key = (world, predictor)
     if key not in _HOST_CACHE:
         prepare = jax.jit(lambda c, s, i: segment_inputs(c, s, i, world, predictor))
-        advance = jax.jit(lambda c, p, g, i: execute(c, p, g, i, world))
+        advance = jax.jit(lambda c, p, g, i, h, hm: execute(c, p, g, i, world, h, hm))
         _HOST_CACHE[key] = (prepare, advance)
     return _HOST_CACHE[key]

@@ -76,7 +76,7 @@ import functools  # noqa: E402
 import numpy as np  # noqa: E402
 from flax import nnx, struct  # noqa: E402
 
-from mrrd_jax.collisions import robot_human_collision, robot_obstacle_collision  # noqa: E402
+from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance, robot_obstacle_collision  # noqa: E402
 from mrrd_jax.config import ModelConfig, PlannerConfig, SamplerConfig, WorldConfig  # noqa: E402
 from mrrd_jax.costs import CostParams, GuidanceWeights, constraint_cost, total_cost  # noqa: E402
 from mrrd_jax.diffusion import make_schedule  # noqa: E402
@@ -118,8 +118,10 @@ class SampleBatch:
     out_of_bounds: jax.Array  # (N, B) bool, some waypoint leaves the workspace
     constraint_violation: jax.Array  # (N, B) float, remaining constraint cost (0: all spheres honoured)
     feasible: jax.Array  # (N, B) bool, no human or obstacle collision and inside the workspace
-    choice: jax.Array  # (N,) int32, index of the selected sample
-    path: jax.Array  # (N, H, 2) m, selected path (held position for inactive / arrived robots)
+    choice: jax.Array  # (N,) int32, selected sample: feasible -> smallest u; none -> largest human clearance
+    path: jax.Array  # (N, H, 2) m, selected path; the held position for inactive robots, robots at
+    #                 their goal (unless a human would walk into them) and robots with no feasible
+    #                 sample when holding is safe
     chosen_urgency: jax.Array  # (N,) int32
     any_feasible: jax.Array  # (N,) bool, some sample of this robot was feasible
     at_goal: jax.Array  # (N,) bool, robot was already within the goal tolerance: holds position
@@ -260,22 +262,29 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
         viol = violation(flat, centres_r, times_r, cmask_r).reshape(n, b)
         oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1).reshape(n, b)
         feasible = ~hum & ~obs & ~oob
+        any_ok = jnp.any(feasible, axis=1)
         rank = jnp.where(feasible, 0, 2) + jnp.where(viol > 1e-6, 1, 0)
-        choice = jnp.argmin(rank * 100000 + urg, axis=1).astype(jnp.int32)
+        fastest = jnp.argmin(rank * 100000 + urg, axis=1).astype(jnp.int32)
+        # with no feasible sample, the least bad one: the largest clearance from the humans
+        clearance = jax.vmap(lambda p: robot_human_min_distance(p, scene.humans, scene.human_mask, world.substeps))(flat)
+        clearance = jnp.where(obs | oob, -1.0, clearance.reshape(n, b))
+        safest = jnp.argmax(clearance, axis=1).astype(jnp.int32)
+        choice = jnp.where(any_ok, fastest, safest)
         chosen = jnp.take_along_axis(paths, choice[:, None, None, None], axis=1)[:, 0]
         at_goal = jnp.linalg.norm(query.goal - query.start, axis=-1) < world.goal_tolerance
         hold = jnp.broadcast_to(query.start[:, None, :], (n, horizon, 2))
-        # a robot at its goal holds, unless a (non-reactive) human would walk into it and some
-        # sample avoids that: then it steps aside and the goal pulls it back next segment
         hold_hit = collide_h(hold)
-        evade = at_goal & hold_hit & jnp.any(feasible, axis=1)
-        holding = (at_goal & ~evade) | ~query.active
+        # a robot at its goal holds, unless a (non-reactive) human would walk into it and some
+        # sample avoids that: then it steps aside and the goal pulls it back next segment.
+        # A robot with no feasible sample stops if stopping is safe (the paper halts there).
+        evade = at_goal & hold_hit & any_ok
+        holding = (at_goal & ~evade) | ~query.active | (~any_ok & ~hold_hit)
         path = jnp.where(holding[:, None, None], hold, chosen)
         return SampleBatch(
             paths=paths, urgency=urg, human_collision=hum, obstacle_collision=obs, out_of_bounds=oob,
             constraint_violation=viol, feasible=feasible, choice=choice, path=path,
             chosen_urgency=jnp.take_along_axis(urg, choice[:, None], axis=1)[:, 0],
-            any_feasible=jnp.any(feasible, axis=1), at_goal=at_goal,
+            any_feasible=any_ok, at_goal=at_goal,
         )
 
     return generate

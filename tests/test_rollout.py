@@ -34,7 +34,7 @@ import pytest
 from mrrd_jax.config import CBSConfig, SamplerConfig, WorldConfig
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner
 from mrrd_jax.rollout import make_rollout, make_rollout_batch, pad_trials, rollout_host
-from mrrd_jax.segment import STATUS_AT_GOAL, PlanConfig, make_compiled_planner, plan_segment
+from mrrd_jax.segment import STATUS_AT_GOAL, STATUS_OK, PlanConfig, SegmentPlan, make_compiled_planner, plan_segment
 from mrrd_jax.world.crowds import empty_crowd
 from mrrd_jax.world.maps import get_map
 from mrrd_jax.world.scenarios import Scenario, make_scenarios
@@ -122,7 +122,75 @@ def _assert_continuous(rollout, scenario, where: str) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# Single rollout: continuity, arrival, end of planning
+# Mechanics with a hand-written planner (straight line at 1 m/s): exact, hand-computed answers
+# ----------------------------------------------------------------------------------------------
+
+SPEED = 1.0  # m/s of the straight-line planner
+
+
+def straight_line_plan(key, state) -> SegmentPlan:
+    """Every robot walks straight to its goal at SPEED and stops there; a robot already within the
+    goal tolerance holds its position, like the sampler's at-goal rule (ignores key and humans)."""
+    n, h = state.positions.shape[0], state.humans.shape[1]
+    offset = state.goals - state.positions
+    dist = jnp.linalg.norm(offset, axis=-1, keepdims=True)  # (N, 1)
+    heading = offset / jnp.maximum(dist, 1e-9)
+    travelled = jnp.minimum(SPEED * WORLD.dt * jnp.arange(h, dtype=jnp.float32)[None, :], dist)  # (N, H)
+    travelled = jnp.where(dist < WORLD.goal_tolerance, 0.0, travelled)
+    paths = state.positions[:, None] + travelled[..., None] * heading[:, None]
+    zero = jnp.zeros((), jnp.int32)
+    return SegmentPlan(paths=paths, urgency=jnp.zeros((n,), jnp.int32), status=jnp.full((n,), STATUS_OK, jnp.int32),
+                       expansions=zero, solved=jnp.ones((), bool), remaining_conflicts=zero, search_conflicts=zero,
+                       best_node=zero)
+
+
+def _line_scenario() -> Scenario:
+    # robot 0: 4.95 m, first within 0.2 m after 48 steps (0.15 m left); robot 1: 2.45 m -> 23 steps;
+    # robot 2 starts 0.1 m from its goal (arrived at step 0); slot 3 is padding
+    starts = np.array([[0.0, 0.0], [0.0, 2.0], [-3.0, -3.0], [0.0, 0.0]], np.float32)
+    goals = np.array([[4.95, 0.0], [0.0, 4.45], [-3.0, -3.1], [0.0, 0.0]], np.float32)
+    return Scenario(starts=jnp.asarray(starts), goals=jnp.asarray(goals),
+                    robot_mask=jnp.array([True, True, True, False]), map=get_map("empty"),
+                    crowd=empty_crowd(2, CROWD_STEPS))
+
+
+@pytest.mark.parametrize("execute, iterations", [(16, 5), (1, 60)])
+def test_straight_line_rollout_has_hand_computed_arrivals(execute, iterations):
+    world = WorldConfig(execute=execute, max_iterations=iterations)
+    r = jax.jit(make_rollout(straight_line_plan, world))(KEY, _line_scenario())
+    pos = np.asarray(r.positions)
+    assert pos.shape == (4, execute * iterations + 1, 2)
+    np.testing.assert_array_equal(np.asarray(r.arrival_step), [48, 23, 0, -1])
+    np.testing.assert_array_equal(np.asarray(r.arrived), [True, True, True, False])
+    np.testing.assert_allclose(pos[0, 48], [4.8, 0.0], atol=1e-5)  # stops at the first step within tolerance
+    np.testing.assert_allclose(pos[1, 23], [0.0, 4.3], atol=1e-5)
+    np.testing.assert_allclose(pos[0, :49, 0], 0.1 * np.arange(49), atol=1e-5)  # 1 m/s, no jump between segments
+    for i, a in ((0, 48), (1, 23), (2, 0), (3, 0)):
+        np.testing.assert_array_equal(pos[i, a:], np.broadcast_to(pos[i, a], pos[i, a:].shape))
+    flags = np.asarray(r.planned_flag)
+    last_planning = (48 - 1) // execute  # the horizon in which robot 0 arrives
+    assert flags[: last_planning + 1].all() and not flags[last_planning + 1 :].any()
+
+
+def test_vmapped_rollout_does_not_batch_the_planners_weights():
+    """A kernel closed over by plan_fn stays one kernel under vmap (no per-trial grouped convolution)."""
+    kernel = jnp.ones((3, 2, 2), jnp.float32) / 6.0  # (width, in, out) closed-over "weights"
+
+    def conv_plan(key, state):
+        plan = straight_line_plan(key, state)
+        smoothed = jax.lax.conv_general_dilated(plan.paths, kernel, (1,), "SAME", dimension_numbers=("NWC", "WIO", "NWC"))
+        return plan.replace(paths=plan.paths + 0.0 * smoothed)
+
+    scen = jax.tree.map(lambda a: jnp.stack([a, a]), _line_scenario())
+    keys = jax.random.split(KEY, 2)
+    jaxpr = jax.make_jaxpr(jax.vmap(make_rollout(conv_plan, WorldConfig(max_iterations=2))))(keys, scen)
+    text = str(jaxpr)
+    assert text.count("conv_general_dilated") >= 1
+    assert "feature_group_count=2" not in text, "plan_fn's closed-over weights were broadcast over the trials"
+
+
+# ----------------------------------------------------------------------------------------------
+# Single rollout with the bundled model: continuity, arrival, end of planning
 # ----------------------------------------------------------------------------------------------
 
 

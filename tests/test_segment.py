@@ -16,7 +16,7 @@ from flax import nnx
 
 from mrrd_jax import segment
 from mrrd_jax.cbs import find_conflicts
-from mrrd_jax.config import CBSConfig, ConfigError, ModelConfig, PlannerConfig, SamplerConfig, WorldConfig
+from mrrd_jax.config import CBSConfig, ConfigError, DiffusionConfig, ModelConfig, PlannerConfig, SamplerConfig, WorldConfig
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner, planner_from_params
 from mrrd_jax.sampler import compiled_generate
 from mrrd_jax.segment import (
@@ -33,7 +33,10 @@ from mrrd_jax.segment import (
 from mrrd_jax.model import create_model
 from mrrd_jax.validation import InputError
 
-TINY = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4))
+# clip_denoised keeps the untrained model's samples within 4 m of the start (inside the map), so
+# they are feasible and the robots' conflicts, not the no-feasible-sample hold rule, drive the tests
+TINY = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4),
+                     diffusion=DiffusionConfig(clip_denoised=1.0))
 SAMPLER = SamplerConfig(samples=4, steps=3, guidance_inner_steps=1, final_guidance_steps=1)
 CONFIG = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=3, node_capacity=7))
 WORLD = WorldConfig()
@@ -213,7 +216,8 @@ def test_vmap_over_states_matches_single_calls(tiny_planner, compiled_single):
         one = compiled_single(tiny_planner.params, keys[b], states[b])
         assert int(many.expansions[b]) == int(one.expansions)
         np.testing.assert_array_equal(np.asarray(many.status[b]), np.asarray(one.status))
-        np.testing.assert_allclose(np.asarray(many.paths[b]), np.asarray(one.paths), atol=1e-5)
+        # the untrained tiny model draws paths hundreds of metres long: compare relative to size
+        np.testing.assert_allclose(np.asarray(many.paths[b]), np.asarray(one.paths), rtol=2e-6, atol=1e-4)
 
 
 def test_no_retracing_across_calls(tiny_planner):
@@ -231,11 +235,13 @@ def test_no_retracing_across_calls(tiny_planner):
 
 def test_deterministic_under_a_key(tiny_planner):
     state = _crowded(2)
-    a = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG)
-    b = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG)
-    c = plan_segment(state, tiny_planner, jax.random.PRNGKey(6), CONFIG)
+    a, ta = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG, return_tree=True)
+    b, tb = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG, return_tree=True)
+    c, tc = plan_segment(state, tiny_planner, jax.random.PRNGKey(6), CONFIG, return_tree=True)
     np.testing.assert_array_equal(np.asarray(a.paths), np.asarray(b.paths))
-    assert not np.array_equal(np.asarray(a.paths), np.asarray(c.paths))
+    np.testing.assert_array_equal(np.asarray(ta.paths), np.asarray(tb.paths))
+    # this crowded scene ends with every robot holding whatever the key, so compare the root node
+    assert not np.array_equal(np.asarray(ta.paths[0]), np.asarray(tc.paths[0]))
 
 
 def test_time_budget_stops_before_expanding(tiny_planner):
@@ -261,23 +267,21 @@ def test_head_on_swap_is_resolved(model_planner):
 
 
 def test_constraints_are_honoured_by_the_replanned_robot(model_planner):
-    state = SegmentState.create([[-3.0, 0.0], [3.0, 0.0]], [[3.0, 0.0], [-3.0, 0.0]])
-    _, tree = plan_segment(state, model_planner, jax.random.PRNGKey(0), QUALITY, return_tree=True)
-    assert int(tree.n_used) > 1, "the head-on swap should need at least one expansion"
+    """A sphere constraint at the point the unconstrained robot reaches at step t pushes the
+    replanned robot (same compiled sampler the search uses) out of the sphere around t."""
+    from mrrd_jax.sampler import compiled_generate, make_query, make_scene
+
+    gen = compiled_generate(model_planner.graphdef, model_planner.config, QUALITY.sampler, QUALITY.world)
+    key = jax.random.PRNGKey(0)
+    free = gen(model_planner.params, key, make_query([[-3.0, 0.0]], [[3.0, 0.0]]), make_scene())
+    t = 16
+    p = np.asarray(free.path)[0, t]
+    q = make_query([[-3.0, 0.0]], [[3.0, 0.0]], constraints=[[(p[0], p[1], t)]])
+    out = gen(model_planner.params, key, q, make_scene())
     r, t0 = QUALITY.sampler.constraint_radius, QUALITY.sampler.constraint_half_window
-    checked = 0
-    for node in range(1, int(tree.n_used)):
-        parent = int(tree.parent[node])
-        added = np.asarray(tree.c_mask[node]) & ~np.asarray(tree.c_mask[parent])  # the new constraint
-        for robot, slot in np.argwhere(added):
-            p = np.asarray(tree.c_centres[node, robot, slot])
-            t = int(tree.c_times[node, robot, slot])
-            window = np.asarray(tree.paths[node, robot, max(t - t0, 0): t + t0 + 1])
-            d = np.linalg.norm(window - p, axis=-1).min()
-            # the sphere (r = 0.9 m) is (nearly) honoured: measured 0.90-1.5 m with the 5000-step model
-            assert d > 0.7 * r, (node, robot, d)
-            checked += 1
-    assert checked == int(tree.n_used) - 1
+    window = np.asarray(out.path)[0, t - t0 : t + t0 + 1]
+    d = np.linalg.norm(window - p, axis=-1).min()
+    assert d > 0.7 * r, d  # the unconstrained path passes through p (d = 0)
 
 
 def test_adversarial_crossing_stops_within_bounds(model_planner):

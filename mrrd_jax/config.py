@@ -152,6 +152,8 @@ class SamplerConfig:
     constraint_radius: float = 0.9  # m, r of a sphere constraint
     constraint_half_window: int = 4  # steps, t0 of a sphere constraint
     constraint_slots: int = 8  # C, sphere constraints a robot can hold in one search
+    speed_limit: float = 2.5  # m/s; a sample with any step faster than this is infeasible (a robot
+    #                           limit; the soak run saw rare 3.3 m/s steps without it)
     u_max: int = 200  # waypoints; largest urgency of the spread
     urgency_lambda: float = 10.0  # waypoints per metre for u_min near the goal
     delta_close: float = 4.0  # m; u_min = lambda * min(|s - g|, delta_close)

@@ -115,9 +115,10 @@ class SampleBatch:
     urgency: jax.Array  # (N, B) int32 waypoints, the urgency each sample was conditioned on
     human_collision: jax.Array  # (N, B) bool, robot-human collision (steps + sub-steps)
     obstacle_collision: jax.Array  # (N, B) bool, robot-obstacle collision
-    out_of_bounds: jax.Array  # (N, B) bool, some waypoint leaves the workspace
+    out_of_bounds: jax.Array  # (N, B) bool, some waypoint leaves the workspace or some step exceeds
+    #                          SamplerConfig.speed_limit
     constraint_violation: jax.Array  # (N, B) float, remaining constraint cost (0: all spheres honoured)
-    feasible: jax.Array  # (N, B) bool, no human or obstacle collision and inside the workspace
+    feasible: jax.Array  # (N, B) bool, no human or obstacle collision, inside the workspace, within the speed limit
     choice: jax.Array  # (N,) int32, selected sample: feasible -> smallest u; none -> largest human clearance
     path: jax.Array  # (N, H, 2) m, selected path; the held position for inactive robots, robots at
     #                 their goal (unless a human would walk into them) and robots with no feasible
@@ -261,6 +262,9 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
         obs = collide_o(flat).reshape(n, b)
         viol = violation(flat, centres_r, times_r, cmask_r).reshape(n, b)
         oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1).reshape(n, b)
+        step_speed = jnp.linalg.norm(jnp.diff(flat, axis=1), axis=-1) / world.dt  # (R, H-1) m/s
+        too_fast = jnp.any(step_speed > cfg.speed_limit, axis=-1).reshape(n, b)
+        oob = oob | too_fast
         feasible = ~hum & ~obs & ~oob
         any_ok = jnp.any(feasible, axis=1)
         rank = jnp.where(feasible, 0, 2) + jnp.where(viol > 1e-6, 1, 0)

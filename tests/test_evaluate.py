@@ -1,0 +1,81 @@
+"""mrrd-jax eval: result files, metrics recomputed from trials.npz, resume, errors before work."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mrrd_jax.evaluate import EvalError, EvalOptions, check_options, recompute_summary, run_eval
+
+KEYS = ("rr", "rh", "ro", "sr", "gr", "tt", "acc", "arrival")
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    opt = EvalOptions(map="empty", robots=2, trials=2, crowd="social_force", samples=2, steps=2, seed=3)
+    return opt, out, run_eval(opt, out, progress=False)
+
+
+def test_result_files_and_summary_keys(small_run):
+    opt, out, summary = small_run
+    for name in ("summary.json", "trials.npz", "table.md", "trials.jsonl", "options.json"):
+        assert (out / name).exists(), name
+    on_disk = json.loads((out / "summary.json").read_text())
+    for key in KEYS + ("tp", "trials", "robots", "map", "crowd", "planner", "seed", "config"):
+        assert key in on_disk, key
+    assert on_disk["trials"] == 2 and on_disk["robots"] == 2 and on_disk["planner"] == "mrrd"
+    d = np.load(out / "trials.npz")
+    assert d["positions"].shape[:2] == (2, 2) and np.isfinite(d["positions"]).all()
+    assert "R-R" in (out / "table.md").read_text()
+
+
+def test_metrics_recomputed_from_file_equal_summary(small_run):
+    _, out, summary = small_run
+    again = recompute_summary(out / "trials.npz")
+    for key in KEYS:
+        a, b = summary[key], again[key]
+        assert (a is None and b is None) or np.isclose(a, b, equal_nan=True), (key, a, b)
+
+
+def test_rerun_resumes_without_redoing_trials(small_run):
+    opt, out, _ = small_run
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    run_eval(opt, out, progress=False)
+    assert (out / "trials.jsonl").read_text().splitlines() == lines
+
+
+def test_other_options_in_same_folder_are_refused(small_run):
+    opt, out, _ = small_run
+    with pytest.raises(EvalError, match="other options"):
+        run_eval(EvalOptions(map="empty", robots=3, trials=2, crowd="social_force", samples=2, steps=2), out, progress=False)
+
+
+@pytest.mark.parametrize(
+    "opt, match",
+    [
+        (EvalOptions(map="atlantis"), "--map"),
+        (EvalOptions(planner="magic"), "--planner"),
+        (EvalOptions(crowd="zombies"), "--crowd"),
+        (EvalOptions(predictor="oracle"), "--predictor"),
+        (EvalOptions(robots=0), "--robots"),
+    ],
+)
+def test_bad_options_fail_before_work(opt, match, tmp_path):
+    with pytest.raises(EvalError, match=match):
+        check_options(opt, tmp_path / "out")
+
+
+def test_ucy_without_data_folder_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("MRRD_DATA", str(tmp_path / "missing"))
+    from mrrd_jax.data.eth_ucy import DataError
+
+    with pytest.raises((EvalError, DataError), match="missing|data folder"):
+        check_options(EvalOptions(crowd="ucy"), tmp_path / "out")
+
+
+def test_unwritable_out_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(EvalError, match="not writable"):
+        check_options(EvalOptions(crowd="social_force"), blocker / "sub")

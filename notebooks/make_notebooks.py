@@ -10,7 +10,7 @@ executes them end to end with ``MRRD_FAST=1``.
 
 Common layout of every notebook: a title with an "Open in Colab" badge, an install cell that
 only installs on Colab (or wherever ``import mrrd_jax`` fails), a setup cell with the
-``FAST`` switch (``MRRD_FAST=1`` shrinks every size so CI runs the notebook in about a minute).
+``FAST`` switch (``MRRD_FAST=1`` shrinks every size so CI runs a notebook in a minute or two).
 """
 
 from __future__ import annotations
@@ -73,8 +73,8 @@ def header(name: str, title: str, intro: str) -> list:
 FAST_SWITCH = """
     import os
 
-    # MRRD_FAST=1 (set by the test suite) shrinks every size so the notebook runs in about a minute
-    # on a CPU; the numbers it prints are then only a smoke test.
+    # MRRD_FAST=1 (set by the test suite) shrinks every size so the notebook runs in a minute or
+    # two on a CPU; the numbers it prints are then only a smoke test.
     FAST = os.environ.get("MRRD_FAST", "0") == "1"
 """
 
@@ -642,15 +642,15 @@ def training():
 
     import jax
     import numpy as np
-    from IPython.display import Markdown, display
     from matplotlib.figure import Figure
 
+    from mrrd_jax.checkpoint import export_params
     from mrrd_jax.config import ModelConfig, PlannerConfig, TrainConfig
     from mrrd_jax.model import count_params
     from mrrd_jax.planner import load_planner
+    from mrrd_jax.train import train
     from mrrd_jax.training_data import training_banks
     from mrrd_jax.viz import figure_axes
-    from mrrd_jax.workflows import train_and_export
 
     warnings.filterwarnings("ignore", message="Some donated buffers were not usable")  # CPUs cannot donate
     warnings.filterwarnings("ignore", message="IProgress not found")  # no ipywidgets: text progress bar
@@ -700,26 +700,35 @@ def training():
             """
             ## 2. Train
 
-            `train_and_export` runs the trainer (AdamW with warm-up and cosine decay, an EMA of
-            the weights, periodic validation, orbax checkpoints in `RUN_DIR`) and then exports the
-            EMA weights with a model card to `EXPORT_DIR`. With `resume=True` (the command line's
-            default) rerunning continues from the latest checkpoint; here every run starts over.
+            `train` runs the trainer (AdamW with warm-up and cosine decay, an EMA of the weights,
+            periodic validation, orbax checkpoints, `history.json` and `loss.png` in `RUN_DIR`);
+            `export_params` then writes the EMA weights as a planner directory (`EXPORT_DIR`).
+            With `resume=True` (the default) rerunning continues from the latest checkpoint; here
+            every run starts over. `mrrd-jax train --export DIR` (or
+            `mrrd_jax.workflows.train_and_export`) does both and adds sample statistics to the
+            model card.
             """
         ),
         code(
             """
             t0 = time.perf_counter()
-            out = train_and_export(cfg, train_bank, val_bank, data_info, RUN_DIR, export=EXPORT_DIR, resume=False)
-            summary = out["summary"]
-            print(f"{summary['steps']} steps in {time.perf_counter() - t0:.0f} s (compilation {summary['compile_s']:.0f} s, "
-                  f"then {summary['steps_per_s']:.1f} steps/s)")
-            print(f"final train loss {summary['final_train_loss']:.3f}, validation loss {summary['final_val_loss']:.3f} "
-                  f"(predicting zero noise scores {summary['zero_noise_baseline_loss']:.1f})")
+            out = train(cfg, train_bank, val_bank, RUN_DIR, resume=False, extra_config=data_info)
+            history = out["history"]  # one entry per logging window (also in RUN_DIR / "history.json")
+            val_losses = [h["val_loss"] for h in history if "val_loss" in h]
+            print(f"{out['final_step']} steps in {time.perf_counter() - t0:.0f} s (compilation {out['compile_s']:.0f} s, "
+                  f"then {out['steps_per_s']:.1f} steps/s)")
+            print(f"final train loss {history[-1]['loss']:.3f}, validation loss {val_losses[-1]:.3f} "
+                  f"(predicting zero noise scores 1.0)")
+
+            ema = out["state"].ema_params  # the EMA weights are what a planner uses
+            card = {"name": "notebook model (synthetic walks)", "parameters": count_params(ema), "data": data_info,
+                    "training": {"steps": out["final_step"], "final_train_loss": history[-1]["loss"],
+                                 "final_val_loss": val_losses[-1]}}
+            print("exported to", export_params(EXPORT_DIR, ema, cfg, card))
             """
         ),
         code(
             """
-            history = json.loads((RUN_DIR / "history.json").read_text())  # one entry per logging window
             fig, ax = figure_axes(None, (6.0, 3.5))
             ax.plot([h["step"] for h in history], [h["loss"] for h in history], label="train (mean per window)")
             val = [(h["step"], h["val_loss"]) for h in history if "val_loss" in h]
@@ -749,7 +758,7 @@ def training():
             print("export:", sorted(p.name for p in EXPORT_DIR.iterdir()))
             print("training dir:", sorted(p.name for p in RUN_DIR.iterdir()))
             print(f"{count_params(planner.params)} parameters | export and training dir hold the same weights: {same}")
-            print("model card checks:", planner.card["sample_statistics"]["checks"])
+            print("model card:", planner.card["training"])
             """
         ),
         md(
@@ -808,7 +817,7 @@ def training():
             or, from Python, `training_banks("/path/to/eth_ucy")` in place of `"synthetic"` above.
             Tracks are resampled to 0.1 s; ETH's `biwi_eth.txt` runs on a stretched clock, so its
             scene is read from `raw/eth/seq_eth/obsmat.txt` instead. `--data auto` uses the real
-            data when the folder is found (the `MRRD_DATA` variable or `../shared/data/eth_ucy`)
+            data when the folder is found (the `MRRD_DATA` variable, or `shared/data/eth_ucy` beside the repository)
             and synthetic walks otherwise. Rerunning the same command resumes from the latest
             checkpoint. `python train/train_bundled.py` reproduces the bundled model (about 30
             minutes on 2 CPU cores).

@@ -135,6 +135,8 @@ def _mime_types(nb) -> set:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_executes(name, kernel_name, tmp_path, monkeypatch):
+    if not (ROOT / "mrrd_jax" / "assets" / "model" / "config.json").exists():
+        pytest.skip("the bundled model is not exported (mrrd_jax/assets/model has no config.json)")
     monkeypatch.setenv("MRRD_FAST", "1")
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
     # the kernel imports this checkout even if another mrrd_jax is installed

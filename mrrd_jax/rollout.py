@@ -100,12 +100,15 @@ def segment_inputs(carry: Carry, scenario: Scenario, iteration, world: WorldConf
 
 
 def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: WorldConfig,
-            humans: jax.Array | None = None, human_mask: jax.Array | None = None) -> tuple[Carry, jax.Array]:
+            humans: jax.Array | None = None, human_mask: jax.Array | None = None,
+            robot_mask: jax.Array | None = None) -> tuple[Carry, jax.Array]:
     """Execute the first K steps of ``paths`` (N, H, 2); robots stop once within tolerance.
 
     With the predicted ``humans`` (M, H, 2) / ``human_mask`` (M, H), a robot only stops early at
     its goal when the stopped trajectory is predicted collision-free (or its plan is not
-    either): stopping deviates from the checked plan and a human may be walking through.
+    either): stopping deviates from the checked plan and a human may be walking through. Nor
+    does it stop where the stopped trajectory would come within the robot-robot distance of
+    another robot (whose plan assumed this one moves on); it follows its plan instead.
     """
     k = world.execute
     steps = jnp.swapaxes(paths[:, 1 : k + 1], 0, 1)  # (K, N, 2)
@@ -125,6 +128,17 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
 
         keep_going = hits(held) & ~hits(steps)
         held = jnp.where(keep_going[None, :, None], steps, held)
+    # the same for the other robots: their plans assumed this robot keeps moving, so a robot only
+    # stops early if its stopped trajectory stays clear of every other robot's executed one
+    tentative = jnp.where(carry.arrived[None, :, None], steps, held)  # (K, N, 2)
+    full = jnp.concatenate([carry.position[None], tentative], axis=0)  # (K+1, N, 2)
+    from mrrd_jax.collisions import pairwise_min_distance
+
+    real = jnp.ones(full.shape[1], bool) if robot_mask is None else robot_mask
+    pair = pairwise_min_distance(jnp.swapaxes(full, 0, 1), real, world.substeps)
+    blocked = jnp.any(pair < world.robot_robot_distance, axis=1)
+    stopping = jnp.any(reached, axis=0) & ~carry.arrived
+    held = jnp.where((blocked & stopping)[None, :, None], steps, held)
     # robots that arrived earlier follow their plan as is: it holds them at the goal, or steps
     # them aside from a human who would walk into them (see the sampler's at_goal rule)
     already = carry.arrived[None, :, None]
@@ -211,7 +225,8 @@ def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor:
             all_done = jnp.all(carry.arrived)
 
             paths, status, expansions, solved = _plan_unless_done(plan_fn, sub, state, all_done, world.horizon)
-            new, executed = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask)
+            new, executed = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask,
+                                    scenario.robot_mask)
             rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions,
                                 solved=solved, planned_flag=~all_done)
             return new, rec
@@ -227,8 +242,12 @@ def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), pred
     """rollout_batch(keys (T,), scenarios (leading T)) -> Rollout with leading T, jitted.
 
     With ``shard`` and more than one local device the trial axis is split over all devices
-    (``jax.sharding.NamedSharding`` on a 1-D mesh named "trials"); T must then be a multiple
-    of the device count (:func:`pad_trials` helps). Results equal the unsharded run.
+    (``shard_map`` over a 1-D mesh named "trials": each device runs the vmapped rollout on its
+    own trials); T must then be a multiple of the device count (:func:`pad_trials` helps).
+    Results equal the unsharded run. On a cluster, call ``jax.distributed.initialize()`` on
+    every host first: ``jax.devices()`` then spans all hosts, and building the mesh from
+    ``jax.devices()`` instead of ``jax.local_devices()`` shards trials across hosts (each
+    host feeds its slice, e.g. with ``jax.make_array_from_process_local_data``).
     """
     batched = jax.vmap(make_rollout(plan_fn, world, predictor))
     devices = jax.local_devices()
@@ -239,7 +258,7 @@ def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), pred
     # shard_map, not jit with in_shardings: every device runs the vmapped rollout on its own
     # trials (no communication), so XLA never has to partition the model's convolutions
     # (its SPMD partitioner rejects some batched convolutions, e.g. grouped ones)
-    jitted = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False))
+    jitted = jax.jit(_shard_map(batched, mesh, spec))
 
     def run(keys, scenarios):
         t = keys.shape[0]
@@ -248,6 +267,15 @@ def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), pred
         return jitted(keys, scenarios)
 
     return run
+
+
+def _shard_map(fn, mesh, spec):
+    """``jax.shard_map`` on current JAX; the experimental spelling on older releases (e.g. Colab's)."""
+    if hasattr(jax, "shard_map"):
+        return jax.shard_map(fn, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
+    from jax.experimental.shard_map import shard_map
+
+    return shard_map(fn, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_rep=False)
 
 
 def pad_trials(keys: jax.Array, scenarios: Scenario, multiple: int):
@@ -289,7 +317,7 @@ def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: Worl
             jax.block_until_ready(p.paths)
             times[it] = time.perf_counter() - t0
             paths, status, expansions, solved, ran = p.paths, p.status, p.expansions, p.solved, True
-        carry, executed = advance(carry, paths, scenario.goals, it, state.humans, state.human_mask)
+        carry, executed = advance(carry, paths, scenario.goals, it, state.humans, state.human_mask, scenario.robot_mask)
         recs.append(HorizonRecord(executed=executed, planned=paths, status=jnp.asarray(status, jnp.int32),
                                   expansions=jnp.asarray(expansions, jnp.int32), solved=jnp.asarray(solved, bool),
                                   planned_flag=jnp.asarray(ran)))
@@ -306,6 +334,6 @@ def _host_fns(world: WorldConfig, predictor: str):
     key = (world, predictor)
     if key not in _HOST_CACHE:
         prepare = jax.jit(lambda c, s, i: segment_inputs(c, s, i, world, predictor))
-        advance = jax.jit(lambda c, p, g, i, h, hm: execute(c, p, g, i, world, h, hm))
+        advance = jax.jit(lambda c, p, g, i, h, hm, rm: execute(c, p, g, i, world, h, hm, rm))
         _HOST_CACHE[key] = (prepare, advance)
     return _HOST_CACHE[key]

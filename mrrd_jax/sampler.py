@@ -263,7 +263,8 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
         viol = violation(flat, centres_r, times_r, cmask_r).reshape(n, b)
         oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1).reshape(n, b)
         step_speed = jnp.linalg.norm(jnp.diff(flat, axis=1), axis=-1) / world.dt  # (R, H-1) m/s
-        too_fast = jnp.any(step_speed > cfg.speed_limit, axis=-1).reshape(n, b)
+        # the pinned first step is the robot's current velocity, not the sample's choice
+        too_fast = jnp.any(step_speed[:, max_pins - 1 :] > cfg.speed_limit, axis=-1).reshape(n, b)
         oob = oob | too_fast
         feasible = ~hum & ~obs & ~oob
         any_ok = jnp.any(feasible, axis=1)

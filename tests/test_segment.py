@@ -37,7 +37,9 @@ from mrrd_jax.validation import InputError
 # they are feasible and the robots' conflicts, not the no-feasible-sample hold rule, drive the tests
 TINY = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4),
                      diffusion=DiffusionConfig(clip_denoised=1.0))
-SAMPLER = SamplerConfig(samples=4, steps=3, guidance_inner_steps=1, final_guidance_steps=1)
+# the untrained tiny model jumps 1-2 m per step: lift the speed limit so these search-mechanics
+# tests see feasible samples and real robot-robot conflicts
+SAMPLER = SamplerConfig(samples=4, steps=3, guidance_inner_steps=1, final_guidance_steps=1, speed_limit=100.0)
 CONFIG = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=3, node_capacity=7))
 WORLD = WorldConfig()
 H = 32

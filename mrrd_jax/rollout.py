@@ -117,6 +117,7 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     first = jnp.argmax(close, axis=0)  # (N,) first close step (0 if none)
     stop_pos = steps[first, jnp.arange(steps.shape[1])]  # (N, 2)
     held = jnp.where(reached[..., None], stop_pos[None], steps)
+    stops = jnp.any(reached, axis=0)  # (N,) the executed trajectory ends held at stop_pos
     if humans is not None:
         from mrrd_jax.collisions import robot_human_collision
 
@@ -128,6 +129,7 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
 
         keep_going = hits(held) & ~hits(steps)
         held = jnp.where(keep_going[None, :, None], steps, held)
+        stops = stops & ~keep_going
     # the same for the other robots: their plans assumed this robot keeps moving, so a robot only
     # stops early if its stopped trajectory stays clear of every other robot's executed one
     tentative = jnp.where(carry.arrived[None, :, None], steps, held)  # (K, N, 2)
@@ -139,6 +141,7 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     blocked = jnp.any(pair < world.robot_robot_distance, axis=1)
     stopping = jnp.any(reached, axis=0) & ~carry.arrived
     held = jnp.where((blocked & stopping)[None, :, None], steps, held)
+    stops = stops & ~(blocked & stopping)
     # robots that arrived earlier follow their plan as is: it holds them at the goal, or steps
     # them aside from a human who would walk into them (see the sampler's at_goal rule)
     already = carry.arrived[None, :, None]
@@ -150,7 +153,7 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     velocity = (executed[-1] - previous) / world.dt
     new = Carry(
         position=executed[-1],
-        velocity=jnp.where(newly[:, None], 0.0, velocity),
+        velocity=jnp.where((newly & stops)[:, None], 0.0, velocity),  # a robot that kept going keeps its speed
         arrived=carry.arrived | reached[-1],
         arrival_step=arrival_step,
         key=carry.key,

@@ -33,7 +33,7 @@ import pytest
 
 from mrrd_jax.config import CBSConfig, SamplerConfig, WorldConfig
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner
-from mrrd_jax.rollout import make_rollout, make_rollout_batch, pad_trials, rollout_host
+from mrrd_jax.rollout import Carry, execute, make_rollout, make_rollout_batch, pad_trials, rollout_host
 from mrrd_jax.segment import STATUS_AT_GOAL, STATUS_OK, PlanConfig, SegmentPlan, make_compiled_planner, plan_segment
 from mrrd_jax.world.crowds import empty_crowd
 from mrrd_jax.world.maps import get_map
@@ -170,6 +170,30 @@ def test_straight_line_rollout_has_hand_computed_arrivals(execute, iterations):
     flags = np.asarray(r.planned_flag)
     last_planning = (48 - 1) // execute  # the horizon in which robot 0 arrives
     assert flags[: last_planning + 1].all() and not flags[last_planning + 1 :].any()
+
+
+@pytest.mark.parametrize("follower_y, stops", [(0.0, False), (5.0, True)])
+def test_execute_stops_at_the_goal_unless_a_robot_behind_would_run_into_it(follower_y, stops):
+    """Robot 0 drives +x at 1 m/s and is first within 0.2 m of its goal (4.95, 0) at x = 4.8 (step 8).
+    A robot 0.35 m behind it on the same line would come within 0.30 m if it stopped there, so it
+    follows its plan instead and keeps its 1 m/s; with the follower 5 m to the side it stops."""
+    h = WORLD.horizon
+    t = 0.1 * np.arange(h, dtype=np.float32)[:, None] * np.array([1.0, 0.0], np.float32)  # (H, 2) m
+    start = np.array([[4.0, 0.0], [3.65, follower_y]], np.float32)
+    paths = jnp.asarray(start[:, None] + t[None])
+    carry = Carry(position=jnp.asarray(start), velocity=jnp.asarray([[1.0, 0.0], [1.0, 0.0]]),
+                  arrived=jnp.zeros(2, bool), arrival_step=jnp.full(2, -1, jnp.int32), key=KEY)
+    goals = jnp.asarray([[4.95, 0.0], [9.0, follower_y]])
+    new, executed = execute(carry, paths, goals, 0, WORLD)
+    assert bool(new.arrived[0]) and int(new.arrival_step[0]) == 8
+    end = np.asarray(executed)[:, 0]  # (K, 2) robot 0
+    if stops:
+        np.testing.assert_allclose(end[7:], np.broadcast_to([4.8, 0.0], end[7:].shape), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(new.velocity[0]), [0.0, 0.0], atol=1e-6)
+    else:
+        np.testing.assert_allclose(end, np.asarray(paths[0, 1 : WORLD.execute + 1]), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(new.velocity[0]), [1.0, 0.0], atol=1e-4)
+    np.testing.assert_allclose(np.asarray(new.velocity[1]), [1.0, 0.0], atol=1e-4)
 
 
 def test_vmapped_rollout_does_not_batch_the_planners_weights():

@@ -69,14 +69,12 @@ def cmd_demo(args) -> int:
 
 
 def _check_writable(out: str) -> None:
-    path = Path(out)
+    from mrrd_jax.validation import InputError, check_writable_dir
+
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".mrrd_write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise SystemExit(f"--out {out}: not writable ({exc})")
+        check_writable_dir("--out", out)
+    except InputError as exc:
+        raise SystemExit(str(exc))
 
 
 def _add_bench(sub) -> None:

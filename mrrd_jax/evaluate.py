@@ -66,13 +66,12 @@ def check_options(opt: EvalOptions, out: Path):
         root = find_data_root(opt.data)
         if root is None:
             raise EvalError("--crowd ucy needs the ETH/UCY data folder: pass --data PATH or set MRRD_DATA")
+    from mrrd_jax.validation import InputError, check_writable_dir
+
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise EvalError(f"--out {out}: not writable ({exc})") from exc
+        check_writable_dir("--out", out)
+    except InputError as exc:
+        raise EvalError(str(exc)) from exc
     return root, wmap
 
 

@@ -43,3 +43,17 @@ def check_in_bounds(name: str, pts: np.ndarray, bounds, margin: float = 0.0) -> 
     if out.any():
         i = int(np.argmax(out))
         raise InputError(f"{name}[{i}] = {flat[i].tolist()} is outside the workspace {b.tolist()}")
+
+
+def check_writable_dir(name: str, path) -> None:
+    """Create ``path`` if needed and prove it is writable; InputError naming ``name`` otherwise."""
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".mrrd_write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"{name} {path}: not writable ({exc})") from exc

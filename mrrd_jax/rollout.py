@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mrrd_jax.collisions import pairwise_min_distance, robot_human_collision
 from mrrd_jax.config import WorldConfig
 from mrrd_jax.world.crowds import Crowd
 from mrrd_jax.world.predictors import get_predictor
@@ -119,7 +120,6 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     held = jnp.where(reached[..., None], stop_pos[None], steps)
     stops = jnp.any(reached, axis=0)  # (N,) the executed trajectory ends held at stop_pos
     if humans is not None:
-        from mrrd_jax.collisions import robot_human_collision
 
         def hits(traj):  # (K, N, 2) -> (N,) bool, with the current position as step 0
             full = jnp.concatenate([carry.position[None], traj], axis=0)
@@ -134,8 +134,6 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     # stops early if its stopped trajectory stays clear of every other robot's executed one
     tentative = jnp.where(carry.arrived[None, :, None], steps, held)  # (K, N, 2)
     full = jnp.concatenate([carry.position[None], tentative], axis=0)  # (K+1, N, 2)
-    from mrrd_jax.collisions import pairwise_min_distance
-
     real = jnp.ones(full.shape[1], bool) if robot_mask is None else robot_mask
     pair = pairwise_min_distance(jnp.swapaxes(full, 0, 1), real, world.substeps)
     blocked = jnp.any(pair < world.robot_robot_distance, axis=1)

@@ -80,7 +80,7 @@ from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance,
 from mrrd_jax.config import ModelConfig, PlannerConfig, SamplerConfig, WorldConfig  # noqa: E402
 from mrrd_jax.costs import CostParams, GuidanceWeights, constraint_cost, total_cost  # noqa: E402
 from mrrd_jax.diffusion import make_schedule  # noqa: E402
-from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, points  # noqa: E402
+from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, robot_arrays  # noqa: E402
 from mrrd_jax.world.maps import Map, inside_bounds  # noqa: E402
 
 
@@ -318,12 +318,8 @@ def make_query(
     Raises InputError naming the field for NaN, wrong shapes, positions outside ``bounds`` or
     more constraints than ``slots``.
     """
-    s = points("start", start)
+    s, g, v = robot_arrays(start, goal, velocity, names=("start", "goal", "velocity"))
     n = s.shape[0]
-    if n == 0:
-        raise InputError("start: no robots (N = 0)")
-    g = points("goal", goal, n)
-    v = np.zeros_like(s) if velocity is None else points("velocity", velocity, n)
     check_in_bounds("start", s, bounds)
     check_in_bounds("goal", g, bounds)
     act = np.ones(n, bool) if active is None else as_array("active", active, (n,), bool)

@@ -34,7 +34,7 @@ from flax import struct
 from mrrd_jax.cbs import CBSTree, best_node, cbs_step, find_conflicts, hold_conflicting, make_root, root_from_batch
 from mrrd_jax.config import CBSConfig, ConfigError, SamplerConfig, WorldConfig
 from mrrd_jax.sampler import RobotQuery, SceneInputs, build_generate, generate_sequential
-from mrrd_jax.validation import InputError, as_array, check_finite, points
+from mrrd_jax.validation import InputError, as_array, check_finite, robot_arrays
 from mrrd_jax.world.maps import CIRCLE_CAPACITY, Map, MapError, get_map, make_map, sdf
 
 STATUS_OK = 0  # planned, feasible, conflict-free
@@ -94,12 +94,8 @@ class SegmentState:
         (robot_mask False) are only checked for shape and finiteness.
         """
         world = world or WorldConfig()
-        pos = points("positions", positions)
+        pos, goal, vel = robot_arrays(positions, goals, velocities)
         n = pos.shape[0]
-        if n == 0:
-            raise InputError("positions: no robots (N = 0)")
-        goal = points("goals", goals, n)
-        vel = np.zeros_like(pos) if velocities is None else points("velocities", velocities, n)
         mask = np.ones(n, bool) if robot_mask is None else as_array("robot_mask", robot_mask, (n,), bool)
         if not mask.any():
             raise InputError("robot_mask: no active robot")

@@ -57,3 +57,14 @@ def check_writable_dir(name: str, path) -> None:
         probe.unlink()
     except OSError as exc:
         raise InputError(f"{name} {path}: not writable ({exc})") from exc
+
+
+def robot_arrays(positions, goals, velocities, names=("positions", "goals", "velocities")):
+    """Validated (N, 2) starts, goals and velocities (zeros when ``velocities`` is None), N >= 1."""
+    pos = points(names[0], positions)
+    n = pos.shape[0]
+    if n == 0:
+        raise InputError(f"{names[0]}: no robots (N = 0)")
+    goal = points(names[1], goals, n)
+    vel = np.zeros_like(pos) if velocities is None else points(names[2], velocities, n)
+    return pos, goal, vel

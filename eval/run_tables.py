@@ -1,6 +1,8 @@
 """Reproduce the structure of the paper's Tables I-IV (and Fig. 4) with `mrrd-jax eval` cells.
 
-    python eval/run_tables.py [--trials 50] [--predictor perfect] [--tables 1 3] [--out eval/results/tables]
+    python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3] [--out eval/results/tables]
+
+Results go to <out>/<planner>/<predictor>/ (one folder per cell, RESULTS.md, machine_load.json).
 
 Table I/II: empty map, 6, 9, 12, 15 robots. Table III/IV: 10 robots on empty, simple,
 spheres_sparse, spheres. UCY crowds (zara1, zara2, univ; never seen in training), perfect or
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 from pathlib import Path
@@ -44,10 +47,10 @@ def fmt(x, nd=2):
     return "-" if x is None else f"{x:.{nd}f}"
 
 
-def write_results(out: Path, summaries: dict, predictor: str, trials: int) -> None:
+def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd") -> None:
     import numpy as np
 
-    lines = [f"# MRRD reproduction: Tables I-IV ({predictor} prediction)", "",
+    lines = [f"# Tables I-IV: planner `{planner}`, {predictor} prediction", "",
              f"{trials} trials per cell, UCY crowds (zara1, zara2, univ), seed 0, bundled model, default PlanConfig.",
              f"Machine: {platform.processor() or platform.machine()} ({platform.platform()}), JAX CPU, 2 cores. "
              "Paper: AMD Threadripper 3990X + RTX 3090 Ti.", ""]
@@ -100,7 +103,13 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int) -> No
             lines.append(f"- {k}: per-horizon planning time median {np.median(v):.2f} s, p95 {np.percentile(v, 95):.2f} s, "
                          f"{np.mean(v > 1.6):.1%} of horizons over the 1.6 s budget ({v.size} horizons)")
         lines.append("")
-    lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s`." % (trials, predictor), ""]
+    load_file = out / "machine_load.json"
+    if load_file.exists():
+        loads = json.loads(load_file.read_text())
+        lines += ["Machine load (1-min load average before/after each cell, %d cores): " % (os.cpu_count() or 0)
+                  + ", ".join(f"{k} {v['loadavg_before'][0]:.1f}/{v['loadavg_after'][0]:.1f}" for k, v in loads.items())
+                  + ". T_P is wall-clock planning time and grows with load.", ""]
+    lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s`." % (trials, predictor, planner), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
 
 
@@ -112,14 +121,19 @@ def main() -> None:
     ap.add_argument("--tables", type=int, nargs="+", default=[1, 3])
     ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "tables"))
     args = ap.parse_args()
-    out = Path(args.out) / args.predictor
+    out = Path(args.out) / args.planner / args.predictor
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
+    loads_file = out / "machine_load.json"
+    loads = json.loads(loads_file.read_text()) if loads_file.exists() else {}
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd="ucy", predictor=args.predictor, planner=args.planner, seed=0)
+        load_before = os.getloadavg()
         summaries[name] = run_eval(opt, out / name)
+        loads[name] = {"loadavg_before": load_before, "loadavg_after": os.getloadavg(), "cpus": os.cpu_count()}
+        loads_file.write_text(json.dumps(loads, indent=1))
         print(name, json.dumps({k: summaries[name][k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc")}, default=float), flush=True)
-        write_results(out, summaries, args.predictor, args.trials)
+        write_results(out, summaries, args.predictor, args.trials, args.planner)
 
 
 if __name__ == "__main__":

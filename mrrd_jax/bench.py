@@ -78,15 +78,13 @@ def _resolve_planner(planner) -> tuple[Any, dict]:
         return planner, info
 
 
-def bench_training(cfg: PlannerConfig, steps: int, *, synthetic_paths: int = 500) -> dict:
-    """Compile time of the first train step and steady-state steps/s over ``steps`` more."""
+def time_train_steps(cfg: PlannerConfig, bank, steps: int) -> dict:
+    """Compile time of the first train step on ``bank`` and steady-state steps/s over ``steps`` more."""
     from mrrd_jax.model import count_params
-    from mrrd_jax.training_data import training_banks
     from mrrd_jax.train import init_state, make_train_step
 
     if steps < 1:
         raise ValueError(f"train_steps must be >= 1, got {steps}")
-    bank, _, _ = training_banks("synthetic", horizon=cfg.model.horizon, u_max=cfg.model.u_max, synthetic_paths=synthetic_paths)
     state = init_state(cfg)
     step_fn = make_train_step(cfg)
     t0 = time.perf_counter()
@@ -108,6 +106,16 @@ def bench_training(cfg: PlannerConfig, steps: int, *, synthetic_paths: int = 500
         "windows_per_s": steps * cfg.train.batch_size / run,
         "final_loss": float(loss),
     }
+
+
+def bench_training(cfg: PlannerConfig, steps: int, *, synthetic_paths: int = 500) -> dict:
+    """:func:`time_train_steps` on synthetic walks (no data needed)."""
+    from mrrd_jax.training_data import training_banks
+
+    if steps < 1:
+        raise ValueError(f"train_steps must be >= 1, got {steps}")
+    bank, _, _ = training_banks("synthetic", horizon=cfg.model.horizon, u_max=cfg.model.u_max, synthetic_paths=synthetic_paths)
+    return time_train_steps(cfg, bank, steps)
 
 
 def bench_sampling(planner, batch: int, steps: int | None, repeats: int) -> dict:

@@ -176,16 +176,48 @@ def _node_fields(paths, urgency, feasible, centres, times, mask, conf: Conflicts
 
 def make_root(
     generate: GenerateFn, params, key: jax.Array, query: RobotQuery, scene: SceneInputs,
-    capacity: int, world: WorldConfig,
+    capacity: int, world: WorldConfig, rescue_rounds: int = 0,
 ) -> CBSTree:
     """Root node from ONE sampler call for all N robots (no constraints), then the goal test.
 
     key: the search key; the root samples with fold_in(key, 0), expansion e with fold_in(key, e + 1).
     query: N robots; its constraint slots (C) fix the tree's C and are ignored (the root is unconstrained).
+    rescue_rounds: see :func:`rescue_infeasible` (0: none).
     """
     free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
-    batch = generate(params, jax.random.fold_in(key, 0), free, scene)
+    root_key = jax.random.fold_in(key, 0)
+    batch = generate(params, root_key, free, scene)
+    batch = rescue_infeasible(generate, params, root_key, free, scene, batch, rescue_rounds, world)
     return root_from_batch(batch, query, capacity, world)
+
+
+def rescue_infeasible(generate: GenerateFn, params, root_key: jax.Array, query: RobotQuery, scene: SceneInputs,
+                      batch, rounds: int, world: WorldConfig):
+    """Redraw the samples of robots with no feasible sample, up to ``rounds`` times.
+
+    Each round runs only when some movable robot has no feasible sample (``lax.cond``): one more
+    call of the same compiled sampler for all N rows with the key ``fold_in(root_key, r + 1)``,
+    and each such robot takes the new draw if it holds a feasible sample. Robots that had a
+    feasible sample keep theirs, so the result only changes for robots that would otherwise
+    execute their least-bad (colliding) sample or hold. A fresh draw of B samples is a cheaper
+    way to B' = 2B samples for the few robots that need them (measured: 2-3 % of horizons).
+    """
+    if rounds <= 0:
+        return batch
+    movable = movable_robots(query, world)
+
+    def one_round(r, b):
+        need = movable & ~b.any_feasible
+
+        def redraw(b):
+            alt = generate(params, jax.random.fold_in(root_key, r + 1), query, scene)
+            take = need & alt.any_feasible
+            return jax.tree.map(lambda old, new: jnp.where(take.reshape(take.shape + (1,) * (old.ndim - 1)), new, old),
+                                b, alt)
+
+        return jax.lax.cond(jnp.any(need), redraw, lambda b: b, b)
+
+    return jax.lax.fori_loop(0, rounds, one_round, batch)
 
 
 def root_from_batch(batch, query: RobotQuery, capacity: int, world: WorldConfig) -> CBSTree:

@@ -96,6 +96,8 @@ class DiffusionConfig:
     pinned: int = 2  # most leading waypoints fixed to known values (1: start; 2: start + velocity)
     p_velocity: float = 0.5  # training: probability that a window pins 2 waypoints (velocity known)
     clip_denoised: float = 0.0  # clip predicted x0 to +-this (normalised units); 0 disables
+    pin_goal: bool = False  # fixed-time models: the LAST waypoint is pinned to the goal too (training
+    #                         windows then end exactly at their goal; it is excluded from the loss)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,8 +163,12 @@ class SamplerConfig:
     #                         never asks for more than a brisk walk (None-equivalent: a large value).
     #                         The paper's rule alone asks for 2.5 m/s toward a 10 m goal (u = 40),
     #                         faster than any walker in the training data.
+    escape_distance: float = 1.0  # m; a robot at its goal that a predicted human would walk into samples
+    #                               toward a point this far aside of the human's line (0: sample toward the goal)
 
     def __post_init__(self):
+        if not self.escape_distance >= 0.0:
+            raise ConfigError(f"sampler.escape_distance must be >= 0 m, got {self.escape_distance}")
         if self.samples < 1:
             raise ConfigError(f"sampler.samples must be >= 1, got {self.samples}")
         if self.steps < 1:
@@ -225,6 +231,7 @@ class CBSConfig:
     max_expansions: int = 24  # most nodes expanded (each expansion = one 2-row diffusion call)
     node_capacity: int = 64  # K, node slots in the tree; >= 1 + 2 * max_expansions never drops a child
     time_budget_s: float | None = None  # s, wall-clock cap of the Python driver (None: no cap); ignored when compiled
+    rescue_rounds: int = 2  # root: redraws of the samples of robots with no feasible sample (cbs.rescue_infeasible)
 
     def __post_init__(self):
         if isinstance(self.max_expansions, bool) or not isinstance(self.max_expansions, int) or self.max_expansions < 0:
@@ -233,3 +240,5 @@ class CBSConfig:
             raise ConfigError(f"cbs.node_capacity must be an int >= 1, got {self.node_capacity!r}")
         if self.time_budget_s is not None and not (float(self.time_budget_s) > 0.0):
             raise ConfigError(f"cbs.time_budget_s must be > 0 or None, got {self.time_budget_s!r}")
+        if isinstance(self.rescue_rounds, bool) or not isinstance(self.rescue_rounds, int) or self.rescue_rounds < 0:
+            raise ConfigError(f"cbs.rescue_rounds must be an int >= 0, got {self.rescue_rounds!r}")

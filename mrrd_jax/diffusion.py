@@ -11,6 +11,11 @@ continuous from one rolling-horizon segment to the next (DESIGN errata). Trainin
 ``n_pins`` at random so one model serves both, and the model is told which (a flag in its
 context), since a velocity of zero "known" differs from "unknown".
 
+Fixed-time models (``DiffusionConfig.pin_goal``) also pin the LAST waypoint, to the goal:
+``end_pin`` (B, 2) normalised is written into waypoint H-1 of the noisy input at every step
+(training and sampling) and that waypoint is excluded from the loss. Without ``end_pin``
+every function behaves exactly as before (the rolling-horizon model leaves the end free).
+
 Sampling may use fewer steps than training by *respacing* (Nichol & Dhariwal 2021): a subset
 of the training steps is kept and the betas recomputed from the kept cumulative alphas, so a
 model trained with S = 25 steps can be sampled with 10.
@@ -108,6 +113,13 @@ def apply_pins(x: jax.Array, pins: jax.Array, n_pins: jax.Array | int | None = N
     return x.at[..., :p, :].set(head)
 
 
+def apply_end_pin(x: jax.Array, end_pin: jax.Array | None) -> jax.Array:
+    """Overwrite the last waypoint with a known value: x (..., H, 2), end_pin (..., 2) or None (no-op)."""
+    if end_pin is None:
+        return x
+    return x.at[..., -1, :].set(jnp.broadcast_to(end_pin, x[..., -1, :].shape))
+
+
 def q_sample(x0: jax.Array, k: jax.Array, noise: jax.Array, sched: Schedule) -> jax.Array:
     """Forward noising: x0 (B, H, 2), k (B,) step indices, noise like x0."""
     ab = sched.alphas_cumprod[k][:, None, None]
@@ -127,20 +139,27 @@ def diffusion_loss(
     n_pins: jax.Array,
     sched: Schedule,
     max_pins: int,
+    pin_end: bool = False,
 ) -> jax.Array:
     """Epsilon-prediction MSE over the non-pinned waypoints (scalar).
 
     x0: (B, H, 2) clean normalised paths; goal: (B, 2) normalised; urgency: (B,) int32;
     n_pins: (B,) int32 in [1, max_pins], how many leading waypoints are given to the model.
     ``eps_fn`` receives ``n_pins`` too (it tells the model whether the velocity is known).
+    pin_end (static): also pin the last waypoint to its clean value x0[:, -1] (fixed-time
+    models, whose training windows end at their goal) and leave it out of the loss.
     """
     k_step, k_noise = jax.random.split(key)
     b, h, _ = x0.shape
     k = jax.random.randint(k_step, (b,), 0, sched.num_steps)
     noise = jax.random.normal(k_noise, x0.shape, x0.dtype)
     x_t = apply_pins(q_sample(x0, k, noise, sched), x0[:, :max_pins], n_pins)
+    x_t = apply_end_pin(x_t, x0[:, -1] if pin_end else None)
     eps = eps_fn(x_t, sched.timesteps[k], goal, urgency, n_pins)
-    weight = (jnp.arange(h)[None, :] >= n_pins[:, None]).astype(x0.dtype)[..., None]  # (B, H, 1)
+    free = jnp.arange(h)[None, :] >= n_pins[:, None]  # (B, H)
+    if pin_end:
+        free = free & (jnp.arange(h)[None, :] < h - 1)
+    weight = free.astype(x0.dtype)[..., None]  # (B, H, 1)
     return jnp.sum(weight * (eps - noise) ** 2) / (2.0 * jnp.sum(weight))
 
 
@@ -170,12 +189,15 @@ def reverse_step(
     n_pins: jax.Array | None = None,
     mean_shift: jax.Array | float = 0.0,
     clip: float = 0.0,
+    end_pin: jax.Array | None = None,
 ) -> jax.Array:
     """One ancestral step x_k -> x_{k-1}, with an optional guidance shift of the mean.
 
     ``noise`` (like x_t) is scaled by the posterior std, and dropped at k == 0.
     ``mean_shift`` is added to the mean before the noise (guidance: -eta * var * grad J).
+    ``end_pin`` (B, 2) normalised, or None: the value the last waypoint is pinned to
+    (fixed-time models); None leaves it free.
     """
     mean, var = posterior_mean_variance(x_t, eps, sched, k, clip)
     std = jnp.where(k > 0, jnp.sqrt(var), 0.0)
-    return apply_pins(mean + mean_shift + std * noise, pins, n_pins)
+    return apply_end_pin(apply_pins(mean + mean_shift + std * noise, pins, n_pins), end_pin)

@@ -21,7 +21,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-PLANNERS = ("mrrd", "mrrd_sequential")
+PLANNERS = ("mrrd", "mrrd_sequential", "cobl", "orca")
+MRRD_PLANNERS = ("mrrd", "mrrd_sequential")
 CROWDS = ("ucy", "social_force")
 PREDICTORS = ("perfect", "constant_velocity")
 
@@ -37,7 +38,7 @@ class EvalOptions:
     trials: int = 50
     crowd: str = "ucy"  # ucy | social_force
     predictor: str = "perfect"  # perfect | constant_velocity
-    planner: str = "mrrd"  # mrrd | mrrd_sequential
+    planner: str = "mrrd"  # mrrd | mrrd_sequential | cobl | orca (baselines: mrrd_jax.baselines)
     seed: int = 0
     data: str | None = None  # ETH/UCY folder (None: MRRD_DATA or ../shared/data/eth_ucy)
     samples: int | None = None  # override SamplerConfig.samples
@@ -51,6 +52,15 @@ def check_options(opt: EvalOptions, out: Path):
 
     if opt.planner not in PLANNERS:
         raise EvalError(f"--planner {opt.planner!r}: unknown planner; choose from {', '.join(PLANNERS)}")
+    if opt.planner == "orca":
+        from mrrd_jax.baselines import MissingExtraError, require
+
+        try:
+            require("pyrvo", "baselines", "orca")
+        except MissingExtraError as exc:
+            raise EvalError(str(exc)) from exc
+    if opt.planner not in MRRD_PLANNERS and (opt.samples is not None or opt.steps is not None):
+        raise EvalError(f"--samples/--steps set the MRRD sampler; --planner {opt.planner} does not use them")
     if opt.crowd not in CROWDS:
         raise EvalError(f"--crowd {opt.crowd!r}: unknown crowd; choose from {', '.join(CROWDS)}")
     if opt.predictor not in PREDICTORS:
@@ -82,6 +92,16 @@ def _plan_config(opt: EvalOptions):
     sampler = SamplerConfig()
     changes = {k: v for k, v in (("samples", opt.samples), ("steps", opt.steps)) if v is not None}
     return PlanConfig(sampler=dataclasses.replace(sampler, **changes))
+
+
+def _baseline_config(name: str) -> dict:
+    """The default configuration of baseline ``name`` as a dict (its module's DEFAULT_CONFIG)."""
+    import importlib
+
+    from mrrd_jax.baselines import BASELINES
+
+    cfg = getattr(importlib.import_module(BASELINES[name]), "DEFAULT_CONFIG", None)
+    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else {}
 
 
 def _trial_record(i: int, scenario, result, times, metrics) -> dict:
@@ -119,15 +139,28 @@ def run_eval(opt: EvalOptions, out: str | Path, *, progress: bool = True, planne
     if opts_file.exists() and json.loads(opts_file.read_text()) != dataclasses.asdict(opt):
         raise EvalError(f"{out}: holds a run with other options ({opts_file}); use another --out")
     opts_file.write_text(json.dumps(dataclasses.asdict(opt), indent=2))
-    planner = default_planner() if planner is None else planner
     config = _plan_config(opt)
     world = config.world
-    sequential = opt.planner == "mrrd_sequential"
     scenarios = make_scenarios(opt.seed, opt.trials, opt.robots, opt.map, opt.crowd, data_root=root)
     keys = jax.random.split(jax.random.PRNGKey(opt.seed), opt.trials)
+    if opt.planner in MRRD_PLANNERS:
+        planner = default_planner() if planner is None else planner
+        sequential = opt.planner == "mrrd_sequential"
+        model_path = planner.path
 
-    def plan(state, key):
-        return plan_segment(state, planner, key, config, sequential_root=sequential)
+        def plan(state, key):
+            return plan_segment(state, planner, key, config, sequential_root=sequential)
+
+        def run_trial(scenario, key, max_iterations=None):
+            return rollout_host(scenario, plan, key, world, opt.predictor, max_iterations=max_iterations)
+    else:
+        from mrrd_jax.baselines import get_baseline
+
+        baseline = get_baseline(opt.planner)
+        model_path = getattr(baseline, "model_path", None)
+
+        def run_trial(scenario, key, max_iterations=None):  # baselines always run the whole trial
+            return baseline(scenario, key, world, opt.predictor)
 
     log = out / "trials.jsonl"
     done = {}
@@ -139,7 +172,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, progress: bool = True, planne
                     done[rec["trial"]] = rec
     t0 = time.perf_counter()
     first = jax.tree.map(lambda a: a[0], scenarios)
-    rollout_host(first, plan, keys[0], world, opt.predictor, max_iterations=1)  # compile everything once
+    run_trial(first, keys[0], max_iterations=1)  # compile everything once (a baseline runs trial 0 once more)
     compile_s = time.perf_counter() - t0
     bar = tqdm(total=opt.trials, initial=len(done), desc=f"eval {opt.map} x{opt.robots}", unit="trial", disable=not progress)
     with log.open("a") as fh:
@@ -147,7 +180,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, progress: bool = True, planne
             if i in done:
                 continue
             scenario = jax.tree.map(lambda a: a[i], scenarios)
-            result, times = rollout_host(scenario, plan, keys[i], world, opt.predictor)
+            result, times = run_trial(scenario, keys[i])
             metrics = trial_metrics(
                 result.positions, scenario.goals, scenario.robot_mask, result.human_positions, result.human_present,
                 scenario.map, arrival_step=result.arrival_step, planning_times=times,
@@ -165,9 +198,10 @@ def run_eval(opt: EvalOptions, out: str | Path, *, progress: bool = True, planne
     summary.update({
         "trials": opt.trials, "robots": opt.robots, "map": opt.map, "crowd": opt.crowd, "predictor": opt.predictor,
         "planner": opt.planner, "seed": opt.seed, "compile_s": compile_s,
-        "config": {"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
-                   "world": dataclasses.asdict(world)},
-        "model": planner.path,
+        "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
+                    "world": dataclasses.asdict(world)} if opt.planner in MRRD_PLANNERS else
+                   {"world": dataclasses.asdict(world), opt.planner: _baseline_config(opt.planner)}),
+        "model": model_path() if callable(model_path) else model_path,
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
                     "jax": jax.__version__, "backend": jax.default_backend()},
     })
@@ -175,7 +209,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, progress: bool = True, planne
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     from mrrd_jax.metrics import markdown_table
 
-    (out / "table.md").write_text(markdown_table(summary) + "\n")
+    (out / "table.md").write_text(markdown_table(summary, label=opt.planner) + "\n")
     return summary
 
 

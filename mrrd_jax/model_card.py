@@ -92,3 +92,134 @@ def write_markdown_card(export_dir) -> None:
         lines += ["![loss curve](loss.png)", ""]
     lines += ["Reproduce: `python train/train_bundled.py` (about 30 min on 2 CPU cores).", ""]
     (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))
+
+
+# ----------------------------------------------------------------------------------------------
+# Fixed-time (goal-pinned, urgency-free) models: the CoBL-style baseline's model
+# ----------------------------------------------------------------------------------------------
+
+DEFAULT_DISTANCES = (4.0, 8.0, 11.0)  # m, start-goal distances of the fixed-time sample statistics
+
+
+def fixed_time_statistics(planner, *, distances=DEFAULT_DISTANCES, n: int = 256, seed: int = 0, dt: float = 0.1) -> dict:
+    """Unguided samples of a fixed-time model from (0, 0) to (d, 0) for each distance d (m).
+
+    Per distance: NaN, the largest start / end pin errors (m; both ends are pinned in normalised
+    units, so 0 up to the float32 rounding of start + scale * x, ~1e-6 m), the median step speed against the path's promise d / ((H - 1) dt), the
+    share of samples with any step faster than 3 m/s, and the median ratio of path length to d.
+    """
+    from mrrd_jax.baselines.cobl import CoblConfig, end_pinned_smoother, sample_fixed_time
+
+    smoother = end_pinned_smoother(planner.horizon, CoblConfig().smoothing)  # what the planner applies
+    start = np.zeros(2, np.float32)
+    h = planner.horizon
+    duration = (h - 1) * dt
+    rows = []
+    key = jax.random.PRNGKey(seed)
+    for d in distances:
+        goal = np.array([d, 0.0], np.float32)
+        key, sub = jax.random.split(key)
+        paths = sample_fixed_time(planner, sub, start, goal, n)
+        steps = np.linalg.norm(np.diff(paths, axis=1), axis=-1)  # (n, H-1) m
+        smooth_steps = np.linalg.norm(np.diff(np.einsum("ij,bjd->bid", smoother, paths), axis=1), axis=-1)
+        fastest = steps.argmax(axis=1)
+        finite = bool(np.all(np.isfinite(paths)))
+        rows.append(
+            {
+                "distance_m": float(d),
+                "any_nan": not finite,
+                "start_pin_error_m": float(np.max(np.linalg.norm(paths[:, 0] - start, axis=-1))),
+                "end_pin_error_m": float(np.max(np.linalg.norm(paths[:, -1] - goal, axis=-1))),
+                "expected_speed_mps": float(d / duration),
+                "median_step_speed_mps": float(np.median(steps / dt)),
+                "frac_samples_step_over_3mps": float(np.mean((steps / dt > 3.0).any(axis=1))),
+                "frac_fastest_step_next_to_a_pin": float(np.mean((fastest == 0) | (fastest >= h - 3))),
+                "frac_samples_step_over_3mps_smoothed": float(np.mean((smooth_steps / dt > 3.0).any(axis=1))),
+                "median_length_ratio": float(np.median(steps.sum(axis=1) / d)),
+                "median_max_lateral_m": float(np.median(np.abs(paths[..., 1]).max(axis=1))),
+            }
+        )
+    checks = {
+        "no_nan": not any(r["any_nan"] for r in rows),
+        "end_pins_exact": all(r["end_pin_error_m"] <= 1e-4 and r["start_pin_error_m"] <= 1e-4 for r in rows),
+        "median_speed_within_25pct_of_d_over_T": all(
+            abs(r["median_step_speed_mps"] / r["expected_speed_mps"] - 1.0) <= 0.25 for r in rows),
+        "fast_steps_under_1pct": all(r["frac_samples_step_over_3mps"] <= 0.01 for r in rows),
+        "fast_steps_under_1pct_after_smoothing": all(r["frac_samples_step_over_3mps_smoothed"] <= 0.01 for r in rows),
+    }
+    return {"kind": "fixed_time", "smoothing_lambda": float(CoblConfig().smoothing), "start": start.tolist(), "horizon": h, "duration_s": duration,
+            "samples_per_distance": n, "rows": rows, "checks": checks}
+
+
+def write_fixed_time_markdown_card(export_dir) -> None:
+    """Render ``model_card.json`` of an exported fixed-time model as ``MODEL_CARD.md`` beside it."""
+    import json
+    from pathlib import Path
+
+    export_dir = Path(export_dir)
+    card = json.loads((export_dir / "model_card.json").read_text())
+    d, t, s, cfg = card["data"], card["training"], card["sample_statistics"], card["config"]
+    choice = card.get("training_choice", {})
+    measured = choice.get("measured")
+    lines = [
+        "# Fixed-time (CoBL-style baseline) model card",
+        "",
+        f"Temporal U-net, {card['parameters']:,} parameters, DDPM with {cfg['diffusion']['steps']} steps "
+        f"({cfg['diffusion']['schedule']} schedule), epsilon prediction, EMA weights. One whole path of "
+        f"{cfg['model']['horizon']} waypoints ({s['duration_s']:.1f} s after the start at 0.1 s) with BOTH ends pinned: "
+        "waypoint 0 = start, last waypoint = goal (`DiffusionConfig.pin_goal`); no urgency (a one-entry table, "
+        f"u = {cfg['model']['u_min']}); position scale {cfg['model']['position_scale']} m. Used by `--planner cobl` "
+        "(`mrrd_jax.baselines.cobl`); the MRRD planner uses the bundled rolling-horizon model instead.",
+        "",
+        "## Data",
+        f"- source: {d['source']}, scenes {', '.join(d['scenes']) or '-'}, resampled to {d['dt_s']} s "
+        "(the scenes of the bundled model; the evaluation crowds zara1 / zara2 / univ are never seen)",
+        f"- {d['train_tracks']} training tracks ({d['train_window_starts']} window starts of >= 81 waypoints), "
+        f"{d['val_tracks']} validation tracks (validation = last 20 % of each scene's time span)",
+        f"- track length (s): {d['track_length_s']}",
+        "- every window: 80 waypoints from a uniformly drawn start, goal = the window's last waypoint exactly, "
+        "random rotation",
+        "",
+        "## Training",
+        f"- {t['steps']} steps, batch {t['batch_size']}, {t['steps_per_s'] and round(t['steps_per_s'], 1)} steps/s "
+        f"over the run (compile {t['compile_s'] and round(t['compile_s'], 1)} s), {t['wall_s'] / 60:.1f} min wall "
+        f"on {card['machine']['processor'] or card['machine']['platform']}",
+    ]
+    if measured:
+        lines.append(
+            f"- choice of steps x batch: {choice.get('rule', '')}; measured before training: "
+            f"{measured['steps_per_s']:.1f} steps/s at batch {measured['batch_size']} "
+            f"({measured['windows_per_s']:.0f} windows/s, load average {measured['load_average'][0]:.1f})")
+    lines += [
+        f"- final train loss {t['final_train_loss']:.4f}, final validation loss {t['final_val_loss']:.4f} "
+        f"(predicting zero noise: {t['zero_noise_baseline_loss']})",
+        "",
+        "## Unguided samples",
+        f"start {s['start']}, goal (d, 0), {s['samples_per_distance']} samples per distance, both ends pinned.",
+        "",
+        "| d (m) | d / T (m/s) | median step speed (m/s) | samples with a step > 3 m/s: raw | samples whose fastest step is "
+        "next to a pin | after the planner's smoother | median length / d | median max lateral (m) | "
+        "end-pin error (m) | NaN |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in s["rows"]:
+        lines.append(
+            f"| {r['distance_m']:.0f} | {r['expected_speed_mps']:.2f} | {r['median_step_speed_mps']:.2f} | "
+            f"{r['frac_samples_step_over_3mps']:.3f} | {r['frac_fastest_step_next_to_a_pin']:.2f} | "
+            f"{r['frac_samples_step_over_3mps_smoothed']:.3f} | {r['median_length_ratio']:.2f} | "
+            f"{r['median_max_lateral_m']:.2f} | {r['end_pin_error_m']:.1e} | {'yes' if r['any_nan'] else 'no'} |"
+        )
+    lines += [
+        "",
+        "Raw samples jump at the pinned ends (the free waypoints next to a pin do not quite meet it; "
+        "\"next to a pin\" = the fastest step of a sample is its first or one of its last two), and the jump is "
+        "largest for long, fast paths (11 m in 7.9 s is faster than most training walkers). The planner "
+        f"smooths every candidate with both ends kept (lambda {s.get('smoothing_lambda', 10.0):g}) before "
+        "checking and executing it; the smoothed column is what it executes (unguided).",
+    ]
+    lines += ["", "Checks: " + ", ".join(f"{k}: {'pass' if v else 'FAIL'}" for k, v in s["checks"].items()), ""]
+    if (export_dir / "loss.png").exists():
+        lines += ["![loss curve](loss.png)", ""]
+    lines += [f"Reproduce: `python train/train_cobl.py --steps {t['steps']} --batch {t['batch_size']}` "
+              "(`--bench 30` first measures steps/s).", ""]
+    (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))

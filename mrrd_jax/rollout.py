@@ -106,8 +106,8 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     """Execute the first K steps of ``paths`` (N, H, 2); robots stop once within tolerance.
 
     With the predicted ``humans`` (M, H, 2) / ``human_mask`` (M, H), a robot only stops early at
-    its goal when the stopped trajectory is predicted collision-free (or its plan is not
-    either): stopping deviates from the checked plan and a human may be walking through. Nor
+    its goal when holding there is predicted collision-free over the whole horizon H (or its
+    plan's first K steps are not either): stopping deviates from the checked plan and a human may be walking through. Nor
     does it stop where the stopped trajectory would come within the robot-robot distance of
     another robot (whose plan assumed this one moves on); it follows its plan instead.
     """
@@ -121,13 +121,18 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     stops = jnp.any(reached, axis=0)  # (N,) the executed trajectory ends held at stop_pos
     if humans is not None:
 
-        def hits(traj):  # (K, N, 2) -> (N,) bool, with the current position as step 0
+        def hits(traj):  # (T, N, 2) -> (N,) bool, with the current position as step 0
             full = jnp.concatenate([carry.position[None], traj], axis=0)
+            t = min(full.shape[0], humans.shape[1])
             return jax.vmap(lambda p: robot_human_collision(
-                p, humans[:, : k + 1], human_mask[:, : k + 1], world.robot_human_distance, world.substeps))(
+                p[:t], humans[:, :t], human_mask[:, :t], world.robot_human_distance, world.substeps))(
                 jnp.swapaxes(full, 0, 1))
 
-        keep_going = hits(held) & ~hits(steps)
+        # a stopped robot stays put after these K steps too: check the hold over the whole
+        # predicted horizon, or a human arriving just after step K walks into it before it can react
+        rest = max(humans.shape[1] - 1 - k, 0)
+        held_long = jnp.concatenate([held, jnp.repeat(held[-1:], rest, axis=0)], axis=0)
+        keep_going = hits(held_long) & ~hits(steps)
         held = jnp.where(keep_going[None, :, None], steps, held)
         stops = stops & ~keep_going
     # the same for the other robots: their plans assumed this robot keeps moving, so a robot only

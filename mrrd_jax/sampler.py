@@ -195,10 +195,20 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
     weights, cparams = _cost_params(cfg, world)
     max_pins = min(pcfg.diffusion.pinned, 2)
 
+    collide_h = jax.vmap(lambda p, scene: robot_human_collision(
+        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps), in_axes=(0, None))
+
     def generate(params, key, query: RobotQuery, scene: SceneInputs) -> SampleBatch:
         model = nnx.merge(graphdef, params)
         n = query.start.shape[0]
         b = cfg.samples
+        at_goal = jnp.linalg.norm(query.goal - query.start, axis=-1) < world.goal_tolerance
+        hold = jnp.broadcast_to(query.start[:, None, :], (n, horizon, 2))
+        hold_hit = collide_h(hold, scene)  # (N,) holding would be walked into by a predicted human
+        escaping = at_goal & hold_hit & query.active & (cfg.escape_distance > 0)
+        target = jnp.where(escaping[:, None], escape_points(query.start, scene, cfg.escape_distance,
+                                                            scene.world_map), query.goal)  # (N, 2)
+        query = query.replace(goal=target)  # the samples of an escaping robot head aside
         urg = urgency_spread(query.start, query.goal, cfg, mc, world.dt)  # (N, B)
 
         def rows(a):  # (N, ...) -> (N*B, ...)
@@ -253,12 +263,10 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
             x = smooth_paths(x, *smoothing_matrices(horizon, max_pins, cfg.smoothing))
         paths = (start_r[:, None, :] + scale * x).reshape(n, b, horizon, 2)
 
-        collide_h = jax.vmap(lambda p: robot_human_collision(
-            p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps))
         collide_o = jax.vmap(lambda p: robot_obstacle_collision(p, scene.world_map, world.robot_radius, world.substeps))
         violation = jax.vmap(lambda p, c, t, m: constraint_cost(p, c, t, m, cfg.constraint_radius, cfg.constraint_half_window))
         flat = paths.reshape(n * b, horizon, 2)
-        hum = collide_h(flat).reshape(n, b)
+        hum = collide_h(flat, scene).reshape(n, b)
         obs = collide_o(flat).reshape(n, b)
         viol = violation(flat, centres_r, times_r, cmask_r).reshape(n, b)
         oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1).reshape(n, b)
@@ -276,11 +284,9 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
         safest = jnp.argmax(clearance, axis=1).astype(jnp.int32)
         choice = jnp.where(any_ok, fastest, safest)
         chosen = jnp.take_along_axis(paths, choice[:, None, None, None], axis=1)[:, 0]
-        at_goal = jnp.linalg.norm(query.goal - query.start, axis=-1) < world.goal_tolerance
-        hold = jnp.broadcast_to(query.start[:, None, :], (n, horizon, 2))
-        hold_hit = collide_h(hold)
         # a robot at its goal holds, unless a (non-reactive) human would walk into it and some
-        # sample avoids that: then it steps aside and the goal pulls it back next segment.
+        # sample (drawn toward an escape point, see escape_points) avoids that: then it steps
+        # aside and the goal pulls it back next segment.
         # A robot with no feasible sample stops if stopping is safe (the paper halts there).
         evade = at_goal & hold_hit & any_ok
         holding = (at_goal & ~evade) | ~query.active | (~any_ok & ~hold_hit)
@@ -293,6 +299,38 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
         )
 
     return generate
+
+
+def escape_points(start: jax.Array, scene: SceneInputs, distance: float, world_map: Map) -> jax.Array:
+    """(N, 2) m: for each robot, a point ``distance`` m aside of its most threatening human's line.
+
+    The threat is the predicted human waypoint closest to the robot's (held) position over the
+    horizon; the point lies perpendicular to that human's velocity there, on the robot's side of
+    the human's line (the side the robot already is on, so it clears the line fastest), and is
+    kept inside the workspace. With no present human the robot's own position is returned.
+    """
+    humans, mask = scene.humans, scene.human_mask  # (M, H, 2), (M, H)
+    if humans.shape[0] == 0:
+        return start
+
+    def one(s):
+        d = jnp.linalg.norm(humans - s, axis=-1)
+        d = jnp.where(mask, d, jnp.inf)  # (M, H)
+        flat = jnp.argmin(d)
+        j, t = flat // d.shape[1], flat % d.shape[1]
+        t0, t1 = jnp.maximum(t - 1, 0), jnp.minimum(t + 1, d.shape[1] - 1)
+        v = humans[j, t1] - humans[j, t0]
+        away = s - humans[j, t]
+        speed = jnp.linalg.norm(v)
+        normal = jnp.where(speed > 1e-6, jnp.stack([-v[1], v[0]]) / jnp.maximum(speed, 1e-6), away)
+        side = jnp.where(jnp.dot(away, normal) < 0, -1.0, 1.0)
+        unit = side * normal / jnp.maximum(jnp.linalg.norm(normal), 1e-6)
+        point = s + distance * unit
+        lo, hi = world_map.bounds[:2] + 0.5, world_map.bounds[2:] - 0.5
+        point = jnp.clip(point, lo, hi)
+        return jnp.where(jnp.isfinite(d[j, t]), point, s)
+
+    return jax.vmap(one)(start)
 
 
 @functools.lru_cache(maxsize=64)

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mrrd_jax.cbs import CBSTree, best_node, cbs_step, find_conflicts, hold_conflicting, make_root, root_from_batch
+from mrrd_jax.cbs import CBSTree, best_node, cbs_step, find_conflicts, hold_conflicting, make_root, rescue_infeasible, root_from_batch
 from mrrd_jax.config import CBSConfig, ConfigError, SamplerConfig, WorldConfig
 from mrrd_jax.sampler import RobotQuery, SceneInputs, build_generate, generate_sequential
 from mrrd_jax.validation import InputError, as_array, check_finite, robot_arrays
@@ -253,6 +253,7 @@ class _Programs(NamedTuple):
     generate: object  # jitted sampler (params, key, query, scene) -> SampleBatch (sequential root)
     inputs: object  # jitted state -> (RobotQuery, SceneInputs)
     root_from_batch: object  # jitted (batch, state) -> CBSTree
+    rescue: object  # jitted (params, key, state, batch) -> SampleBatch (sequential root's rescue rounds)
 
 
 @functools.lru_cache(maxsize=32)
@@ -263,7 +264,7 @@ def _programs(graphdef, planner_config, config: PlanConfig) -> _Programs:
 
     def root(params, key, state):
         query, scene = state_inputs(state, slots)
-        return make_root(generate, params, key, query, scene, capacity, world)
+        return make_root(generate, params, key, query, scene, capacity, world, config.cbs.rescue_rounds)
 
     def step(params, key, state, tree):
         query, scene = state_inputs(state, slots)
@@ -275,8 +276,14 @@ def _programs(graphdef, planner_config, config: PlanConfig) -> _Programs:
     def from_batch(batch, state):
         return root_from_batch(batch, state_inputs(state, slots)[0], capacity, world)
 
+    def rescue(params, key, state, batch):
+        query, scene = state_inputs(state, slots)
+        free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
+        return rescue_infeasible(generate, params, jax.random.fold_in(key, 0), free, scene, batch,
+                                 config.cbs.rescue_rounds, world)
+
     return _Programs(jax.jit(root), jax.jit(step), jax.jit(end), jax.jit(generate),
-                     jax.jit(lambda state: state_inputs(state, slots)), jax.jit(from_batch))
+                     jax.jit(lambda state: state_inputs(state, slots)), jax.jit(from_batch), jax.jit(rescue))
 
 
 @functools.lru_cache(maxsize=1)
@@ -330,6 +337,7 @@ def _sequential_root(progs: _Programs, params, key, state: SegmentState) -> CBST
     query, scene = progs.inputs(state)
     free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
     batch = generate_sequential(progs.generate, params, jax.random.fold_in(key, 0), free, scene)
+    batch = progs.rescue(params, key, state, batch)  # rescue rounds use the batched call, as in the parallel root
     return progs.root_from_batch(batch, state)
 
 
@@ -376,7 +384,7 @@ def build_plan_segment(graphdef, planner_config, config: PlanConfig | None = Non
 
     def plan(params, key, state: SegmentState, return_tree: bool = False):
         query, scene = state_inputs(state, slots)
-        tree = make_root(generate, params, key, query, scene, cbs.node_capacity, world)
+        tree = make_root(generate, params, key, query, scene, cbs.node_capacity, world, cbs.rescue_rounds)
 
         def cond(tr):
             return ~tr.done & (tr.expansions < cbs.max_expansions)

@@ -6,6 +6,10 @@ clipping) with an EMA of the weights, a jitted train step that samples its own w
 held-out bank, and orbax checkpoints with the JSON config. Rerunning with the same ``out_dir``
 resumes from the latest checkpoint; an interrupted run (Ctrl-C) saves first.
 
+Fixed-time models (``DiffusionConfig.pin_goal``, e.g. the CoBL-style baseline's) train on
+windows that end at their goal (``sample_windows(..., goal_at_end=True)``) with the last
+waypoint pinned and left out of the loss; everything else is the same code path.
+
 Determinism: every random draw comes from the key carried in the train state, so the same seed
 gives the same weights, and a resumed run continues the same key sequence.
 """
@@ -101,11 +105,12 @@ def make_train_step(cfg: PlannerConfig) -> Callable[[TrainState, TrackBank], tup
 
     def loss_fn(params, key, x0, goal, urgency, n_pins):
         eps_fn = make_eps_fn(graphdef, params)
-        return diffusion_loss(eps_fn, key, x0, goal, urgency, n_pins, sched, cfg.diffusion.pinned)
+        return diffusion_loss(eps_fn, key, x0, goal, urgency, n_pins, sched, cfg.diffusion.pinned, cfg.diffusion.pin_goal)
 
     def step(state: TrainState, bank: TrackBank):
         k_next, k_data, k_pins, k_loss = jax.random.split(state.key, 4)
-        windows = sample_windows(k_data, bank, tc.batch_size, mc.horizon, mc.u_max, max_turn, tc.balance_urgency)
+        windows = sample_windows(k_data, bank, tc.batch_size, mc.horizon, mc.u_max, max_turn, tc.balance_urgency,
+                                 goal_at_end=cfg.diffusion.pin_goal)
         x0, goal, n_pins = batch_to_model(windows, cfg, k_pins)
         loss, grads = jax.value_and_grad(loss_fn)(state.params, k_loss, x0, goal, windows.urgency, n_pins)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
@@ -129,10 +134,12 @@ def make_eval_loss(cfg: PlannerConfig) -> Callable[[Any, jax.Array, TrackBank], 
 
     def one(params, key, bank):
         k_data, k_pins, k_loss = jax.random.split(key, 3)
-        windows = sample_windows(k_data, bank, tc.batch_size, mc.horizon, mc.u_max, max_turn, tc.balance_urgency)
+        windows = sample_windows(k_data, bank, tc.batch_size, mc.horizon, mc.u_max, max_turn, tc.balance_urgency,
+                                 goal_at_end=cfg.diffusion.pin_goal)
         x0, goal, n_pins = batch_to_model(windows, cfg, k_pins)
         eps_fn = make_eps_fn(graphdef, params)
-        return diffusion_loss(eps_fn, k_loss, x0, goal, windows.urgency, n_pins, sched, cfg.diffusion.pinned)
+        return diffusion_loss(eps_fn, k_loss, x0, goal, windows.urgency, n_pins, sched, cfg.diffusion.pinned,
+                              cfg.diffusion.pin_goal)
 
     def evaluate(params, key, bank):
         keys = jax.random.split(key, tc.val_batches)

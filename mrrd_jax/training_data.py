@@ -70,7 +70,8 @@ def _describe(kind, root, scenes, train_bank, val_bank, horizon, u_max, dt) -> d
             "p90": float(np.percentile(lengths, 90) * dt),
             "max": float(lengths.max() * dt),
         },
-        "starts_reaching_u": {str(u): int(reach[u]) for u in (horizon, 50, 80, 120, 160, u_max - 1)},
+        # urgencies outside [horizon, u_max) are left out (a fixed-time bank has u_max = horizon + 1)
+        "starts_reaching_u": {str(u): int(reach[u]) for u in (horizon, 50, 80, 120, 160, u_max - 1) if horizon <= u < u_max},
     }
 
 

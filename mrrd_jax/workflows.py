@@ -14,9 +14,14 @@ from mrrd_jax.config import PlannerConfig
 from mrrd_jax.model import count_params
 
 
-def train_and_export(cfg: PlannerConfig, train_bank, val_bank, data_info: dict, out_dir, *, export=None, resume=True, progress=True) -> dict:
-    """Train (resuming if possible); optionally export the EMA weights with a model card."""
-    from mrrd_jax.model_card import sample_statistics
+def train_and_export(cfg: PlannerConfig, train_bank, val_bank, data_info: dict, out_dir, *, export=None, resume=True, progress=True,
+                     card_extra: dict | None = None) -> dict:
+    """Train (resuming if possible); optionally export the EMA weights with a model card.
+
+    card_extra: entries added to (or replacing) the card's top-level keys, e.g. "name".
+    A fixed-time model (``cfg.diffusion.pin_goal``) gets the fixed-time sample statistics.
+    """
+    from mrrd_jax.model_card import fixed_time_statistics, sample_statistics
     from mrrd_jax.planner import planner_from_params
     from mrrd_jax.train import train
 
@@ -44,9 +49,10 @@ def train_and_export(cfg: PlannerConfig, train_bank, val_bank, data_info: dict, 
             "config": cfg.to_dict(),
             "data": data_info,
             "training": {**summary, "batch_size": cfg.train.batch_size, "loss_curve": "loss.png"},
-            "sample_statistics": sample_statistics(planner),
+            "sample_statistics": fixed_time_statistics(planner) if cfg.diffusion.pin_goal else sample_statistics(planner),
             "machine": {"platform": platform.platform(), "processor": platform.processor(), "jax_backend": jax.default_backend(), "devices": len(jax.devices())},
         }
+        card.update(card_extra or {})
         path = export_params(export, ema, cfg, card)
         summary["exported_to"] = str(path)
         summary["sample_checks"] = card["sample_statistics"]["checks"]

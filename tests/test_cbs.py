@@ -196,3 +196,47 @@ def test_cbs_config_validation():
         CBSConfig(node_capacity=0)
     with pytest.raises(ConfigError, match="time_budget_s"):
         CBSConfig(time_budget_s=0.0)
+
+
+def _coin_generate(p_feasible: float):
+    """Stand-in sampler whose per-robot feasibility is a coin flip of its key (path = key-tagged)."""
+    base = straight_generate(0.0)
+
+    def generate(params, key, query, scene):
+        batch = base(params, key, query, scene)
+        ok = jax.random.bernoulli(key, p_feasible, (query.start.shape[0],))
+        tag = jax.random.uniform(key, (query.start.shape[0], 1, 1))
+        return batch.replace(any_feasible=ok, path=batch.path + tag)
+
+    return generate
+
+
+def test_rescue_redraws_only_robots_without_a_feasible_sample():
+    from mrrd_jax.cbs import rescue_infeasible
+
+    n = 12
+    starts = np.stack([np.linspace(-8, 8, n), np.full(n, -3.0)], axis=1)
+    goals = starts + np.array([0.0, 6.0])
+    query = make_query(starts, goals)
+    scene = _scene()
+    gen = _coin_generate(0.5)
+    key = jax.random.PRNGKey(3)
+    first = gen(None, key, query, scene)
+    assert not bool(jnp.all(first.any_feasible)), "the test needs some infeasible robots"
+    same = rescue_infeasible(gen, None, key, query, scene, first, 0, WORLD)
+    np.testing.assert_array_equal(np.asarray(same.path), np.asarray(first.path))
+    out = rescue_infeasible(gen, None, key, query, scene, first, 1, WORLD)
+    redraw = gen(None, jax.random.fold_in(key, 1), query, scene)
+    took = ~np.asarray(first.any_feasible) & np.asarray(redraw.any_feasible)
+    assert took.any()
+    expect = np.where(took[:, None, None], np.asarray(redraw.path), np.asarray(first.path))
+    np.testing.assert_allclose(np.asarray(out.path), expect)
+    np.testing.assert_array_equal(np.asarray(out.any_feasible), np.asarray(first.any_feasible) | took)
+    # more rounds never lose a feasible robot
+    more = rescue_infeasible(gen, None, key, query, scene, first, 3, WORLD)
+    assert np.all(np.asarray(more.any_feasible) >= np.asarray(out.any_feasible))
+
+
+def test_rescue_rounds_validated():
+    with pytest.raises(ConfigError, match="rescue_rounds"):
+        CBSConfig(rescue_rounds=-1)

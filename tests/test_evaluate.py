@@ -79,3 +79,30 @@ def test_unwritable_out_is_a_clear_error(tmp_path):
     blocker.write_text("not a folder")
     with pytest.raises(EvalError, match="not writable"):
         check_options(EvalOptions(crowd="social_force"), blocker / "sub")
+
+
+def test_missing_baseline_extra_names_the_extra(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pyrvo", None)  # import pyrvo now raises ImportError
+    with pytest.raises(EvalError, match=r"mrrd-jax\[baselines\]"):
+        check_options(EvalOptions(planner="orca", crowd="social_force"), tmp_path / "out")
+
+
+def test_mrrd_sampler_overrides_refused_for_baselines(tmp_path):
+    with pytest.raises(EvalError, match="--samples/--steps"):
+        check_options(EvalOptions(planner="orca", crowd="social_force", samples=4), tmp_path / "out")
+
+
+def test_orca_baseline_through_the_harness(tmp_path):
+    pytest.importorskip("pyrvo")
+    opt = EvalOptions(map="simple", robots=3, trials=2, crowd="social_force", planner="orca", seed=5)
+    summary = run_eval(opt, tmp_path / "orca", progress=False)
+    assert summary["planner"] == "orca" and summary["trials"] == 2
+    assert "orca" in summary["config"] and "world" in summary["config"]
+    again = recompute_summary(tmp_path / "orca" / "trials.npz")
+    for key in KEYS:
+        a, b = summary[key], again[key]
+        assert (a is None and b is None) or np.isclose(a, b, equal_nan=True), (key, a, b)
+    assert summary["tp"] >= 0.0 and np.isfinite(summary["tp"])
+    assert "orca" in (tmp_path / "orca" / "table.md").read_text()

@@ -354,3 +354,25 @@ def test_rollout_host_matches_the_compiled_rollout(planner, crossing, crossing_r
     assert short.positions.shape == (SLOTS, 2 * WORLD.execute + 1, 2) and short_times.shape == (2,)
     np.testing.assert_allclose(np.asarray(short.positions), np.asarray(host.positions)[:, : 2 * WORLD.execute + 1],
                                atol=1e-5)
+
+
+@pytest.mark.parametrize("human_start_y, stops", [(-2.4, False), (-9.0, True)])
+def test_execute_does_not_stop_where_a_human_arrives_after_the_executed_steps(human_start_y, stops):
+    """Robot drives +x at 1 m/s from (0, 0) and is first within 0.2 m of its goal (0.55, 0) at step 4.
+    A human walks +y at 1 m/s along x = 0.55: from y = -2.4 it crosses the goal at step 24, after the
+    K = 16 executed steps but inside the predicted horizon H = 32, so holding there would be walked
+    into: the robot follows its (collision-free) plan instead. From y = -9 the human is still 6.6 m
+    away at the end of the horizon and the robot stops."""
+    h, k = WORLD.horizon, WORLD.execute
+    t = 0.1 * np.arange(h, dtype=np.float32)
+    paths = jnp.asarray(np.stack([t, np.zeros_like(t)], axis=-1)[None])  # (1, H, 2)
+    carry = Carry(position=jnp.zeros((1, 2)), velocity=jnp.asarray([[1.0, 0.0]]), arrived=jnp.zeros(1, bool),
+                  arrival_step=jnp.full(1, -1, jnp.int32), key=KEY)
+    humans = jnp.asarray(np.stack([np.full_like(t, 0.55), human_start_y + t], axis=-1)[None])  # (1, H, 2)
+    new, executed = execute(carry, paths, jnp.asarray([[0.55, 0.0]]), 0, WORLD, humans, jnp.ones((1, h), bool))
+    assert bool(new.arrived[0]) and int(new.arrival_step[0]) == 4
+    end = np.asarray(executed)[:, 0]
+    if stops:
+        np.testing.assert_allclose(end[3:], np.broadcast_to([0.4, 0.0], end[3:].shape), atol=1e-5)
+    else:
+        np.testing.assert_allclose(end, np.asarray(paths[0, 1 : k + 1]), atol=1e-6)

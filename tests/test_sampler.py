@@ -195,3 +195,22 @@ def test_make_scene_rejects_bad_humans():
         make_scene(np.zeros((3, 10, 2)))
     with pytest.raises(InputError, match="humans: contains NaN"):
         make_scene(np.full((1, 32, 2), np.nan))
+
+
+def test_escape_point_is_aside_of_the_threatening_humans_line():
+    """A human walks +x along y = 0.1 past a robot at the origin: the closest approach is at x = 0,
+    the human's velocity is +x, so the escape point lies 1 m along -y (the robot's side of the line).
+    Without a present human the robot's own position comes back."""
+    from mrrd_jax.sampler import SceneInputs, escape_points
+    from mrrd_jax.world.maps import get_map
+
+    h = 32
+    x = -1.5 + 0.1 * np.arange(h, dtype=np.float32)
+    humans = jnp.asarray(np.stack([x, np.full_like(x, 0.1)], axis=-1)[None])
+    start = jnp.asarray([[0.0, 0.0], [9.8, 0.0]])
+    scene = SceneInputs(humans=humans, human_mask=jnp.ones((1, h), bool), world_map=get_map("empty"))
+    pts = np.asarray(escape_points(start, scene, 1.0, scene.world_map))
+    np.testing.assert_allclose(pts[0], [0.0, -1.0], atol=1e-5)
+    assert pts[1][0] <= 9.5 + 1e-6  # kept 0.5 m inside the workspace
+    absent = scene.replace(human_mask=jnp.zeros((1, h), bool))
+    np.testing.assert_allclose(np.asarray(escape_points(start, absent, 1.0, scene.world_map)), np.asarray(start))

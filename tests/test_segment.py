@@ -15,7 +15,7 @@ import pytest
 from flax import nnx
 
 from mrrd_jax import segment
-from mrrd_jax.cbs import find_conflicts
+from mrrd_jax.cbs import find_conflicts, rescue_infeasible
 from mrrd_jax.config import CBSConfig, ConfigError, DiffusionConfig, ModelConfig, PlannerConfig, SamplerConfig, WorldConfig
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner, planner_from_params
 from mrrd_jax.sampler import compiled_generate
@@ -167,8 +167,11 @@ def test_conflict_free_input_returns_root_paths_and_statuses(tiny_planner):
     key = jax.random.PRNGKey(3)
     plan, tree = plan_segment(state, tiny_planner, key, CONFIG, return_tree=True)
     query, scene = state_inputs(state, SAMPLER.constraint_slots)
-    root = compiled_generate(tiny_planner.graphdef, tiny_planner.config, SAMPLER, WORLD)(
-        tiny_planner.params, jax.random.fold_in(key, 0), query, scene)
+    gen = compiled_generate(tiny_planner.graphdef, tiny_planner.config, SAMPLER, WORLD)
+    root_key = jax.random.fold_in(key, 0)
+    root = gen(tiny_planner.params, root_key, query, scene)
+    # robots of the untrained model without a feasible sample are redrawn (CBSConfig.rescue_rounds)
+    root = rescue_infeasible(gen, tiny_planner.params, root_key, query, scene, root, CONFIG.cbs.rescue_rounds, WORLD)
     assert int(plan.expansions) == 0 and bool(plan.solved) and int(plan.best_node) == 0
     assert int(tree.n_used) == 1 and int(tree.solution) == 0
     np.testing.assert_allclose(np.asarray(plan.paths), np.asarray(root.path), atol=1e-6)

@@ -2,7 +2,9 @@
 
 A window starts at waypoint `s` of a track of length L (L - s > H): its path is waypoints
 s .. s+H-1 and its goal is waypoint s+u with urgency u uniform in [H, min(u_max, L - s)),
-both expressed relative to waypoint s and rotated by a random angle (augmentation). All
+both expressed relative to waypoint s and rotated by a random angle (augmentation). For
+fixed-time models (``goal_at_end=True``) the goal is the window's own last waypoint s+H-1 and
+the urgency is H-1 for every window. All
 indices are in range by construction (the bank only lists starts with L - s > horizon), so
 nothing relies on JAX's silent clamping of out-of-range gathers.
 """
@@ -41,7 +43,8 @@ class Windows(NamedTuple):
 
     paths: jax.Array  # (B, H, 2) float32 m; paths[:, 0] == 0
     goals: jax.Array  # (B, 2) float32 m; waypoint `urgency` of the track, same frame as paths
-    urgency: jax.Array  # (B,) int32 waypoints from start to goal, in [H, min(u_max, remaining))
+    urgency: jax.Array  # (B,) int32 waypoints from start to goal, in [H, min(u_max, remaining));
+    #                     H - 1 for every window when sampled with goal_at_end
 
 
 def _check_track(i: int, track) -> np.ndarray:
@@ -117,7 +120,7 @@ def build_bank(
     )
 
 
-def _check_sampling_args(bank: TrackBank, horizon: int, u_max: int) -> None:
+def _check_sampling_args(bank: TrackBank, horizon: int, u_max: int, goal_at_end: bool = False) -> None:
     if horizon > bank.horizon:
         raise DataError(
             f"horizon {horizon} exceeds the horizon the bank was built for ({bank.horizon}); "
@@ -125,7 +128,7 @@ def _check_sampling_args(bank: TrackBank, horizon: int, u_max: int) -> None:
         )
     if horizon < 1:
         raise DataError(f"horizon must be positive, got {horizon}")
-    if u_max <= horizon:
+    if u_max <= horizon and not goal_at_end:
         raise DataError(f"u_max ({u_max}) must exceed horizon ({horizon})")
 
 
@@ -147,6 +150,7 @@ def sample_windows(
     u_max: int = 200,
     max_turn: float = np.pi,
     balance_urgency: bool = False,
+    goal_at_end: bool = False,
 ) -> Windows:
     """Sample `batch` windows uniformly over the bank's window starts.
 
@@ -159,11 +163,17 @@ def sample_windows(
     Pure and jit-compatible with batch, horizon, u_max static (e.g. ``jax.jit(sample_windows,
     static_argnames=("batch", "horizon", "u_max"))``). max_turn (rad) may be traced.
     Requires horizon <= bank.horizon and u_max > horizon (checked at trace time).
+
+    With ``goal_at_end`` (static; fixed-time models whose last waypoint is pinned to the goal)
+    starts are drawn uniformly, the goal is the window's last waypoint exactly and the urgency
+    is horizon - 1 for every window; u_max and balance_urgency are then not used.
     """
-    _check_sampling_args(bank, horizon, u_max)
+    _check_sampling_args(bank, horizon, u_max, goal_at_end)
     key_pair, key_urgency, key_turn = jax.random.split(key, 3)
     num_pairs = bank.pair_track.shape[0]
-    if balance_urgency:
+    if goal_at_end:
+        pair = jax.random.randint(key_pair, (batch,), 0, num_pairs)
+    elif balance_urgency:
         longest = bank.reach.shape[0] - 1  # = Lmax >= max remaining > horizon
         u_hi = jnp.minimum(u_max, jnp.sum(bank.reach > 0))  # max remaining (reach[u] > 0 iff u < it)
         urgency = jax.random.randint(key_urgency, (batch,), horizon, u_hi)
@@ -174,14 +184,19 @@ def sample_windows(
     track = bank.pair_track[pair]  # (B,) in [0, n)
     start = bank.pair_start[pair]  # (B,) with lengths[track] - start > bank.horizon >= horizon
     remaining = bank.lengths[track] - start  # (B,) > horizon
-    if not balance_urgency:
+    if goal_at_end:
+        urgency = jnp.full((batch,), horizon - 1, jnp.int32)
+    elif not balance_urgency:
         urgency = jax.random.randint(key_urgency, (batch,), horizon, jnp.minimum(u_max, remaining))
 
     def window(t, s):  # s + horizon <= lengths[t] <= Lmax: the slice is in range
         return jax.lax.dynamic_slice(bank.tracks, (t, s, 0), (1, horizon, 2))[0]
 
     paths = jax.vmap(window)(track, start)  # (B, H, 2)
-    goals = bank.tracks[track, start + urgency]  # start + urgency <= lengths[track] - 1
+    if goal_at_end:
+        goals = paths[:, -1]  # exactly the pinned last waypoint
+    else:
+        goals = bank.tracks[track, start + urgency]  # start + urgency <= lengths[track] - 1
     origin = paths[:, 0]
     angle = jax.random.uniform(key_turn, (batch,), minval=-max_turn, maxval=max_turn)
     return Windows(

@@ -23,6 +23,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "eval"))  # compare_planners (the paper's baseline rows)
 
 from mrrd_jax.evaluate import EvalOptions, run_eval  # noqa: E402
 
@@ -32,6 +33,27 @@ PAPER_T2 = {6: (2.9, 16.3, 0.046), 9: (3.3, 16.0, 0.051), 12: (4.3, 17.4, 0.046)
 PAPER_T3 = {"empty": (0.00, 0.04, 0.00, 0.96, 0.50), "simple": (0.00, 0.10, 0.18, 0.72, 0.42),
             "spheres_sparse": (0.00, 0.02, 0.12, 0.88, 0.54), "spheres": (0.00, 0.10, 0.30, 0.56, 0.52)}
 PAPER_T4 = {"empty": (3.7, 17.6, 0.049), "simple": (3.5, 17.6, 0.051), "spheres_sparse": (4.3, 17.6, 0.054), "spheres": (5.1, 17.4, 0.065)}
+
+
+def paper_rows(planner: str):
+    """The paper's rows for ``planner`` as (T1, T2, T3, T4) dicts keyed like PAPER_T1..T4 (None: not in the paper)."""
+    if planner == "mrrd":
+        return PAPER_T1, PAPER_T2, PAPER_T3, PAPER_T4
+    import compare_planners as cp
+
+    label = {"cobl": "CoBL-Diffusion (paper)", "mrrd_sequential": "Ours, no parallelization (paper)"}.get(planner)
+    if label is None:
+        return None, None, None, None
+
+    def by(keys, table):
+        return dict(zip(keys, table[label])) if label in table else None
+
+    robots, maps = (6, 9, 12, 15), ("empty", "simple", "spheres_sparse", "spheres")
+    return by(robots, cp.PAPER_T1), by(robots, cp.PAPER_T2), by(maps, cp.PAPER_T3), by(maps, cp.PAPER_T4)
+
+
+def _pair(ours, paper, nd=2):
+    return f"{fmt(ours, nd)} / " + ("-" if paper is None else f"{paper:.{nd}f}")
 
 
 def cells(tables):
@@ -47,16 +69,39 @@ def fmt(x, nd=2):
     return "-" if x is None else f"{x:.{nd}f}"
 
 
+def _human_acceleration(files) -> tuple[float, float]:
+    """(mean, median) |second difference| / dt^2 of the replayed humans, where present 3 steps running."""
+    import numpy as np
+
+    vals = []
+    for f in files:
+        if not Path(f).exists():
+            continue
+        d = np.load(f)
+        h, p = d["human_positions"], d["human_present"]  # (T, M, S, 2), (T, M, S)
+        a = np.linalg.norm(h[:, :, 2:] - 2 * h[:, :, 1:-1] + h[:, :, :-2], axis=-1) / 0.1**2
+        vals.append(a[p[:, :, 2:] & p[:, :, 1:-1] & p[:, :, :-2]])
+    if not vals:
+        return float("nan"), float("nan")
+    v = np.concatenate(vals)
+    return float(v.mean()), float(np.median(v))
+
+
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd") -> None:
     import numpy as np
 
     lines = [f"# Tables I-IV: planner `{planner}`, {predictor} prediction", "",
-             f"{trials} trials per cell, UCY crowds (zara1, zara2, univ), seed 0, bundled model, default PlanConfig.",
+             "Each cell: ours / the paper's row for the same planner (\"-\": not in the paper). "
+             "All planners side by side: ../../COMPARISON_perfect.md.", "",
+             f"{trials} trials per cell, UCY crowds (zara1, zara2, univ), seed 0, "
+             + ("bundled model, default PlanConfig." if planner.startswith("mrrd") else
+                "the baseline's default configuration (recorded in each cell's summary.json)."),
              f"Machine: {platform.processor() or platform.machine()} ({platform.platform()}), JAX CPU, 2 cores. "
              "Paper: AMD Threadripper 3990X + RTX 3090 Ti.", ""]
     any_s = next(iter(summaries.values()), None)
     if any_s:
         lines += [f"Collision semantics: {any_s.get('collision_semantics', '')}", ""]
+    paper = paper_rows(planner)
     t1 = {k: v for k, v in summaries.items() if k.startswith("t1_")}
     if t1:
         lines += ["## Table I/II: empty map", "",
@@ -66,10 +111,11 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
             s = t1.get(f"t1_empty_{n}")
             if not s:
                 continue
-            p1, p2 = PAPER_T1[n], PAPER_T2[n]
-            lines.append(f"| {n} | {fmt(s['rr'])} / {p1[0]:.2f} | {fmt(s['rh'])} / {p1[1]:.2f} | {fmt(s['sr'])} / {p1[2]:.2f} | "
-                         f"{fmt(s['gr'])} / {p1[3]:.2f} | {fmt(s['tp'], 1)} / {p2[0]} | {fmt(s['tt'], 1)} / {p2[1]} | "
-                         f"{fmt(s['acc'], 3)} / {p2[2]:.3f} | {fmt(s.get('arrival'))} | {fmt(s.get('halted'))} |")
+            p1 = paper[0][n] if paper[0] else (None,) * 4
+            p2 = paper[1][n] if paper[1] else (None,) * 3
+            lines.append(f"| {n} | {_pair(s['rr'], p1[0])} | {_pair(s['rh'], p1[1])} | {_pair(s['sr'], p1[2])} | "
+                         f"{_pair(s['gr'], p1[3])} | {_pair(s['tp'], p2[0], 1)} | {_pair(s['tt'], p2[1], 1)} | "
+                         f"{_pair(s['acc'], p2[2], 3)} | {fmt(s.get('arrival'))} | {fmt(s.get('halted'))} |")
         lines.append("")
     t3 = {k: v for k, v in summaries.items() if k.startswith("t3_")}
     if t3:
@@ -80,14 +126,18 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
             s = t3.get(f"t3_{m}_10")
             if not s:
                 continue
-            p3, p4 = PAPER_T3[m], PAPER_T4[m]
-            lines.append(f"| {m} | {fmt(s['rr'])} / {p3[0]:.2f} | {fmt(s['rh'])} / {p3[1]:.2f} | {fmt(s['ro'])} / {p3[2]:.2f} | "
-                         f"{fmt(s['sr'])} / {p3[3]:.2f} | {fmt(s['gr'])} / {p3[4]:.2f} | {fmt(s['tp'], 1)} / {p4[0]} | "
-                         f"{fmt(s['tt'], 1)} / {p4[1]} | {fmt(s['acc'], 3)} / {p4[2]:.3f} |")
+            p3 = paper[2][m] if paper[2] else (None,) * 5
+            p4 = paper[3][m] if paper[3] else (None,) * 3
+            lines.append(f"| {m} | {_pair(s['rr'], p3[0])} | {_pair(s['rh'], p3[1])} | {_pair(s['ro'], p3[2])} | "
+                         f"{_pair(s['sr'], p3[3])} | {_pair(s['gr'], p3[4])} | {_pair(s['tp'], p4[0], 1)} | "
+                         f"{_pair(s['tt'], p4[1], 1)} | {_pair(s['acc'], p4[2], 3)} |")
         lines.append("")
+    human_acc = _human_acceleration([out / name / "trials.npz" for name in summaries])
     lines += ["Acc here is the mean |second difference| / dt^2 of executed positions at dt = 0.1 s up to each robot's "
-              "arrival; the paper does not define its finite difference, and its public code differentiates at "
-              "dt = 5/32 s (DESIGN section 4), so the two are not directly comparable.", ""]
+              "arrival (m/s^2); the paper does not define its finite difference, and its public code differentiates at "
+              "dt = 5/32 s (DESIGN section 4), so the two are not directly comparable. For scale, the replayed UCY "
+              f"humans of these same trials, on the same definition: mean {human_acc[0]:.3f} m/s^2, median "
+              f"{human_acc[1]:.3f} m/s^2.", ""]
     hist = {}
     for name, s in summaries.items():
         if name.startswith("t1_"):
@@ -120,12 +170,19 @@ def main() -> None:
     ap.add_argument("--planner", default="mrrd")
     ap.add_argument("--tables", type=int, nargs="+", default=[1, 3])
     ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "tables"))
+    ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
     out = Path(args.out) / args.planner / args.predictor
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
     loads = json.loads(loads_file.read_text()) if loads_file.exists() else {}
+    if args.report_only:
+        done = {name: json.loads((out / name / "summary.json").read_text())
+                for name, _, _ in cells(args.tables) if (out / name / "summary.json").exists()}
+        write_results(out, done, args.predictor, args.trials, args.planner)
+        print(f"wrote {out / 'RESULTS.md'} ({len(done)} cells)")
+        return
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd="ucy", predictor=args.predictor, planner=args.planner, seed=0)
         load_before = os.getloadavg()

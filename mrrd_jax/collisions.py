@@ -75,7 +75,7 @@ def densify_mask(mask: jax.Array, substeps: int = 5) -> jax.Array:
 
 
 def robot_human_min_distance(
-    path: jax.Array, humans: jax.Array, human_mask: jax.Array, substeps: int = 5
+    path: jax.Array, humans: jax.Array, human_mask: jax.Array, substeps: int = 5, growth: float = 0.0
 ) -> jax.Array:
     """() float: smallest robot-human centre distance (m) over all humans and dense points.
 
@@ -83,12 +83,15 @@ def robot_human_min_distance(
       path: (H, 2) m robot waypoints.
       humans: (M, H, 2) m human positions at the same steps, interpolated the same way.
       human_mask: (M, H) bool presence (see `densify_mask` for sub-steps).
+      growth: m per waypoint step subtracted from the distance at step t (t * growth): a margin
+        that grows with the prediction's look-ahead, for predictions less certain further out.
     Returns +inf when no human is ever present.
     """
     robot = densify(path, substeps)  # (K, 2)
     people = densify(humans, substeps)  # (M, K, 2)
     present = densify_mask(human_mask, substeps)  # (M, K)
-    dist = jnp.where(present, safe_norm(people - robot[None]), jnp.inf)
+    ahead = growth * jnp.arange(robot.shape[0], dtype=robot.dtype) / substeps  # (K,) m
+    dist = jnp.where(present, safe_norm(people - robot[None]) - ahead[None], jnp.inf)
     return jnp.min(dist, initial=jnp.inf)
 
 
@@ -98,9 +101,10 @@ def robot_human_collision(
     human_mask: jax.Array,
     threshold: float = 0.45,
     substeps: int = 5,
+    growth: float = 0.0,
 ) -> jax.Array:
-    """() bool: the robot comes closer than `threshold` m (centres) to a present human."""
-    return robot_human_min_distance(path, humans, human_mask, substeps) < threshold
+    """() bool: the robot comes closer than `threshold` m (+ `growth` m per step ahead) to a present human."""
+    return robot_human_min_distance(path, humans, human_mask, substeps, growth) < threshold
 
 
 # ----------------------------------------------------------------------------------------------

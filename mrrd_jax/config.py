@@ -146,6 +146,9 @@ class SamplerConfig:
     #                          sample before the feasibility check; 0 disables. Raw samples carry
     #                          ~1 cm of waypoint jitter (mean |acc| ~3.8 m/s^2 vs 0.46 in the data);
     #                          10 gives ~0.24 m/s^2 (measured; see the sampler docs)
+    smoothing_start_boost: float = 0.0  # extra smoothing weight on the second differences next to the pinned
+    #                                     start, w_i = 1 + boost * exp(-i / decay) (sampler.smoothing_matrices)
+    smoothing_start_decay: float = 3.0  # waypoints, decay of that extra weight
     weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
     weight_human: float = 3.0  # lambda for the human distance cost
     weight_obstacle: float = 3.0  # lambda for the obstacle cost
@@ -163,10 +166,17 @@ class SamplerConfig:
     #                         never asks for more than a brisk walk (None-equivalent: a large value).
     #                         The paper's rule alone asks for 2.5 m/s toward a 10 m goal (u = 40),
     #                         faster than any walker in the training data.
+    prediction_margin_rate: float = 0.0  # m/s; feasibility asks for the robot-human distance plus this rate times
+    #                                      the look-ahead time (an uncertain prediction: constant_velocity)
     escape_distance: float = 1.0  # m; a robot at its goal that a predicted human would walk into samples
     #                               toward a point this far aside of the human's line (0: sample toward the goal)
 
     def __post_init__(self):
+        if not (self.smoothing_start_boost >= 0.0 and self.smoothing_start_decay > 0.0):
+            raise ConfigError("sampler.smoothing_start_boost must be >= 0 and smoothing_start_decay > 0, got "
+                              f"{self.smoothing_start_boost}, {self.smoothing_start_decay}")
+        if not self.prediction_margin_rate >= 0.0:
+            raise ConfigError(f"sampler.prediction_margin_rate must be >= 0 m/s, got {self.prediction_margin_rate}")
         if not self.escape_distance >= 0.0:
             raise ConfigError(f"sampler.escape_distance must be >= 0 m, got {self.escape_distance}")
         if self.samples < 1:

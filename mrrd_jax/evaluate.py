@@ -85,11 +85,17 @@ def check_options(opt: EvalOptions, out: Path):
     return root, wmap
 
 
+# SamplerConfig.prediction_margin_rate per predictor (m/s): an uncertain prediction asks for more
+# clearance the further it looks ahead. 0.2 was chosen on tuning seed 1000 (9 robots, 30 trials,
+# eval/results/tune_rescue.json): R-H 0.83 -> 0.67 (0.4: 0.63, but GR 0.22 -> 0.60 m).
+PREDICTION_MARGIN_RATE = {"perfect": 0.0, "constant_velocity": 0.2}
+
+
 def _plan_config(opt: EvalOptions):
     from mrrd_jax.config import SamplerConfig
     from mrrd_jax.segment import PlanConfig
 
-    sampler = SamplerConfig()
+    sampler = SamplerConfig(prediction_margin_rate=PREDICTION_MARGIN_RATE[opt.predictor])
     changes = {k: v for k, v in (("samples", opt.samples), ("steps", opt.steps)) if v is not None}
     return PlanConfig(sampler=dataclasses.replace(sampler, **changes))
 

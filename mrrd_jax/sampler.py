@@ -145,20 +145,26 @@ def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: Mo
     return jnp.clip(u, mc.u_min, mc.u_max - 1)
 
 
-def smoothing_matrices(horizon: int, pinned: int, lam: float) -> tuple[np.ndarray, np.ndarray]:
+def smoothing_matrices(horizon: int, pinned: int, lam: float, start_boost: float = 0.0,
+                       start_decay: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
     """Whittaker smoother with the first ``pinned`` waypoints fixed.
 
-    Minimises |x_F - y_F|^2 + lam |D2 x|^2 over the free waypoints F (D2: second differences
-    over the whole path, pinned values included), so x_F = A y_F + B x_P. Constants and straight
-    lines pass unchanged (D2 annihilates them), so it commutes with the start-offset/scale map.
-    Returns A (F, F) and B (F, P) as float32.
+    Minimises |x_F - y_F|^2 + lam sum_i w_i (D2 x)_i^2 over the free waypoints F (D2: second
+    differences over the whole path, pinned values included), so x_F = A y_F + B x_P, with
+    w_i = 1 + start_boost * exp(-i / start_decay): the rows next to the pinned start weigh
+    more, so the path leaves the pins with the robot's velocity instead of kinking where the
+    first free waypoint of a new segment does not quite continue it (measured: that kink was
+    most of the executed acceleration, see SamplerConfig.smoothing_start_boost). Constants and
+    straight lines pass unchanged (D2 annihilates them), so it commutes with the
+    start-offset/scale map. Returns A (F, F) and B (F, P) as float32.
     """
     d2 = np.zeros((horizon - 2, horizon))
     for i in range(horizon - 2):
         d2[i, i : i + 3] = (1.0, -2.0, 1.0)
+    w = 1.0 + start_boost * np.exp(-np.arange(horizon - 2) / max(start_decay, 1e-6))
     dp, df = d2[:, :pinned], d2[:, pinned:]
-    a = np.linalg.inv(np.eye(horizon - pinned) + lam * df.T @ df)
-    b = -lam * a @ df.T @ dp
+    a = np.linalg.inv(np.eye(horizon - pinned) + lam * df.T @ (w[:, None] * df))
+    b = -lam * a @ df.T @ (w[:, None] * dp)
     return a.astype(np.float32), b.astype(np.float32)
 
 
@@ -195,8 +201,9 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
     weights, cparams = _cost_params(cfg, world)
     max_pins = min(pcfg.diffusion.pinned, 2)
 
+    growth = cfg.prediction_margin_rate * world.dt  # m per waypoint step
     collide_h = jax.vmap(lambda p, scene: robot_human_collision(
-        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps), in_axes=(0, None))
+        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth), in_axes=(0, None))
 
     def generate(params, key, query: RobotQuery, scene: SceneInputs) -> SampleBatch:
         model = nnx.merge(graphdef, params)
@@ -260,7 +267,8 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
             x = jax.lax.fori_loop(0, cfg.final_guidance_steps, final, x)
         if cfg.smoothing > 0:
             # the smoothed path is what gets checked, selected and executed
-            x = smooth_paths(x, *smoothing_matrices(horizon, max_pins, cfg.smoothing))
+            x = smooth_paths(x, *smoothing_matrices(horizon, max_pins, cfg.smoothing,
+                                                      cfg.smoothing_start_boost, cfg.smoothing_start_decay))
         paths = (start_r[:, None, :] + scale * x).reshape(n, b, horizon, 2)
 
         collide_o = jax.vmap(lambda p: robot_obstacle_collision(p, scene.world_map, world.robot_radius, world.substeps))

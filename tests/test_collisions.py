@@ -227,3 +227,17 @@ def test_obstacle_named_maps():
     batch = jnp.stack([inside, clear])
     hit = jax.jit(jax.vmap(robot_obstacle_collision, in_axes=(0, None)))(batch, spheres)
     np.testing.assert_array_equal(hit, [True, False])
+
+
+def test_growing_prediction_margin_counts_look_ahead():
+    """A robot standing 1 m from a standing human: clear at growth 0; with a margin of 0.05 m per
+    step the distance at the last of 12 steps is 1.0 - 11 * 0.05 = 0.45 m, and at 16 steps 0.25 m."""
+    from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance
+
+    for h, expect in ((12, 0.45), (16, 0.25)):
+        path = jnp.zeros((h, 2))
+        humans = jnp.broadcast_to(jnp.asarray([1.0, 0.0]), (1, h, 2))
+        mask = jnp.ones((1, h), bool)
+        assert not bool(robot_human_collision(path, humans, mask, 0.45, 5))
+        np.testing.assert_allclose(float(robot_human_min_distance(path, humans, mask, 5, 0.05)), expect, atol=1e-5)
+    assert bool(robot_human_collision(path, humans, mask, 0.45, 5, growth=0.05))

@@ -329,6 +329,8 @@ def test_constant_velocity_extrapolates_straight_walker_exactly():
     pos, present = jax.jit(predict_constant_velocity, static_argnums=2)(c, jnp.int32(5), 32)
     np.testing.assert_allclose(pos[0], walker[5:37], atol=1e-5)
     assert bool(present.all())
+    pos, _ = jax.jit(predict_constant_velocity, static_argnums=2)(c, jnp.int32(0), 32)  # first plan of a trial
+    np.testing.assert_allclose(pos[0], walker[:32], atol=1e-5)
 
 
 def test_constant_velocity_entry_and_absence():
@@ -339,8 +341,8 @@ def test_constant_velocity_entry_and_absence():
     assert bool(present.all())
     _, present = predict_constant_velocity(c, 2, 3)
     assert not bool(present[1].any())
-    pos, _ = predict_constant_velocity(c, 0, 2)  # no previous step: zero velocity
-    np.testing.assert_allclose(pos[0, :, 0], [0, 0])
+    pos, _ = predict_constant_velocity(c, 0, 3)  # no past at t = 0: the velocity of steps 0 -> 1
+    np.testing.assert_allclose(pos[0, :, 0], [0, 1, 2])
 
 
 def test_get_predictor():

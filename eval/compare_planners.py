@@ -65,8 +65,13 @@ def _safety(s, keys):
     return " / ".join(_f(s[k]) for k in keys)
 
 
+def _ftime(x):
+    """Planning time: 1 decimal, or 3 below 0.1 s (ORCA) so it does not print as 0.0."""
+    return "-" if x is None else (f"{x:.3f}" if x < 0.1 else f"{x:.1f}")
+
+
 def _efficiency(s):
-    return f"{_f(s['tp'], 1)} / {_f(s['tt'], 1)} / {_f(s['acc'], 3)}"
+    return f"{_ftime(s['tp'])} / {_f(s['tt'], 1)} / {_f(s['acc'], 3)}"
 
 
 def _section(title, columns, header, paper, paper_cell, tables, predictor, cell_name, ours_cell):

@@ -53,6 +53,8 @@ def paper_rows(planner: str):
 
 
 def _pair(ours, paper, nd=2):
+    if nd == 1 and ours is not None and ours < 0.1:  # sub-0.1 s planning times (ORCA) keep 3 decimals
+        return f"{ours:.3f} / " + ("-" if paper is None else f"{paper:.1f}")
     return f"{fmt(ours, nd)} / " + ("-" if paper is None else f"{paper:.{nd}f}")
 
 

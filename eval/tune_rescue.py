@@ -32,6 +32,8 @@ def main() -> None:
     ap.add_argument("--map", default="empty")
     ap.add_argument("--rounds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity"))
+    ap.add_argument("--execute", type=int, default=None,
+                    help="steps executed per horizon K (default 16); the horizon count is scaled to keep 17.6 s")
     ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "tune_rescue.json"))
     ap.add_argument("--keep", default=None, help="keep each cell's run folder under this directory")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
@@ -47,7 +49,12 @@ def main() -> None:
             def plan_config(opt, r=r):
                 cfg = base(opt)
                 sampler = dataclasses.replace(cfg.sampler, **overrides)
-                return dataclasses.replace(cfg, sampler=sampler, cbs=dataclasses.replace(cfg.cbs, rescue_rounds=r))
+                world = cfg.world
+                if args.execute:
+                    total = world.execute * world.max_iterations
+                    world = dataclasses.replace(world, execute=args.execute, max_iterations=total // args.execute)
+                return dataclasses.replace(cfg, sampler=sampler, world=world,
+                                           cbs=dataclasses.replace(cfg.cbs, rescue_rounds=r))
 
             ev._plan_config = plan_config
             with tempfile.TemporaryDirectory() as tmp:
@@ -58,7 +65,7 @@ def main() -> None:
                 d = np.load(cell / "trials.npz")
                 valid = d["planned_flag"][..., None] & (d["status"] != 4)
                 nf = float((d["status"][valid] == 2).mean())
-            row = {"robots": n, "predictor": args.predictor, "rescue_rounds": r, "sampler_overrides": overrides, "acc": s["acc"], "seed": args.seed, "trials": args.trials, "map": args.map,
+            row = {"robots": n, "predictor": args.predictor, "execute": args.execute or 16, "rescue_rounds": r, "sampler_overrides": overrides, "acc": s["acc"], "seed": args.seed, "trials": args.trials, "map": args.map,
                    **{k: s[k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "arrival")},
                    "no_feasible_robot_horizons": nf, "loadavg_start": load}
             print(json.dumps(row), flush=True)

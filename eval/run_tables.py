@@ -94,7 +94,12 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
 
     lines = [f"# Tables I-IV: planner `{planner}`, {predictor} prediction", "",
              "Each cell: ours / the paper's row for the same planner (\"-\": not in the paper). "
-             "All planners side by side: ../../COMPARISON_perfect.md.", "",
+             "All planners side by side: ../../COMPARISON_perfect.md.", ""]
+    if predictor != "perfect":
+        lines += ["The paper reports perfect prediction only: its rows are shown for reference, not as a like-for-like "
+                  "comparison. The harness adds SamplerConfig.prediction_margin_rate = "
+                  "mrrd_jax.evaluate.PREDICTION_MARGIN_RATE for this predictor (MRRD planners).", ""]
+    lines += [
              f"{trials} trials per cell, UCY crowds (zara1, zara2, univ), seed 0, "
              + ("bundled model, default PlanConfig." if planner.startswith("mrrd") else
                 "the baseline's default configuration (recorded in each cell's summary.json)."),

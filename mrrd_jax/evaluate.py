@@ -87,7 +87,8 @@ def check_options(opt: EvalOptions, out: Path):
 
 # SamplerConfig.prediction_margin_rate per predictor (m/s): an uncertain prediction asks for more
 # clearance the further it looks ahead. 0.2 was chosen on tuning seed 1000 (9 robots, 30 trials,
-# eval/results/tune_rescue.json): R-H 0.83 -> 0.67 (0.4: 0.63, but GR 0.22 -> 0.60 m).
+# eval/results/tune_rescue.json): R-H 0.83 -> 0.67, SR 0.17 -> 0.33, at a cost in goal reaching
+# (all robots arrived 0.80 -> 0.40, GR 0.22 -> 0.32 m); 0.4 gave R-H 0.63 but GR 0.60 m.
 PREDICTION_MARGIN_RATE = {"perfect": 0.0, "constant_velocity": 0.2}
 
 

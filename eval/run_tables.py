@@ -58,6 +58,30 @@ def _pair(ours, paper, nd=2):
     return f"{fmt(ours, nd)} / " + ("-" if paper is None else f"{paper:.{nd}f}")
 
 
+def _table(title, first, names, keys, rows, summary_of, paper_safety, paper_timing, extra=()):
+    """One Markdown table: a row per entry of ``rows`` that has a summary, each cell ours / paper.
+
+    names/keys: the safety columns and their summary keys; paper_safety / paper_timing: the
+    paper's rows keyed like ``rows`` (tuples in the order of ``keys`` / (T_P, T_T, Acc)) or None;
+    extra: "arrived" and/or "halted" columns (ours only).
+    """
+    present = [(r, summary_of(r)) for r in rows if summary_of(r)]
+    if not present:
+        return []
+    cols = [f"{n} ours / paper" for n in names] + ["T_P (s) ours / paper", "T_T (s) ours / paper", "Acc ours / paper"]
+    cols += list(extra)
+    lines = [f"## {title}", "", f"| {first} | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    field = {"arrived": "arrival", "halted": "halted"}
+    for r, s in present:
+        ps = paper_safety[r] if paper_safety else (None,) * len(keys)
+        pt = paper_timing[r] if paper_timing else (None,) * 3
+        cells = [_pair(s[k], p) for k, p in zip(keys, ps)]
+        cells += [_pair(s["tp"], pt[0], 1), _pair(s["tt"], pt[1], 1), _pair(s["acc"], pt[2], 3)]
+        cells += [fmt(s.get(field[e])) for e in extra]
+        lines.append(f"| {r} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def cells(tables):
     if 1 in tables:
         for n in (6, 9, 12, 15):
@@ -109,36 +133,11 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     if any_s:
         lines += [f"Collision semantics: {any_s.get('collision_semantics', '')}", ""]
     paper = paper_rows(planner)
-    t1 = {k: v for k, v in summaries.items() if k.startswith("t1_")}
-    if t1:
-        lines += ["## Table I/II: empty map", "",
-                  "| robots | R-R ours / paper | R-H ours / paper | SR ours / paper | GR (m) ours / paper | T_P (s) ours / paper | T_T (s) ours / paper | Acc ours / paper | arrived | halted |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
-        for n in (6, 9, 12, 15):
-            s = t1.get(f"t1_empty_{n}")
-            if not s:
-                continue
-            p1 = paper[0][n] if paper[0] else (None,) * 4
-            p2 = paper[1][n] if paper[1] else (None,) * 3
-            lines.append(f"| {n} | {_pair(s['rr'], p1[0])} | {_pair(s['rh'], p1[1])} | {_pair(s['sr'], p1[2])} | "
-                         f"{_pair(s['gr'], p1[3])} | {_pair(s['tp'], p2[0], 1)} | {_pair(s['tt'], p2[1], 1)} | "
-                         f"{_pair(s['acc'], p2[2], 3)} | {fmt(s.get('arrival'))} | {fmt(s.get('halted'))} |")
-        lines.append("")
-    t3 = {k: v for k, v in summaries.items() if k.startswith("t3_")}
-    if t3:
-        lines += ["## Table III/IV: 10 robots, obstacle maps", "",
-                  "| map | R-R ours / paper | R-H ours / paper | R-O ours / paper | SR ours / paper | GR (m) ours / paper | T_P (s) ours / paper | T_T (s) ours / paper | Acc ours / paper |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        for m in ("empty", "simple", "spheres_sparse", "spheres"):
-            s = t3.get(f"t3_{m}_10")
-            if not s:
-                continue
-            p3 = paper[2][m] if paper[2] else (None,) * 5
-            p4 = paper[3][m] if paper[3] else (None,) * 3
-            lines.append(f"| {m} | {_pair(s['rr'], p3[0])} | {_pair(s['rh'], p3[1])} | {_pair(s['ro'], p3[2])} | "
-                         f"{_pair(s['sr'], p3[3])} | {_pair(s['gr'], p3[4])} | {_pair(s['tp'], p4[0], 1)} | "
-                         f"{_pair(s['tt'], p4[1], 1)} | {_pair(s['acc'], p4[2], 3)} |")
-        lines.append("")
+    lines += _table("Table I/II: empty map", "robots", ("R-R", "R-H", "SR", "GR (m)"), ("rr", "rh", "sr", "gr"), (6, 9, 12, 15),
+                    lambda n: summaries.get(f"t1_empty_{n}"), paper[0], paper[1], extra=("arrived", "halted"))
+    lines += _table("Table III/IV: 10 robots, obstacle maps", "map", ("R-R", "R-H", "R-O", "SR", "GR (m)"),
+                    ("rr", "rh", "ro", "sr", "gr"), ("empty", "simple", "spheres_sparse", "spheres"),
+                    lambda m: summaries.get(f"t3_{m}_10"), paper[2], paper[3])
     human_acc = _human_acceleration([out / name / "trials.npz" for name in summaries])
     lines += ["Acc here is the mean |second difference| / dt^2 of executed positions at dt = 0.1 s up to each robot's "
               "arrival (m/s^2); the paper does not define its finite difference, and its public code differentiates at "

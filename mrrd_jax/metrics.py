@@ -101,7 +101,7 @@ def _masked_mean(values: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan)
 
 
-def _arrival_steps(positions, goals, robot_mask, arrival_step, tolerance):
+def arrival_steps(positions, goals, robot_mask, arrival_step, tolerance):
     """(N,) int32 first position index within tolerance of the goal (-1: never) for real robots."""
     if arrival_step is None:
         close = _norm(positions - goals[:, None, :]) < tolerance  # (N, T)
@@ -197,7 +197,7 @@ def trial_metrics_arrays(
 
     # The episode ends when the last robot arrives (paper Alg. 1 stops there); humans that walk
     # on afterwards meet robots that are no longer executing, so they are not counted.
-    arr0 = _arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
+    arr0 = arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
     all_in = jnp.all(~robot_mask | (arr0 >= 0))
     episode_end = jnp.where(all_in, jnp.max(jnp.where(robot_mask, arr0, 0), initial=0), t_len - 1)
     human_present = human_present & (jnp.arange(t_len)[None, :] <= episode_end)
@@ -212,7 +212,7 @@ def trial_metrics_arrays(
     min_sdf = jnp.min(jnp.where(robot_mask, clearance, jnp.inf), initial=jnp.inf)
 
     # goal reaching and arrival
-    arrival_step = _arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
+    arrival_step = arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
     arrived = robot_mask & (arrival_step >= 0)
     n_arrived = jnp.sum(arrived, dtype=jnp.int32)
     all_arrived = n_arrived == n_real

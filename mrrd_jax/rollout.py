@@ -107,9 +107,10 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
 
     With the predicted ``humans`` (M, H, 2) / ``human_mask`` (M, H), a robot only stops early at
     its goal when holding there is predicted collision-free over the whole horizon H (or its
-    plan's first K steps are not either): stopping deviates from the checked plan and a human may be walking through. Nor
-    does it stop where the stopped trajectory would come within the robot-robot distance of
-    another robot (whose plan assumed this one moves on); it follows its plan instead.
+    plan's first K steps are not either): stopping deviates from the checked plan and a human
+    may be walking through. Nor does it stop where the stopped trajectory would come within the
+    robot-robot distance of another robot (whose plan assumed this one moves on); it follows
+    its plan instead.
     """
     k = world.execute
     steps = jnp.swapaxes(paths[:, 1 : k + 1], 0, 1)  # (K, N, 2)

@@ -145,6 +145,14 @@ def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: Mo
     return jnp.clip(u, mc.u_min, mc.u_max - 1)
 
 
+def second_differences(horizon: int) -> np.ndarray:
+    """(H - 2, H) float64 matrix D2 with (D2 x)_i = x_i - 2 x_{i+1} + x_{i+2}."""
+    d2 = np.zeros((horizon - 2, horizon))
+    for i in range(horizon - 2):
+        d2[i, i : i + 3] = (1.0, -2.0, 1.0)
+    return d2
+
+
 def smoothing_matrices(horizon: int, pinned: int, lam: float, start_boost: float = 0.0,
                        start_decay: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
     """Whittaker smoother with the first ``pinned`` waypoints fixed.
@@ -158,9 +166,7 @@ def smoothing_matrices(horizon: int, pinned: int, lam: float, start_boost: float
     straight lines pass unchanged (D2 annihilates them), so it commutes with the
     start-offset/scale map. Returns A (F, F) and B (F, P) as float32.
     """
-    d2 = np.zeros((horizon - 2, horizon))
-    for i in range(horizon - 2):
-        d2[i, i : i + 3] = (1.0, -2.0, 1.0)
+    d2 = second_differences(horizon)
     w = 1.0 + start_boost * np.exp(-np.arange(horizon - 2) / max(start_decay, 1e-6))
     dp, df = d2[:, :pinned], d2[:, pinned:]
     a = np.linalg.inv(np.eye(horizon - pinned) + lam * df.T @ (w[:, None] * df))
@@ -175,7 +181,8 @@ def smooth_paths(x: jax.Array, a: np.ndarray, b: np.ndarray) -> jax.Array:
     return jnp.concatenate([x[:, :p], free], axis=1)
 
 
-def _clip_per_waypoint(g: jax.Array, max_norm: float = 1.0) -> jax.Array:
+def clip_per_waypoint(g: jax.Array, max_norm: float = 1.0) -> jax.Array:
+    """(..., H, 2) gradient with every waypoint's vector clipped to norm ``max_norm``."""
     n = jnp.sqrt(jnp.sum(g * g, axis=-1, keepdims=True) + 1e-12)
     return g * jnp.minimum(1.0, max_norm / n)
 
@@ -245,7 +252,7 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
 
             def one(_, x):
                 g_world = grad_rows(x, start_r, centres_r, times_r, cmask_r) / scale
-                move_world = -step_m * _clip_per_waypoint(g_world)
+                move_world = -step_m * clip_per_waypoint(g_world)
                 return x + movable * move_world / scale
 
             return jax.lax.fori_loop(0, cfg.guidance_inner_steps, one, x)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import platform
+import shutil
 import time
 from pathlib import Path
 
@@ -57,3 +58,9 @@ def train_and_export(cfg: PlannerConfig, train_bank, val_bank, data_info: dict, 
         summary["exported_to"] = str(path)
         summary["sample_checks"] = card["sample_statistics"]["checks"]
     return {"summary": summary, "state": out["state"]}
+
+
+def copy_training_record(out_dir, export) -> None:
+    """Copy the run's loss plot and history beside an exported model (loss.png, training_history.json)."""
+    for name, target in (("loss.png", "loss.png"), ("history.json", "training_history.json")):
+        shutil.copyfile(Path(out_dir) / name, Path(export) / target)

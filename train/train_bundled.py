@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -19,7 +18,7 @@ sys.path.insert(0, str(ROOT))
 
 from mrrd_jax.config import PlannerConfig, TrainConfig  # noqa: E402
 from mrrd_jax.training_data import training_banks  # noqa: E402
-from mrrd_jax.workflows import train_and_export  # noqa: E402
+from mrrd_jax.workflows import copy_training_record, train_and_export  # noqa: E402
 from mrrd_jax.model_card import write_markdown_card  # noqa: E402
 
 
@@ -34,10 +33,8 @@ def main() -> None:
     train_bank, val_bank, info = training_banks(args.data, horizon=cfg.model.horizon, u_max=cfg.model.u_max, extra=True)
     print(json.dumps(info, indent=2), flush=True)
     result = train_and_export(cfg, train_bank, val_bank, info, args.out, export=args.export)
-    export = Path(args.export)
-    for name, target in (("loss.png", "loss.png"), ("history.json", "training_history.json")):
-        shutil.copyfile(Path(args.out) / name, export / target)
-    write_markdown_card(export)
+    copy_training_record(args.out, args.export)
+    write_markdown_card(Path(args.export))
     print(json.dumps(result["summary"], indent=2))
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -78,7 +77,7 @@ def main() -> None:
 
     from mrrd_jax.model_card import write_fixed_time_markdown_card
     from mrrd_jax.training_data import training_banks
-    from mrrd_jax.workflows import train_and_export
+    from mrrd_jax.workflows import copy_training_record, train_and_export
 
     cfg = cobl_config(args.steps, args.batch)
     # u_max only shapes the data description (window starts reaching u = 80)
@@ -94,10 +93,8 @@ def main() -> None:
     result = train_and_export(cfg, train_bank, val_bank, info, args.out, export=args.export,
                               card_extra={"name": "mrrd-jax fixed-time (CoBL-style) temporal U-net",
                                           "training_choice": choice})
-    export = Path(args.export)
-    for name, target in (("loss.png", "loss.png"), ("history.json", "training_history.json")):
-        shutil.copyfile(Path(args.out) / name, export / target)
-    write_fixed_time_markdown_card(export)
+    copy_training_record(args.out, args.export)
+    write_fixed_time_markdown_card(Path(args.export))
     print(json.dumps(result["summary"], indent=2))
 
 

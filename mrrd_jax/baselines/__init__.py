@@ -50,6 +50,13 @@ def get_baseline(name: str) -> Callable:
     return importlib.import_module(BASELINES[name]).run_trial
 
 
+def _hold_last(pos: np.ndarray, length: int) -> np.ndarray:
+    """(N, T, 2) -> (N, max(T, length), 2): padded by holding the last position."""
+    if pos.shape[1] >= length:
+        return pos
+    return np.concatenate([pos, np.repeat(pos[:, -1:], length - pos.shape[1], axis=1)], axis=1)
+
+
 def rollout_from_positions(scenario, positions, world: WorldConfig = WorldConfig(), *, planned=None,
                            status=None, expansions=None, solved=None, planned_flag=None):
     """Assemble a :class:`Rollout` from executed robot positions.
@@ -62,33 +69,26 @@ def rollout_from_positions(scenario, positions, world: WorldConfig = WorldConfig
     (default True). arrival_step is the first step within ``world.goal_tolerance`` of the goal
     (-1 if never) and ``arrived`` whether the robot ends within it.
     """
+    from mrrd_jax.metrics import arrival_steps
     from mrrd_jax.rollout import Rollout, _human_track
+    from mrrd_jax.segment import STATUS_INACTIVE, STATUS_OK
 
     iters, k, h = world.max_iterations, world.execute, world.horizon
     length = iters * k + 1
     pos = np.asarray(positions, np.float32)
     if pos.ndim != 3 or pos.shape[-1] != 2:
         raise ValueError(f"positions: expected shape (N, T, 2), got {pos.shape}")
-    if pos.shape[1] < length:
-        pos = np.concatenate([pos, np.repeat(pos[:, -1:], length - pos.shape[1], axis=1)], axis=1)
-    pos = pos[:, :length]
+    pos = _hold_last(pos, length)[:, :length]
     n = pos.shape[0]
     mask = np.asarray(scenario.robot_mask, bool)
     goals = np.asarray(scenario.goals, np.float32)
-    close = np.linalg.norm(pos - goals[:, None], axis=-1) < world.goal_tolerance  # (N, T)
-    arrival_step = np.where(close.any(axis=1), close.argmax(axis=1), -1).astype(np.int32)
-    arrival_step = np.where(mask, arrival_step, -1).astype(np.int32)
-    arrived = close[:, -1] & mask
+    arrival_step = np.asarray(arrival_steps(pos, goals, mask, None, world.goal_tolerance), np.int32)
+    arrived = (np.linalg.norm(pos[:, -1] - goals, axis=-1) < world.goal_tolerance) & mask
     if planned is None:
-        blocks = []
-        for i in range(iters):
-            seg = pos[:, i * k: i * k + h]
-            if seg.shape[1] < h:
-                seg = np.concatenate([seg, np.repeat(seg[:, -1:], h - seg.shape[1], axis=1)], axis=1)
-            blocks.append(seg)
-        planned = np.stack(blocks)
+        held = _hold_last(pos, (iters - 1) * k + h)
+        planned = np.stack([held[:, i * k: i * k + h] for i in range(iters)])
     if status is None:
-        status = np.broadcast_to(np.where(mask, 0, 4).astype(np.int32), (iters, n))
+        status = np.broadcast_to(np.where(mask, STATUS_OK, STATUS_INACTIVE).astype(np.int32), (iters, n))
     hpos, hpres = _human_track(scenario.crowd, length)
     return Rollout(
         positions=jnp.asarray(pos),

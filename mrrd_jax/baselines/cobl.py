@@ -51,15 +51,16 @@ from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance,
 from mrrd_jax.config import ConfigError, PlannerConfig, WorldConfig
 from mrrd_jax.costs import obstacle_cost
 from mrrd_jax.diffusion import Schedule, apply_end_pin, apply_pins, make_schedule, reverse_step
+from mrrd_jax.sampler import clip_per_waypoint, row_noise, second_differences
+from mrrd_jax.segment import STATUS_INACTIVE, STATUS_NO_FEASIBLE, STATUS_OK
 from mrrd_jax.world.maps import Map, inside_bounds
 from mrrd_jax.world.predictors import get_predictor
 
 BUNDLED_COBL_MODEL = Path(__file__).resolve().parents[1] / "assets" / "cobl_model"
 HORIZON = 80  # waypoints of a fixed-time path (8 s at dt = 0.1 s, start included)
 
-STATUS_OK = 0  # collision-free candidate chosen (codes as in mrrd_jax.segment)
-STATUS_NO_FEASIBLE = 2  # no candidate was collision-free: the lowest-cost one is executed
-STATUS_INACTIVE = 4  # padding slot
+# status codes of mrrd_jax.segment: OK = collision-free candidate chosen, NO_FEASIBLE = none was
+# collision-free (the lowest-cost one is executed), INACTIVE = padding slot
 
 
 class CoblModelError(ValueError):
@@ -219,9 +220,7 @@ def end_pinned_smoother(horizon: int, lam: float) -> np.ndarray:
     Minimises |x_F - y_F|^2 + lam |D2 x|^2 over the free waypoints F = 1..H-2 (D2: second
     differences over the whole path). Straight lines pass unchanged.
     """
-    d2 = np.zeros((horizon - 2, horizon))
-    for i in range(horizon - 2):
-        d2[i, i: i + 3] = (1.0, -2.0, 1.0)
+    d2 = second_differences(horizon)
     free = np.arange(1, horizon - 1)
     ends = np.array([0, horizon - 1])
     df, de = d2[:, free], d2[:, ends]
@@ -240,8 +239,6 @@ def denoise_fixed_time(eps_fn, sched: Schedule, keys: jax.Array, end_pin: jax.Ar
     keys (B,); end_pin (B, 2) and goal (B, 2) normalised; urgency (B,) int32; guide(x, k) -> mean
     shift (B, H, 2) or None. Both ends are re-pinned after every step. Returns (B, H, 2) normalised.
     """
-    from mrrd_jax.sampler import row_noise
-
     b = keys.shape[0]
     pins = jnp.zeros((b, 1, 2), jnp.float32)
     n_pins = jnp.ones((b,), jnp.int32)
@@ -258,11 +255,6 @@ def denoise_fixed_time(eps_fn, sched: Schedule, keys: jax.Array, end_pin: jax.Ar
     ks = jnp.arange(sched.num_steps - 1, -1, -1, dtype=jnp.int32)
     x, _ = jax.lax.scan(body, x, (ks, noises[::-1]))
     return x
-
-
-def _clip_per_waypoint(g: jax.Array, max_norm: float = 1.0) -> jax.Array:
-    n = jnp.sqrt(jnp.sum(g * g, axis=-1, keepdims=True) + 1e-12)
-    return g * jnp.minimum(1.0, max_norm / n)
 
 
 def build_plan_robot(graphdef, pcfg: PlannerConfig, cfg: CoblConfig, world: WorldConfig):
@@ -292,7 +284,7 @@ def build_plan_robot(graphdef, pcfg: PlannerConfig, cfg: CoblConfig, world: Worl
 
         def descend(x, step_m):
             def one(_, x):
-                move = -step_m * _clip_per_waypoint(grad_rows(x) / scale)  # m per waypoint
+                move = -step_m * clip_per_waypoint(grad_rows(x) / scale)  # m per waypoint
                 return x + movable * move / scale
 
             return jax.lax.fori_loop(0, cfg.guidance_inner_steps, one, x)

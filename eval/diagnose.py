@@ -1,0 +1,139 @@
+"""Diagnostics behind the evaluation notes, from a finished `mrrd-jax eval` folder.
+
+    python eval/diagnose.py collisions CELL       # first robot-human collision of every R-H trial
+    python eval/diagnose.py acceleration CELL     # mean |acc| by step within the 16-step execution
+    python eval/diagnose.py sample-acceleration   # |acc| along fresh samples of the bundled model
+
+``collisions`` prints, per trial with a robot-human collision, the first colliding (robot, human,
+step) at the waypoints (sub-step-only contacts are reported as such), the horizon and the robot's
+segment status then, whether the human was present when that segment was planned, and (for the
+constant-velocity predictor) how far the human was from its straight-line extrapolation at the
+contact. ``acceleration`` groups |second difference| / dt^2 of the executed positions (up to
+each robot's arrival) by the step's phase t mod K. ``sample-acceleration`` draws 12 robots x B
+samples with random start velocities (1 m/s, heading within ~0.5 rad of the goal direction),
+with and without the smoother, and prints |acc| at the first waypoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mrrd_jax.config import WorldConfig  # noqa: E402
+from mrrd_jax.segment import STATUS_NAMES  # noqa: E402
+
+WORLD = WorldConfig()
+
+
+def _records(cell: Path):
+    return [json.loads(line) for line in (cell / "trials.jsonl").read_text().splitlines() if line.strip()]
+
+
+def collisions(cell: Path) -> None:
+    k, dt = WORLD.execute, WORLD.dt
+    rows = []
+    for rec in _records(cell):
+        if not rec["rh"]:
+            continue
+        d = np.load(cell / "trials" / f"{rec['trial']:04d}.npz")
+        pos, hp, pres, status = d["positions"], d["human_positions"], d["human_present"], d["status"]
+        steps = pos.shape[1]
+        dist = np.linalg.norm(pos[:, None] - hp[None, :, :steps], axis=-1)
+        dist = np.where(pres[None, :, :steps], dist, np.inf)
+        hits = np.argwhere(dist < WORLD.robot_human_distance)
+        if len(hits) == 0:
+            print(f"trial {rec['trial']}: contact between waypoints only (min {rec['min_human_distance']:.2f} m)")
+            continue
+        i, j, t = hits[np.argmin(hits[:, 2])]
+        it = (t - 1) // k
+        t0 = it * k
+        seen = bool(pres[j, t0])
+        err = float("nan")
+        if seen:
+            a, b = (t0 - 1, t0) if t0 > 0 else (0, 1)
+            v = (hp[j, b] - hp[j, a]) / dt if pres[j, a] and pres[j, b] else np.zeros(2)
+            err = float(np.linalg.norm(hp[j, t0] + v * (t - t0) * dt - hp[j, t]))
+        rows.append(seen)
+        print(f"trial {rec['trial']}: robot {i} human {j} step {t} horizon {it} "
+              f"status {STATUS_NAMES[int(status[it, i])]} arrived_at {int(d['arrival_step'][i])} "
+              f"human_present_at_plan {seen} cv_extrapolation_error_m {err:.2f} min_distance_m {dist[i, j].min():.2f}")
+    print(f"{len(rows)} trials with a waypoint contact; human absent when planned: {rows.count(False)}")
+
+
+def acceleration(cell: Path) -> None:
+    d = np.load(cell / "trials.npz")
+    pos, arrival, mask = d["positions"], d["arrival_step"], d["robot_mask"]
+    acc = np.linalg.norm(pos[:, :, 2:] - 2 * pos[:, :, 1:-1] + pos[:, :, :-2], axis=-1) / WORLD.dt**2
+    centre = np.arange(acc.shape[-1]) + 1  # step index of each second difference
+    by_phase = {p: [] for p in range(WORLD.execute)}
+    for trial in range(pos.shape[0]):
+        for r in range(pos.shape[1]):
+            if not mask[trial, r] or arrival[trial, r] < 0:
+                continue
+            a, t = acc[trial, r, : arrival[trial, r] - 1], centre[: arrival[trial, r] - 1]
+            for p in by_phase:
+                by_phase[p].append(a[t % WORLD.execute == p])
+    print("phase (step mod K) | mean |acc| m/s^2 | median | p99")
+    for p, parts in by_phase.items():
+        x = np.concatenate(parts)
+        print(f"{p:2d} | {x.mean():.3f} | {np.median(x):.3f} | {np.percentile(x, 99):.2f}")
+
+
+def sample_acceleration(seed: int = 0) -> None:
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from mrrd_jax.config import SamplerConfig
+    from mrrd_jax.sampler import SceneInputs, build_generate, make_query
+    from mrrd_jax.segment import default_planner
+    from mrrd_jax.world.maps import get_map
+
+    planner = default_planner()
+    rng = np.random.default_rng(seed)
+    n = 12
+    start = rng.uniform(-5, 5, (n, 2)).astype(np.float32)
+    heading = rng.uniform(0, 2 * np.pi, n)
+    goal = (start + 8 * np.stack([np.cos(heading), np.sin(heading)], 1)).clip(-9, 9).astype(np.float32)
+    v_heading = heading + rng.normal(0, 0.5, n)
+    velocity = np.stack([np.cos(v_heading), np.sin(v_heading)], 1).astype(np.float32)
+    query = make_query(start, goal, velocity)
+    scene = SceneInputs(humans=jnp.zeros((0, WORLD.horizon, 2)), human_mask=jnp.zeros((0, WORLD.horizon), bool),
+                        world_map=get_map("empty"))
+    for label, changes in (("default", {}), ("no smoothing", {"smoothing": 0.0})):
+        cfg = dataclasses.replace(SamplerConfig(), **changes)
+        batch = jax.jit(build_generate(planner.graphdef, planner.config, cfg, WORLD))(
+            planner.params, jax.random.PRNGKey(1), query, scene)
+        p = np.asarray(batch.paths)
+        acc = np.linalg.norm(p[:, :, 2:] - 2 * p[:, :, 1:-1] + p[:, :, :-2], axis=-1) / WORLD.dt**2
+        mean = acc.mean(axis=(0, 1))
+        first = ", ".join(f"{a:.2f}" for a in mean[:6])
+        print(f"{label}: mean |acc| centred at waypoints 1..6: {first} m/s^2; later waypoints {mean[6:].mean():.3f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=("collisions", "acceleration", "sample-acceleration"))
+    ap.add_argument("cell", nargs="?", help="a finished eval folder (trials/ and trials.npz)")
+    args = ap.parse_args()
+    if args.what == "sample-acceleration":
+        sample_acceleration()
+        return
+    if args.cell is None:
+        ap.error(f"{args.what} needs an eval folder")
+    cell = Path(args.cell)
+    if not (cell / "trials.npz").exists():
+        ap.error(f"{cell}: no trials.npz (not a finished eval folder)")
+    (collisions if args.what == "collisions" else acceleration)(cell)
+
+
+if __name__ == "__main__":
+    main()

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -29,31 +27,12 @@ from typing import Any, Sequence
 import jax
 import numpy as np
 
-from mrrd_jax.config import PlannerConfig
+from mrrd_jax.config import TrainedModelConfig
+from mrrd_jax.machine import machine_info
 
 RESPACED_STEPS = 10  # denoising steps of the respaced sampler (SamplerConfig.steps default)
 DEFAULT_OUT = Path("eval") / "results" / "bench_foundation.json"
 QUICK = dict(train_steps=5, sample_batches=(16, 64), repeats=2)
-
-
-def machine_info() -> dict:
-    """Where the numbers were measured."""
-    devices = jax.devices()
-    try:
-        load = list(os.getloadavg())
-    except OSError:  # not available on every platform
-        load = None
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "python": platform.python_version(),
-        "cpu_count": os.cpu_count(),
-        "load_average_at_start": load,
-        "jax_version": jax.__version__,
-        "jax_backend": jax.default_backend(),
-        "device_count": len(devices),
-        "device_kind": devices[0].device_kind if devices else None,
-    }
 
 
 def _resolve_planner(planner) -> tuple[Any, dict]:
@@ -71,14 +50,14 @@ def _resolve_planner(planner) -> tuple[Any, dict]:
     except CheckpointError as exc:
         from mrrd_jax.train import init_state
 
-        cfg = PlannerConfig()
+        cfg = TrainedModelConfig()
         params = init_state(cfg).ema_params
         planner = planner_from_params(cfg, params)
         info = {"source": "fresh", "reason": f"bundled model not loadable: {exc}", "parameters": count_params(params)}
         return planner, info
 
 
-def time_train_steps(cfg: PlannerConfig, bank, steps: int) -> dict:
+def time_train_steps(cfg: TrainedModelConfig, bank, steps: int) -> dict:
     """Compile time of the first train step on ``bank`` and steady-state steps/s over ``steps`` more."""
     from mrrd_jax.model import count_params
     from mrrd_jax.train import init_state, make_train_step
@@ -108,7 +87,7 @@ def time_train_steps(cfg: PlannerConfig, bank, steps: int) -> dict:
     }
 
 
-def bench_training(cfg: PlannerConfig, steps: int, *, synthetic_paths: int = 500) -> dict:
+def bench_training(cfg: TrainedModelConfig, steps: int, *, synthetic_paths: int = 500) -> dict:
     """:func:`time_train_steps` on synthetic walks (no data needed)."""
     from mrrd_jax.training_data import training_banks
 
@@ -171,7 +150,7 @@ def run_bench(
         "settings": {"train_steps": train_steps, "sample_batches": batches, "repeats": repeats, "respaced_steps": RESPACED_STEPS},
     }
     planner, result["planner"] = _resolve_planner(planner)
-    train_cfg = PlannerConfig()
+    train_cfg = TrainedModelConfig()
     result["train"] = {"model": "default ModelConfig", **bench_training(train_cfg, train_steps)}
     train_sampling_steps = planner.config.diffusion.steps
     step_counts = [None] + ([RESPACED_STEPS] if RESPACED_STEPS < train_sampling_steps else [])

@@ -4,7 +4,8 @@ The constraint tree is a fixed-capacity pytree, :class:`CBSTree`: K node slots, 
 one joint plan (N robots x H waypoints), its per-robot sphere constraints (C slots per robot)
 and its robot-robot collisions. Nodes are never freed: a slot is ``used`` once written and
 ``open`` until it is expanded (or accepted as the solution), so the best node ever found stays
-available to the fallback. Everything here is pure jnp; drivers live in ``mrrd_jax.segment``.
+available to the fallback. Everything here is pure jnp; :func:`make_cbs_search` packages it as a
+:class:`mrrd_jax.search.Search` for the drivers of :mod:`mrrd_jax.segment`.
 
 One search:
 
@@ -50,8 +51,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from mrrd_jax.collisions import Conflicts, robot_robot_conflicts
-from mrrd_jax.config import WorldConfig
+from mrrd_jax.config import PlanConfig, WorldConfig
 from mrrd_jax.sampler import RobotQuery, SampleBatch, SceneInputs
+from mrrd_jax.search import Search, SegmentPlan
+from mrrd_jax.status import STATUS_AT_GOAL, STATUS_HOLDING, STATUS_INACTIVE, STATUS_NO_FEASIBLE, STATUS_OK
+from mrrd_jax.status import at_goal as within_goal
 
 NO_NODE = -1  # sentinel node index: no solution / no parent
 _NOT_OPEN = jnp.iinfo(jnp.int32).max  # priority of a slot that cannot be popped
@@ -93,8 +97,7 @@ class CBSTree:
 
 def movable_robots(query: RobotQuery, world: WorldConfig) -> jax.Array:
     """(N,) bool: robots the sampler actually plans (active and not yet within the goal tolerance)."""
-    at_goal = jnp.linalg.norm(query.goal - query.start, axis=-1) < world.goal_tolerance
-    return query.active & ~at_goal
+    return query.active & ~within_goal(query.start, query.goal, world.goal_tolerance)
 
 
 def find_conflicts(paths: jax.Array, query: RobotQuery, world: WorldConfig) -> Conflicts:
@@ -195,8 +198,10 @@ def rescue_infeasible(generate: GenerateFn, params, root_key: jax.Array, query: 
                       batch, rounds: int, world: WorldConfig):
     """Redraw the samples of robots with no feasible sample, up to ``rounds`` times.
 
-    Each round runs only when some movable robot has no feasible sample (``lax.cond``): one more
-    call of the same compiled sampler for all N rows with the key ``fold_in(root_key, r + 1)``,
+    Each round runs only while some movable robot has no feasible sample (a ``lax.while_loop``
+    that stops at the first round with none, not a ``lax.cond``: under ``vmap`` a cond becomes a
+    select that always runs the redraw and broadcasts the closed-over weights to the batch): one
+    more call of the same compiled sampler for all N rows with the key ``fold_in(root_key, r + 1)``,
     and each such robot takes the new draw if it holds a feasible sample. Robots that had a
     feasible sample keep theirs, so the result only changes for robots that would otherwise
     execute their least-bad (colliding) sample or hold. A fresh draw of B samples is a cheaper
@@ -206,18 +211,22 @@ def rescue_infeasible(generate: GenerateFn, params, root_key: jax.Array, query: 
         return batch
     movable = movable_robots(query, world)
 
-    def one_round(r, b):
-        need = movable & ~b.any_feasible
+    def needy(b):
+        return movable & ~b.any_feasible
 
-        def redraw(b):
-            alt = generate(params, jax.random.fold_in(root_key, r + 1), query, scene)
-            take = need & alt.any_feasible
-            return jax.tree.map(lambda old, new: jnp.where(take.reshape(take.shape + (1,) * (old.ndim - 1)), new, old),
-                                b, alt)
+    def cond(carry):
+        r, b = carry
+        return (r < rounds) & jnp.any(needy(b))
 
-        return jax.lax.cond(jnp.any(need), redraw, lambda b: b, b)
+    def redraw(carry):
+        r, b = carry
+        need = needy(b)
+        alt = generate(params, jax.random.fold_in(root_key, r + 1), query, scene)
+        take = need & alt.any_feasible
+        b = jax.tree.map(lambda old, new: jnp.where(take.reshape(take.shape + (1,) * (old.ndim - 1)), new, old), b, alt)
+        return r + 1, b
 
-    return jax.lax.fori_loop(0, rounds, one_round, batch)
+    return jax.lax.while_loop(cond, redraw, (jnp.zeros((), jnp.int32), batch))[1]
 
 
 def root_from_batch(batch, query: RobotQuery, capacity: int, world: WorldConfig) -> CBSTree:
@@ -303,18 +312,16 @@ def cbs_step(
     tree: CBSTree, params, key: jax.Array, query: RobotQuery, scene: SceneInputs, *,
     generate: GenerateFn, world: WorldConfig,
 ) -> CBSTree:
-    """One expansion of the constraint tree (a no-op once ``tree.done``).
+    """One expansion of the constraint tree; call it only while the search is not done.
 
     tree: from :func:`make_root` / a previous step; params, key, query, scene: exactly those
     given to :func:`make_root` (key is folded with the expansion count, so children differ
     across expansions). generate: the sampler (``compiled_generate`` or ``build_generate``).
+    No ``lax.cond`` guards a finished tree: both drivers stop on ``done`` (the host loop before
+    calling, ``lax.while_loop`` in its condition), and under ``vmap`` a cond would run the
+    expansion anyway and copy the weights per trial.
     """
-    return jax.lax.cond(
-        tree.done,
-        lambda tr: tr,
-        lambda tr: _expand(tr, generate, params, key, query, scene, world),
-        tree,
-    )
+    return _expand(tree, generate, params, key, query, scene, world)
 
 
 def hold_conflicting(paths: jax.Array, query: RobotQuery, world: WorldConfig) -> tuple[jax.Array, jax.Array]:
@@ -345,15 +352,61 @@ def hold_conflicting(paths: jax.Array, query: RobotQuery, world: WorldConfig) ->
     return apply(hold), hold
 
 
+def finish(tree: CBSTree, query: RobotQuery, world: WorldConfig) -> SegmentPlan:
+    """Best node -> SegmentPlan, with the holding fallback and per-robot statuses (pure)."""
+    best = best_node(tree)
+    paths, hold = hold_conflicting(tree.paths[best], query, world)
+    arrived = within_goal(query.start, query.goal, world.goal_tolerance)
+    status = jnp.where(tree.feasible[best], STATUS_OK, STATUS_NO_FEASIBLE)
+    status = jnp.where(hold, STATUS_HOLDING, status)
+    status = jnp.where(arrived, STATUS_AT_GOAL, status)
+    status = jnp.where(query.active, status, STATUS_INACTIVE).astype(jnp.int32)
+    return SegmentPlan(
+        paths=paths,
+        urgency=tree.urgency[best],
+        status=status,
+        expansions=tree.expansions,
+        solved=tree.collisions[best] == 0,
+        remaining_conflicts=find_conflicts(paths, query, world).count,
+        search_conflicts=tree.collisions[best],
+        best_node=best,
+    )
+
+
+def make_cbs_search(generate: GenerateFn, config: PlanConfig) -> Search:
+    """Conflict-based search as a :class:`mrrd_jax.search.Search` (the default search factory).
+
+    Stops at the first conflict-free node, when no node is open, or after
+    ``config.cbs.max_expansions`` expansions; the root takes ``config.cbs.rescue_rounds``
+    redraws for robots with no feasible sample; the tree holds ``config.cbs.node_capacity`` nodes.
+    """
+    world, cbs = config.world, config.cbs
+
+    def init(params, key, query, scene):
+        return make_root(generate, params, key, query, scene, cbs.node_capacity, world, cbs.rescue_rounds)
+
+    def step(tree, params, key, query, scene):
+        return cbs_step(tree, params, key, query, scene, generate=generate, world=world)
+
+    def done(tree):
+        return tree.done | (tree.expansions >= cbs.max_expansions)
+
+    return Search(init=init, step=step, done=done, finish=lambda tree, query: finish(tree, query, world))
+
+
 __all__ = [
     "CBSTree",
     "NO_NODE",
     "best_node",
     "cbs_step",
     "find_conflicts",
+    "finish",
     "goal_test",
     "hold_conflicting",
+    "make_cbs_search",
     "make_root",
+    "rescue_infeasible",
+    "root_from_batch",
     "movable_robots",
     "priority",
 ]

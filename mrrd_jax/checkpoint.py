@@ -21,12 +21,13 @@ from typing import Any
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
-from flax import nnx
 
-from mrrd_jax.config import ConfigError, PlannerConfig
-from mrrd_jax.model import create_model
+from mrrd_jax.config import ConfigError, TrainConfig, TrainedModelConfig
+from mrrd_jax.model import abstract_params
+from mrrd_jax.train_state import TrainState, init_state
 
 CONFIG_FILE = "config.json"
+CHECKPOINT_DIR = "checkpoints"
 CARD_FILE = "model_card.json"
 PARAMS_DIR = "params"
 
@@ -35,7 +36,7 @@ class CheckpointError(RuntimeError):
     """A checkpoint cannot be read, or does not match the configuration."""
 
 
-def read_config(path: str | Path) -> PlannerConfig:
+def read_config(path: str | Path) -> TrainedModelConfig:
     path = Path(path)
     cfg_file = path / CONFIG_FILE
     if not path.exists():
@@ -43,22 +44,15 @@ def read_config(path: str | Path) -> PlannerConfig:
     if not cfg_file.is_file():
         raise CheckpointError(f"{path}: no {CONFIG_FILE}; not a mrrd_jax checkpoint directory")
     try:
-        return PlannerConfig.from_json(cfg_file.read_text(), where=str(cfg_file))
+        return TrainedModelConfig.from_json(cfg_file.read_text(), where=str(cfg_file))
     except ConfigError as exc:
         raise CheckpointError(f"{cfg_file}: invalid config ({exc})") from exc
 
 
-def write_config(path: str | Path, cfg: PlannerConfig) -> None:
+def write_config(path: str | Path, cfg: TrainedModelConfig) -> None:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     (path / CONFIG_FILE).write_text(cfg.to_json())
-
-
-def abstract_params(cfg: PlannerConfig) -> Any:
-    """Shape/dtype pytree of the model parameters for ``cfg`` (nothing is allocated)."""
-    model = nnx.eval_shape(lambda: create_model(cfg.model, jax.random.key(0)))
-    _, params = nnx.split(model, nnx.Param)
-    return params
 
 
 def _shape_mismatches(expected: Any, found: Any) -> list[str]:
@@ -75,14 +69,14 @@ def _shape_mismatches(expected: Any, found: Any) -> list[str]:
     return problems
 
 
-def check_params_match(cfg: PlannerConfig, params: Any, where: str) -> None:
+def check_params_match(cfg: TrainedModelConfig, params: Any, where: str) -> None:
     problems = _shape_mismatches(abstract_params(cfg), params)
     if problems:
         shown = "; ".join(problems[:5]) + (f"; ... ({len(problems)} in all)" if len(problems) > 5 else "")
         raise CheckpointError(f"{where}: weights do not match the config's model ({shown})")
 
 
-def export_params(path: str | Path, params: Any, cfg: PlannerConfig, card: dict | None = None) -> Path:
+def export_params(path: str | Path, params: Any, cfg: TrainedModelConfig, card: dict | None = None) -> Path:
     """Write an exported planner directory (config, EMA weights, optional model card)."""
     path = Path(path).resolve()
     check_params_match(cfg, params, str(path))
@@ -108,7 +102,7 @@ def _restore_pytree(item_dir: Path, target: Any, where: str) -> Any:
         raise CheckpointError(f"{where}: cannot restore weights from {item_dir} ({type(exc).__name__}: {exc})") from exc
 
 
-def load_params(path: str | Path) -> tuple[PlannerConfig, Any]:
+def load_params(path: str | Path) -> tuple[TrainedModelConfig, Any]:
     """Load (config, EMA params) from an exported planner or a training directory."""
     path = Path(path).resolve()
     cfg = read_config(path)
@@ -121,11 +115,58 @@ def load_params(path: str | Path) -> tuple[PlannerConfig, Any]:
     if (path / PARAMS_DIR).is_dir():
         params = _restore_pytree(path / PARAMS_DIR, target, str(path))
     else:
-        from mrrd_jax import train as train_lib
-
-        params = train_lib.restore_ema_params(path, cfg)
+        params = restore_ema_params(path, cfg)
     check_params_match(cfg, params, str(path))
     leaves = jax.tree.leaves(params)
     if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
         raise CheckpointError(f"{path}: weights contain NaN or infinite values")
     return cfg, params
+
+
+def checkpoint_manager(out_dir: Path, tc: TrainConfig) -> ocp.CheckpointManager:
+    """The orbax manager of a training directory's ``checkpoints/`` (created if missing)."""
+    return ocp.CheckpointManager(
+        out_dir / CHECKPOINT_DIR,
+        options=ocp.CheckpointManagerOptions(max_to_keep=tc.max_to_keep, create=True),
+    )
+
+
+def save_training_state(mngr: ocp.CheckpointManager, state: TrainState, history: list) -> None:
+    """Save the training state and loss history at its step (a no-op if that step is saved)."""
+    step = int(state.step)
+    if mngr.latest_step() == step:
+        return
+    mngr.save(
+        step,
+        args=ocp.args.Composite(state=ocp.args.StandardSave(state), history=ocp.args.JsonSave(history)),
+    )
+    mngr.wait_until_finished()
+
+
+def restore_training_state(mngr: ocp.CheckpointManager, cfg: TrainedModelConfig, where: Path) -> tuple[TrainState, list]:
+    """(state, history) of the latest step; CheckpointError naming ``where`` when unreadable."""
+    step = mngr.latest_step()
+    abstract = jax.eval_shape(lambda: init_state(cfg))
+    try:
+        out = mngr.restore(
+            step,
+            args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), history=ocp.args.JsonRestore()),
+        )
+    except Exception as exc:
+        raise CheckpointError(
+            f"{where}: cannot restore training checkpoint step {step} ({type(exc).__name__}: {exc})"
+        ) from exc
+    return out["state"], list(out["history"] or [])
+
+
+def restore_ema_params(path: str | Path, cfg: TrainedModelConfig) -> Any:
+    """EMA weights of the latest checkpoint in a training directory."""
+    path = Path(path).resolve()
+    ckpt = path / CHECKPOINT_DIR
+    if not ckpt.is_dir():
+        raise CheckpointError(f"{path}: neither an exported planner (params/) nor a training directory (checkpoints/)")
+    mngr = checkpoint_manager(path, cfg.train)
+    if mngr.latest_step() is None:
+        raise CheckpointError(f"{ckpt}: contains no checkpoint steps")
+    state, _ = restore_training_state(mngr, cfg, path)
+    return state.ema_params

@@ -23,7 +23,7 @@ def _add_train(sub) -> None:
 
 
 def cmd_train(args) -> int:
-    from mrrd_jax.config import PlannerConfig, TrainConfig, replace
+    from mrrd_jax.config import TrainedModelConfig, TrainConfig, replace
     from mrrd_jax.training_data import training_banks
     from mrrd_jax.workflows import train_and_export
 
@@ -35,7 +35,7 @@ def cmd_train(args) -> int:
     tc = replace(tc, **changes)
     if "steps" in changes:
         tc = replace(tc, checkpoint_every=min(tc.checkpoint_every, max(tc.steps // 4, 1)), val_every=min(tc.val_every, max(tc.steps // 4, 1)), log_every=min(tc.log_every, max(tc.steps // 20, 1)), warmup_steps=min(tc.warmup_steps, max(tc.steps // 10, 1)))
-    cfg = PlannerConfig(train=tc)
+    cfg = TrainedModelConfig(train=tc)
     train_bank, val_bank, data_info = training_banks(args.data, horizon=cfg.model.horizon, u_max=cfg.model.u_max, extra=not args.no_extra, seed=tc.seed)
     print(f"data: {data_info['source']} ({data_info['train_tracks']} train tracks, {data_info['train_window_starts']} window starts)", flush=True)
     result = train_and_export(cfg, train_bank, val_bank, data_info, args.out, export=args.export, resume=not args.no_resume, progress=not args.no_progress)
@@ -95,7 +95,7 @@ def cmd_bench(args) -> int:
 
 
 def _add_eval(sub) -> None:
-    from mrrd_jax.evaluate import CROWDS, PLANNERS, PREDICTORS
+    from mrrd_jax.evaluation import CROWDS, PLANNERS, PREDICTORS
 
     p = sub.add_parser("eval", help="evaluate many trials of one setting; writes summary.json, trials.npz, table.md")
     p.add_argument("--map", default="empty", help="empty, simple, spheres, spheres_sparse or a JSON map file")
@@ -113,7 +113,7 @@ def _add_eval(sub) -> None:
 
 
 def cmd_eval(args) -> int:
-    from mrrd_jax.evaluate import EvalOptions, run_eval
+    from mrrd_jax.evaluation import EvalOptions, run_eval
 
     opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
                       planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps)
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     from mrrd_jax.world.maps import MapError
     from mrrd_jax.world.scenarios import ScenarioError
 
-    from mrrd_jax.evaluate import EvalError
+    from mrrd_jax.evaluation import EvalError
 
     commands = {"train": cmd_train, "demo": cmd_demo, "bench": cmd_bench, "eval": cmd_eval}
     try:

@@ -1,4 +1,4 @@
-"""Collision checks between robots, humans and static obstacles (DESIGN section 2).
+"""Collision checks between robots, humans and static obstacles (thresholds from ``WorldConfig``).
 
 Every check runs at every waypoint AND at linear sub-steps between consecutive waypoints:
 `densify(path, substeps)` inserts points at fractions 0, 1/S, ..., (S-1)/S of every step plus
@@ -15,6 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.world.maps import Map, safe_norm, sdf
 
 __all__ = [
@@ -36,7 +37,7 @@ def _check_substeps(substeps) -> int:
     return substeps
 
 
-def densify(path: jax.Array, substeps: int = 5) -> jax.Array:
+def densify(path: jax.Array, substeps: int = WorldConfig.substeps) -> jax.Array:
     """Linearly interpolated path: (..., H, 2) -> (..., (H-1)*substeps + 1, 2), in m.
 
     Point k = u*S + s (0 <= s < S) is path[u] + (s/S) (path[u+1] - path[u]); the last point is
@@ -53,7 +54,7 @@ def densify(path: jax.Array, substeps: int = 5) -> jax.Array:
     return jnp.concatenate([inner, path[..., -1:, :]], axis=-2)
 
 
-def densify_mask(mask: jax.Array, substeps: int = 5) -> jax.Array:
+def densify_mask(mask: jax.Array, substeps: int = WorldConfig.substeps) -> jax.Array:
     """Presence mask matching `densify`: (..., H) bool -> (..., (H-1)*substeps + 1) bool.
 
     A point exactly at waypoint u (fraction 0, and the final waypoint) is present iff mask[u];
@@ -75,7 +76,7 @@ def densify_mask(mask: jax.Array, substeps: int = 5) -> jax.Array:
 
 
 def robot_human_min_distance(
-    path: jax.Array, humans: jax.Array, human_mask: jax.Array, substeps: int = 5, growth: float = 0.0
+    path: jax.Array, humans: jax.Array, human_mask: jax.Array, substeps: int = WorldConfig.substeps, growth: float = 0.0
 ) -> jax.Array:
     """() float: smallest robot-human centre distance (m) over all humans and dense points.
 
@@ -99,8 +100,8 @@ def robot_human_collision(
     path: jax.Array,
     humans: jax.Array,
     human_mask: jax.Array,
-    threshold: float = 0.45,
-    substeps: int = 5,
+    threshold: float = WorldConfig().robot_human_distance,
+    substeps: int = WorldConfig.substeps,
     growth: float = 0.0,
 ) -> jax.Array:
     """() bool: the robot comes closer than `threshold` m (+ `growth` m per step ahead) to a present human."""
@@ -112,7 +113,7 @@ def robot_human_collision(
 # ----------------------------------------------------------------------------------------------
 
 
-def robot_obstacle_min_clearance(path: jax.Array, m: Map, substeps: int = 5) -> jax.Array:
+def robot_obstacle_min_clearance(path: jax.Array, m: Map, substeps: int = WorldConfig.substeps) -> jax.Array:
     """() float: smallest SDF (m) of the robot CENTRE over all dense points of path (H, 2).
 
     This is the centre's distance to the nearest obstacle surface (negative inside); the robot
@@ -122,7 +123,7 @@ def robot_obstacle_min_clearance(path: jax.Array, m: Map, substeps: int = 5) -> 
 
 
 def robot_obstacle_collision(
-    path: jax.Array, m: Map, robot_radius: float = 0.15, substeps: int = 5
+    path: jax.Array, m: Map, robot_radius: float = WorldConfig.robot_radius, substeps: int = WorldConfig.substeps
 ) -> jax.Array:
     """() bool: SDF(robot centre) < robot_radius at some dense point of path (H, 2)."""
     return robot_obstacle_min_clearance(path, m, substeps) < robot_radius
@@ -160,7 +161,7 @@ def _valid_pairs(robot_mask: jax.Array, upper_only: bool) -> jax.Array:
     return distinct & robot_mask[:, None] & robot_mask[None, :]
 
 
-def pairwise_min_distance(paths: jax.Array, robot_mask: jax.Array, substeps: int = 5) -> jax.Array:
+def pairwise_min_distance(paths: jax.Array, robot_mask: jax.Array, substeps: int = WorldConfig.substeps) -> jax.Array:
     """(N, N) float: min centre distance (m) over time for every robot pair of paths (N, H, 2).
 
     Symmetric; +inf on the diagonal and wherever either robot is masked out.
@@ -171,7 +172,7 @@ def pairwise_min_distance(paths: jax.Array, robot_mask: jax.Array, substeps: int
 
 
 def robot_robot_conflicts(
-    paths: jax.Array, robot_mask: jax.Array, threshold: float = 0.30, substeps: int = 5
+    paths: jax.Array, robot_mask: jax.Array, threshold: float = WorldConfig().robot_robot_distance, substeps: int = WorldConfig.substeps
 ) -> Conflicts:
     """All robot-robot conflicts of paths (N, H, 2) and the earliest one.
 

@@ -1,6 +1,6 @@
 """Frozen configuration dataclasses, serialisable to and from JSON.
 
-Every value has a unit in its comment. Defaults follow ``../shared/DESIGN.md`` section 2;
+Every value has a unit in its comment. Defaults follow the paper's conventions (README, "Conventions");
 where the paper is silent the default was chosen by measurement (see the docs of each
 field and the benchmark files under ``eval/results``).
 """
@@ -40,9 +40,18 @@ def _from_dict(cls: Type[T], data: dict, where: str) -> T:
     return cls(**kwargs)
 
 
+def _sections_from_dict(cls: Type[T], data: dict, where: str) -> T:
+    """A config made of config sections (each field a dataclass with a default factory) from a dict."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a JSON object for {cls.__name__}")
+    _check_fields(cls, data, where)
+    return cls(**{f.name: _from_dict(type(f.default_factory()), data.get(f.name, {}), f"{where}.{f.name}")
+                  for f in dataclasses.fields(cls)})
+
+
 @dataclasses.dataclass(frozen=True)
 class WorldConfig:
-    """Physical conventions shared by every module (DESIGN section 2)."""
+    """Physical conventions shared by every module: radii, horizons, dt, workspace (the paper's)."""
 
     dt: float = 0.1  # s, time between waypoints
     horizon: int = 32  # H, waypoints per planned segment (includes the start)
@@ -147,11 +156,15 @@ class SamplerConfig:
     #                          ~1 cm of waypoint jitter (mean |acc| ~3.8 m/s^2 vs 0.46 in the data);
     #                          10 gives ~0.24 m/s^2 (measured; see the sampler docs)
     smoothing_start_boost: float = 0.0  # extra smoothing weight on the second differences next to the pinned
-    #                                     start, w_i = 1 + boost * exp(-i / decay) (sampler.smoothing_matrices)
+    #                                     start, w_i = 1 + boost * exp(-i / decay) (denoiser.smoothing_matrices)
     smoothing_start_decay: float = 3.0  # waypoints, decay of that extra weight
     weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
     weight_human: float = 3.0  # lambda for the human distance cost
     weight_obstacle: float = 3.0  # lambda for the obstacle cost
+    human_r_in: float = 0.1  # m, human core radius of the guidance cost (squared penalty below it)
+    human_r_out: float = 0.7  # m, human close radius of the guidance cost (linear penalty below it)
+    human_top_m: int = 3  # humans counted per step in the guidance cost, weighted top_m .. 1
+    obstacle_kappa: float = 1.0  # 1/m^2, 1 / sigma_coll^2 of the obstacle cost (sigma_coll = 1 m)
     obstacle_margin: float = 0.2  # m, M_coll: the obstacle cost starts at SDF < robot radius + this (paper: 0.02;
     #                               0.2 measured better: eval/bench_sampler.py, guidance tuning seeds 900+)
     constraint_radius: float = 0.9  # m, r of a sphere constraint
@@ -159,7 +172,6 @@ class SamplerConfig:
     constraint_slots: int = 8  # C, sphere constraints a robot can hold in one search
     speed_limit: float = 2.5  # m/s; a sample with any step faster than this is infeasible (a robot
     #                           limit; the soak run saw rare 3.3 m/s steps without it)
-    u_max: int = 200  # waypoints; largest urgency of the spread
     urgency_lambda: float = 10.0  # waypoints per metre for u_min near the goal
     delta_close: float = 4.0  # m; u_min = lambda * min(|s - g|, delta_close)
     max_speed: float = 1.3  # m/s; u_min is raised to |s - g| / (max_speed * dt) so the fastest sample
@@ -187,11 +199,16 @@ class SamplerConfig:
             raise ConfigError(f"sampler.guide_fraction must be in [0, 1], got {self.guide_fraction}")
         if self.constraint_slots < 1:
             raise ConfigError(f"sampler.constraint_slots must be >= 1, got {self.constraint_slots}")
+        if self.human_top_m < 1:
+            raise ConfigError(f"sampler.human_top_m must be >= 1, got {self.human_top_m}")
 
 
 @dataclasses.dataclass(frozen=True)
-class PlannerConfig:
-    """Everything needed to rebuild a trained model: stored as JSON next to every checkpoint."""
+class TrainedModelConfig:
+    """Everything needed to rebuild a trained model: stored as JSON next to every checkpoint.
+
+    (Not to be confused with :class:`PlanConfig`, the settings of one planning call.)
+    """
 
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     diffusion: DiffusionConfig = dataclasses.field(default_factory=DiffusionConfig)
@@ -204,18 +221,11 @@ class PlannerConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, data: dict, where: str = "config") -> "PlannerConfig":
-        if not isinstance(data, dict):
-            raise ConfigError(f"{where}: expected a JSON object")
-        _check_fields(cls, data, where)
-        return cls(
-            model=_from_dict(ModelConfig, data.get("model", {}), f"{where}.model"),
-            diffusion=_from_dict(DiffusionConfig, data.get("diffusion", {}), f"{where}.diffusion"),
-            train=_from_dict(TrainConfig, data.get("train", {}), f"{where}.train"),
-        )
+    def from_dict(cls, data: dict, where: str = "config") -> "TrainedModelConfig":
+        return _sections_from_dict(cls, data, where)
 
     @classmethod
-    def from_json(cls, text: str, where: str = "config") -> "PlannerConfig":
+    def from_json(cls, text: str, where: str = "config") -> "TrainedModelConfig":
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -252,3 +262,25 @@ class CBSConfig:
             raise ConfigError(f"cbs.time_budget_s must be > 0 or None, got {self.time_budget_s!r}")
         if isinstance(self.rescue_rounds, bool) or not isinstance(self.rescue_rounds, int) or self.rescue_rounds < 0:
             raise ConfigError(f"cbs.rescue_rounds must be an int >= 0, got {self.rescue_rounds!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanConfig:
+    """Everything ``plan_segment`` needs besides the model: sampler, search bounds, world conventions."""
+
+    sampler: SamplerConfig = dataclasses.field(default_factory=SamplerConfig)
+    cbs: CBSConfig = dataclasses.field(default_factory=CBSConfig)
+    world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
+
+    def __post_init__(self):
+        for name, cls in (("sampler", SamplerConfig), ("cbs", CBSConfig), ("world", WorldConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"PlanConfig.{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "config") -> "PlanConfig":
+        """Inverse of :meth:`to_dict`; missing sections and fields take their defaults."""
+        return _sections_from_dict(cls, data, where)

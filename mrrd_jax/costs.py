@@ -1,4 +1,4 @@
-"""Guidance costs for one robot path (DESIGN sections 1 and 3), as pure jnp functions.
+"""Guidance costs for one robot path, as pure jnp functions.
 
 Every cost takes ONE path (H, 2) in metres and returns a scalar; callers vmap over robots and
 samples. All are differentiable with finite (NaN-free) gradients everywhere, including at zero
@@ -6,6 +6,7 @@ distance, thanks to `safe_norm` (whose gradient is 0 at the origin).
 
 The sampler differentiates `total_cost` once:
 
+    w, p = GuidanceWeights.from_config(sampler), CostParams.from_config(sampler, world)
     grad = jax.grad(total_cost)(path, centres=..., times=..., constraint_mask=...,
                                 humans=..., human_mask=..., world_map=..., weights=w, params=p)
 """
@@ -67,7 +68,7 @@ def constraint_cost(
     return jnp.sum(jnp.where(window, penetration, 0.0))
 
 
-def human_penalty(dist: jax.Array, r_in: float = 0.1, r_out: float = 0.7) -> jax.Array:
+def human_penalty(dist: jax.Array, r_in: float, r_out: float) -> jax.Array:
     """P(D) = max(0, r_out - D) + max(0, r_in - D)^2 for centre distances D (m), elementwise."""
     return jnp.maximum(r_out - dist, 0.0) + jnp.square(jnp.maximum(r_in - dist, 0.0))
 
@@ -76,9 +77,9 @@ def human_cost(
     path: jax.Array,
     humans: jax.Array,
     human_mask: jax.Array,
-    r_in: float = 0.1,
-    r_out: float = 0.7,
-    top_m: int = 3,
+    r_in: float,
+    r_out: float,
+    top_m: int,
 ) -> jax.Array:
     """Rank-weighted proximity cost to predicted humans -> () float.
 
@@ -111,14 +112,14 @@ def human_cost(
 def obstacle_cost(
     path: jax.Array,
     m: Map,
-    robot_radius: float = 0.15,
-    margin: float = 0.02,
+    robot_radius: float,
+    margin: float,
     kappa: float = 1.0,
 ) -> jax.Array:
     """Obstacle penetration cost -> () float: kappa * sum_t max(0, margin + robot_radius - SDF(path[t])).
 
     The paper prints e(t) = max(M_coll, SDF), which would reward distance; this is the intended
-    penetration-with-margin form (DESIGN section 3). kappa = 1 / sigma_coll^2.
+    penetration-with-margin form (a documented erratum of the paper). kappa = 1 / sigma_coll^2.
 
     Args:
       path: (H, 2) m.
@@ -133,23 +134,37 @@ def obstacle_cost(
 class GuidanceWeights:
     """Weights lambda_o of the three guidance costs (dimensionless, pytree leaves: vmappable)."""
 
-    constraint: float = 1.0  # lambda for the CBS sphere-constraint cost
-    human: float = 1.0  # lambda for the human proximity cost
-    obstacle: float = 1.0  # lambda for the obstacle penetration cost
+    constraint: float  # lambda for the CBS sphere-constraint cost
+    human: float  # lambda for the human proximity cost
+    obstacle: float  # lambda for the obstacle penetration cost
+
+    @classmethod
+    def from_config(cls, sampler) -> "GuidanceWeights":
+        """The weights of a :class:`mrrd_jax.config.SamplerConfig` (the one place they are set)."""
+        return cls(constraint=sampler.weight_constraint, human=sampler.weight_human, obstacle=sampler.weight_obstacle)
 
 
 @struct.dataclass
 class CostParams:
-    """Shape parameters of the guidance costs (defaults: DESIGN sections 1-3)."""
+    """Shape parameters of the guidance costs, derived from the configs by :meth:`from_config`."""
 
-    constraint_radius: float = 0.9  # m, r of each sphere constraint (reference code value)
-    constraint_half_window: int = 7  # steps, t0 (reference code value)
-    r_in: float = 0.1  # m, human core radius (squared penalty)
-    r_out: float = 0.7  # m, human close radius (linear penalty)
-    robot_radius: float = 0.15  # m
-    obstacle_margin: float = 0.02  # m, M_coll
-    kappa: float = 1.0  # 1/m^2, 1 / sigma_coll^2 with sigma_coll = 1 m
-    top_m: int = struct.field(pytree_node=False, default=3)  # humans per step (static)
+    constraint_radius: float  # m, r of each sphere constraint
+    constraint_half_window: int  # steps, t0
+    r_in: float  # m, human core radius (squared penalty)
+    r_out: float  # m, human close radius (linear penalty)
+    robot_radius: float  # m
+    obstacle_margin: float  # m, M_coll
+    kappa: float  # 1/m^2, 1 / sigma_coll^2
+    top_m: int = struct.field(pytree_node=False)  # humans per step (static)
+
+    @classmethod
+    def from_config(cls, sampler, world) -> "CostParams":
+        """The cost shape of a SamplerConfig and the robot radius of a WorldConfig."""
+        return cls(
+            constraint_radius=sampler.constraint_radius, constraint_half_window=sampler.constraint_half_window,
+            r_in=sampler.human_r_in, r_out=sampler.human_r_out, robot_radius=world.robot_radius,
+            obstacle_margin=sampler.obstacle_margin, kappa=sampler.obstacle_kappa, top_m=sampler.human_top_m,
+        )
 
 
 class CostTerms(NamedTuple):
@@ -169,7 +184,7 @@ def cost_terms(
     humans: jax.Array,
     human_mask: jax.Array,
     world_map: Map,
-    params: CostParams = CostParams(),
+    params: CostParams,
 ) -> CostTerms:
     """Unweighted constraint, human and obstacle costs of one path (see `total_cost`)."""
     return CostTerms(
@@ -190,8 +205,8 @@ def total_cost(
     humans: jax.Array,
     human_mask: jax.Array,
     world_map: Map,
-    weights: GuidanceWeights = GuidanceWeights(),
-    params: CostParams = CostParams(),
+    weights: GuidanceWeights,
+    params: CostParams,
 ) -> jax.Array:
     """J = lambda_c J_constraint + lambda_h J_human + lambda_o J_obstacle for one path -> () float.
 

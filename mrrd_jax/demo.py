@@ -46,8 +46,9 @@ def run_demo(
 
     from mrrd_jax.config import WorldConfig
     from mrrd_jax.metrics import halted_from_status, trial_metrics
-    from mrrd_jax.rollout import rollout_host
-    from mrrd_jax.segment import PlanConfig, default_planner, plan_segment
+    from mrrd_jax.rolling import rollout_host
+    from mrrd_jax.config import PlanConfig
+    from mrrd_jax.segment import default_planner, plan_segment
     from mrrd_jax.world.scenarios import make_scenarios
 
     out = Path(out)
@@ -61,8 +62,8 @@ def run_demo(
     scenario = jax.tree.map(lambda a: a[0], scenarios)
     key = jax.random.PRNGKey(seed)
 
-    def plan(state, k):
-        return plan_segment(state, planner, k, config)
+    def plan(k, state):
+        return plan_segment(state, planner, key=k, config=config)
 
     # warm-up: compile the root sampler, the search step and the per-horizon glue once
     t0 = time.perf_counter()

@@ -7,7 +7,7 @@ so every path starts at the origin. Conditioning is by inpainting: the first ``n
 waypoints are overwritten with their known values in the noisy input at every step, in
 training and in sampling, and excluded from the loss. ``n_pins`` is per path: 1 pins the
 start only; 2 also pins waypoint 1 = start + velocity * dt, which keeps the robot's velocity
-continuous from one rolling-horizon segment to the next (DESIGN errata). Training draws
+continuous from one rolling-horizon segment to the next (the paper pins only the start). Training draws
 ``n_pins`` at random so one model serves both, and the model is told which (a flag in its
 context), since a velocity of zero "known" differs from "unknown".
 

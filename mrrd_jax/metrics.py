@@ -1,4 +1,4 @@
-"""Metrics of executed MRRD trials (paper "Crowds in Empty Map"; DESIGN sections 1-2).
+"""Metrics of executed MRRD trials (the paper's "Crowds in Empty Map" metrics).
 
 Everything is computed from the EXECUTED robot trajectories (``Rollout.positions``), never from
 the plans. One trial has N robot slots and T = L + 1 positions per robot (index 0 = start,
@@ -17,7 +17,7 @@ Layers:
 * :func:`summarize` -- aggregate over ALL trials (failed ones included);
   :func:`markdown_table` -- one row of the paper's Table I-IV metrics.
 
-Collision semantics (DESIGN section 2), checked at every step and at ``world.substeps`` linear
+Collision semantics (from ``WorldConfig``), checked at every step and at ``world.substeps`` linear
 sub-steps per step (:func:`mrrd_jax.collisions.densify`), over the whole trial (also after a
 robot has arrived: it is still physically there):
 
@@ -41,7 +41,7 @@ import numpy as np
 
 from mrrd_jax.collisions import densify, densify_mask, pairwise_min_distance, robot_obstacle_min_clearance
 from mrrd_jax.config import WorldConfig
-from mrrd_jax.segment import STATUS_HOLDING
+from mrrd_jax.status import STATUS_HOLDING
 from mrrd_jax.validation import InputError, as_array, check_finite
 from mrrd_jax.world.maps import NO_OBSTACLE_DISTANCE, Map
 
@@ -197,9 +197,9 @@ def trial_metrics_arrays(
 
     # The episode ends when the last robot arrives (paper Alg. 1 stops there); humans that walk
     # on afterwards meet robots that are no longer executing, so they are not counted.
-    arr0 = arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
-    all_in = jnp.all(~robot_mask | (arr0 >= 0))
-    episode_end = jnp.where(all_in, jnp.max(jnp.where(robot_mask, arr0, 0), initial=0), t_len - 1)
+    arrival_step = arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
+    all_in = jnp.all(~robot_mask | (arrival_step >= 0))
+    episode_end = jnp.where(all_in, jnp.max(jnp.where(robot_mask, arrival_step, 0), initial=0), t_len - 1)
     human_present = human_present & (jnp.arange(t_len)[None, :] <= episode_end)
 
     # collisions (dense)
@@ -212,7 +212,6 @@ def trial_metrics_arrays(
     min_sdf = jnp.min(jnp.where(robot_mask, clearance, jnp.inf), initial=jnp.inf)
 
     # goal reaching and arrival
-    arrival_step = arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
     arrived = robot_mask & (arrival_step >= 0)
     n_arrived = jnp.sum(arrived, dtype=jnp.int32)
     all_arrived = n_arrived == n_real
@@ -257,7 +256,7 @@ def halted_from_status(status: jax.Array, planned_flag: jax.Array, codes: Sequen
 
     Args:
       status: (I, N) int32 per-horizon robot status (``Rollout.status``, codes in
-        :mod:`mrrd_jax.segment`); default counts STATUS_HOLDING (the safety stop).
+        :mod:`mrrd_jax.status`); default counts STATUS_HOLDING (the safety stop).
       planned_flag: (I,) bool, the planner ran in that horizon.
     Pure jnp (works under jit); ``bool(...)`` it on the host.
     """

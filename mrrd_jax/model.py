@@ -172,3 +172,17 @@ def create_model(cfg: ModelConfig, key: jax.Array) -> TemporalUNet:
 
 def count_params(params) -> int:
     return int(sum(x.size for x in jax.tree.leaves(params)))
+
+
+def model_graphdef(cfg) -> nnx.GraphDef:
+    """The static structure of the U-net of a TrainedModelConfig (nothing is allocated)."""
+    model = nnx.eval_shape(lambda: create_model(cfg.model, jax.random.key(0)))
+    graphdef, _ = nnx.split(model, nnx.Param)
+    return graphdef
+
+
+def abstract_params(cfg):
+    """Shape/dtype pytree of the model parameters for ``cfg`` (nothing is allocated)."""
+    model = nnx.eval_shape(lambda: create_model(cfg.model, jax.random.key(0)))
+    _, params = nnx.split(model, nnx.Param)
+    return params

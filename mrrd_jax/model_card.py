@@ -1,7 +1,7 @@
 """Sample statistics of a trained planner, as written into the bundled model card.
 
 ``sample_statistics(planner)`` draws unguided samples from start (0, 0) toward goal (8, 0) at
-several urgencies and measures what the foundation issue asks for: NaN, progress after the
+several urgencies and measures: NaN, progress after the
 segment against the urgency's promise (H / u of the start-goal distance), step speeds, and
 the share of samples with any step faster than 3 m/s.
 """
@@ -11,10 +11,12 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from mrrd_jax.config import WorldConfig
+
 DEFAULT_URGENCIES = (50, 80, 120, 160)
 
 
-def sample_statistics(planner, *, urgencies=DEFAULT_URGENCIES, n: int = 256, goal=(8.0, 0.0), seed: int = 0, dt: float = 0.1) -> dict:
+def sample_statistics(planner, *, urgencies=DEFAULT_URGENCIES, n: int = 256, goal=(8.0, 0.0), seed: int = 0, dt: float = WorldConfig.dt) -> dict:
     start = np.zeros(2, np.float32)
     goal = np.asarray(goal, np.float32)
     dist = float(np.linalg.norm(goal - start))
@@ -101,16 +103,17 @@ def write_markdown_card(export_dir) -> None:
 DEFAULT_DISTANCES = (4.0, 8.0, 11.0)  # m, start-goal distances of the fixed-time sample statistics
 
 
-def fixed_time_statistics(planner, *, distances=DEFAULT_DISTANCES, n: int = 256, seed: int = 0, dt: float = 0.1) -> dict:
+def fixed_time_statistics(planner, *, distances=DEFAULT_DISTANCES, n: int = 256, seed: int = 0, dt: float = WorldConfig.dt) -> dict:
     """Unguided samples of a fixed-time model from (0, 0) to (d, 0) for each distance d (m).
 
     Per distance: NaN, the largest start / end pin errors (m; both ends are pinned in normalised
     units, so 0 up to the float32 rounding of start + scale * x, ~1e-6 m), the median step speed against the path's promise d / ((H - 1) dt), the
     share of samples with any step faster than 3 m/s, and the median ratio of path length to d.
     """
-    from mrrd_jax.baselines.cobl import CoblConfig, end_pinned_smoother, sample_fixed_time
+    from mrrd_jax.baselines.cobl import CoblConfig, sample_fixed_time
+    from mrrd_jax.denoiser import end_pinned_matrix
 
-    smoother = end_pinned_smoother(planner.horizon, CoblConfig().smoothing)  # what the planner applies
+    smoother = end_pinned_matrix(planner.horizon, CoblConfig().smoothing)  # what the planner applies
     start = np.zeros(2, np.float32)
     h = planner.horizon
     duration = (h - 1) * dt

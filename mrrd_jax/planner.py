@@ -14,10 +14,10 @@ import numpy as np
 from flax import nnx
 
 from mrrd_jax.checkpoint import CARD_FILE, CheckpointError, load_params
-from mrrd_jax.config import PlannerConfig
+from mrrd_jax.config import TrainedModelConfig, WorldConfig
 from mrrd_jax.diffusion import Schedule, make_schedule
-from mrrd_jax.sampler import denoise
-from mrrd_jax.train import model_graphdef
+from mrrd_jax.denoiser import denoise
+from mrrd_jax.model import model_graphdef
 
 BUNDLED_MODEL = Path(__file__).resolve().parent / "assets" / "model"
 
@@ -30,7 +30,7 @@ class Planner:
     as a static argument of the compiled samplers so each planner compiles once per shape).
     """
 
-    config: PlannerConfig
+    config: TrainedModelConfig
     graphdef: Any
     params: Any
     card: dict | None = None
@@ -57,7 +57,8 @@ class Planner:
 
         start, goal: (2,) m; urgency: waypoints to the goal (clamped to the trained range);
         velocity: (2,) m/s or None (None pins only the start; a velocity also pins waypoint 1
-        at start + velocity * dt); steps: denoising steps (None = the training steps).
+        at start + velocity * dt, dt = WorldConfig.dt); steps: denoising steps (None = the
+        training steps).
         """
         start = _vec2("start", start)
         goal = _vec2("goal", goal)
@@ -67,7 +68,7 @@ class Planner:
             raise ValueError(f"urgency must be an integer number of waypoints, got {urgency!r}")
         vel = np.zeros(2, np.float32) if velocity is None else _vec2("velocity", velocity)
         mc = self.config.model
-        dt = 0.1
+        dt = WorldConfig().dt
         pins = np.stack([np.zeros(2, np.float32), vel * dt / mc.position_scale])
         pins = jnp.broadcast_to(jnp.asarray(pins), (n, 2, 2))
         n_pins = jnp.full((n,), 1 if velocity is None else 2, jnp.int32)
@@ -79,7 +80,7 @@ class Planner:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _sample_unguided(graphdef, cfg: PlannerConfig, params, sched, keys, pins, n_pins, goal_n, urgency):
+def _sample_unguided(graphdef, cfg: TrainedModelConfig, params, sched, keys, pins, n_pins, goal_n, urgency):
     model = nnx.merge(graphdef, params)
     return denoise(model, sched, keys, pins, n_pins, goal_n, urgency, cfg.model.horizon, clip=cfg.diffusion.clip_denoised)
 
@@ -93,7 +94,7 @@ def _vec2(name: str, value) -> np.ndarray:
     return arr
 
 
-def planner_from_params(cfg: PlannerConfig, params: Any, card: dict | None = None, path: str | None = None) -> Planner:
+def planner_from_params(cfg: TrainedModelConfig, params: Any, card: dict | None = None, path: str | None = None) -> Planner:
     params = jax.tree.map(jnp.asarray, params)
     return Planner(config=cfg, graphdef=model_graphdef(cfg), params=params, card=card, path=path)
 

@@ -1,88 +1,32 @@
-"""Reverse diffusion over a batch of independent rows (robots x urgencies).
+"""The robot sampler: guided sampling over robots x urgencies, feasibility checks, selection.
 
-:func:`denoise` runs the ancestral sampler with ``lax.scan`` over the kept steps of a
-(possibly respaced) schedule. Each row draws its noise from its own key, so a row's sample
-depends only on its key and its own inputs, never on which other rows share the batch.
-An optional ``guide(x, k)`` returns a shift of the posterior mean (guidance, issue 3).
+One call plans every robot of a query at once: each robot gets B samples, one per urgency of
+its spread (:func:`urgency_spread`), drawn by the generic guided denoiser
+(:mod:`mrrd_jax.denoiser`) with the start and velocity pinned and the guidance cost of
+:mod:`mrrd_jax.costs` (sphere constraints, predicted humans, obstacles). Every smoothed sample
+is then checked (:func:`check_samples`: humans, obstacles, workspace, speed limit) and one is
+selected per robot (:func:`choose_samples`: the fastest feasible, else the largest clearance),
+with the holding rules of :func:`held_paths`. Rows are independent: robot i's samples depend
+only on its key ``fold_in(key, robot_id[i])`` and its own inputs.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from flax import nnx, struct
 
-from mrrd_jax.diffusion import EpsFn, Schedule, apply_pins, reverse_step
-
-# guide(x (B,H,2) normalised, k () int32 sampling-step index) -> mean shift (B,H,2)
-GuideFn = Callable[[jax.Array, jax.Array], jax.Array]
-
-
-def row_noise(keys: jax.Array, num_steps: int, horizon: int) -> tuple[jax.Array, jax.Array]:
-    """Per-row initial noise (B, H, 2) and per-step noise (K, B, H, 2) from keys (B,)."""
-
-    def one(key):
-        k_init, k_steps = jax.random.split(key)
-        return (
-            jax.random.normal(k_init, (horizon, 2)),
-            jax.random.normal(k_steps, (num_steps, horizon, 2)),
-        )
-
-    x_init, steps = jax.vmap(one)(keys)
-    return x_init, jnp.swapaxes(steps, 0, 1)
-
-
-def denoise(
-    eps_fn: EpsFn,
-    sched: Schedule,
-    keys: jax.Array,
-    pins: jax.Array,
-    n_pins: jax.Array,
-    goal: jax.Array,
-    urgency: jax.Array,
-    horizon: int,
-    guide: GuideFn | None = None,
-    clip: float = 0.0,
-) -> jax.Array:
-    """Sample normalised paths.
-
-    keys: (B,) PRNG keys, one per row; pins: (B, P, 2) normalised pinned waypoints;
-    n_pins: (B,) int32 pins used per row; goal: (B, 2) normalised; urgency: (B,) int32.
-    Returns (B, H, 2) normalised paths (row b starts at pins[b, 0]).
-    """
-    b = keys.shape[0]
-    x_init, noises = row_noise(keys, sched.num_steps, horizon)
-    x = apply_pins(x_init, pins, n_pins)
-
-    def body(x, inputs):
-        k, noise = inputs
-        t = jnp.full((b,), sched.timesteps[k], jnp.int32)
-        eps = eps_fn(x, t, goal, urgency, n_pins)
-        shift = guide(x, k) if guide is not None else 0.0
-        return reverse_step(x, eps, sched, k, noise, pins, n_pins, shift, clip), None
-
-    ks = jnp.arange(sched.num_steps - 1, -1, -1, dtype=jnp.int32)
-    x, _ = jax.lax.scan(body, x, (ks, noises[::-1]))
-    return x
-
-
-# ----------------------------------------------------------------------------------------
-# Guided sampling over robots x urgencies
-# ----------------------------------------------------------------------------------------
-
-import functools  # noqa: E402
-
-import numpy as np  # noqa: E402
-from flax import nnx, struct  # noqa: E402
-
-from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance, robot_obstacle_collision  # noqa: E402
-from mrrd_jax.config import ModelConfig, PlannerConfig, SamplerConfig, WorldConfig  # noqa: E402
-from mrrd_jax.costs import CostParams, GuidanceWeights, constraint_cost, total_cost  # noqa: E402
-from mrrd_jax.diffusion import make_schedule  # noqa: E402
-from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, robot_arrays  # noqa: E402
-from mrrd_jax.world.maps import Map, inside_bounds  # noqa: E402
-
+from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance, robot_obstacle_collision
+from mrrd_jax.config import ConfigError, ModelConfig, SamplerConfig, TrainedModelConfig, WorldConfig
+from mrrd_jax.costs import CostParams, GuidanceWeights, constraint_cost, total_cost
+from mrrd_jax.denoiser import GuidanceSettings, guided_sample, make_guidance, movable_mask, pinned_smoother
+from mrrd_jax.diffusion import make_schedule
+from mrrd_jax.status import at_goal as within_goal
+from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, robot_arrays
+from mrrd_jax.world.maps import Map, inside_bounds
 
 @struct.dataclass
 class RobotQuery:
@@ -108,6 +52,24 @@ class SceneInputs:
 
 
 @struct.dataclass
+class SampleChecks:
+    """Feasibility of R sample paths (the checks of :func:`check_samples`)."""
+
+    human_collision: jax.Array  # (R,) bool, robot-human centre distance below the collision distance
+    #                             (plus the growing prediction margin), steps + sub-steps
+    obstacle_collision: jax.Array  # (R,) bool, robot centre SDF below the robot radius
+    out_of_bounds: jax.Array  # (R,) bool, a waypoint outside the workspace or a step above the speed limit
+    constraint_violation: jax.Array  # (R,) float, remaining sphere-constraint cost (0: all honoured)
+    clearance: jax.Array  # (R,) m, smallest robot-human centre distance (no margin); -1 where the
+    #                       sample hits an obstacle or is out of bounds
+
+    @property
+    def feasible(self) -> jax.Array:
+        """(R,) bool: no human or obstacle collision, inside the workspace, within the speed limit."""
+        return ~self.human_collision & ~self.obstacle_collision & ~self.out_of_bounds
+
+
+@struct.dataclass
 class SampleBatch:
     """All B samples per robot and the selection among them."""
 
@@ -129,94 +91,97 @@ class SampleBatch:
     #                     (or, if holding would collide with a predicted human, takes a feasible sample)
 
 
-def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: ModelConfig, dt: float = 0.1) -> jax.Array:
-    """(N, 2), (N, 2) -> (N, B) int32 urgencies linear in [u_min, u_max), clamped to training range.
+def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: ModelConfig, dt: float) -> jax.Array:
+    """(N, 2), (N, 2) m -> (N, B) int32 urgencies linear in [u_min, mc.u_max), clamped to the trained range.
 
     u_min = lambda * min(|s - g|, delta_close) (paper "Model Inference"), raised to
     |s - g| / (max_speed * dt) so the fastest sample stays at walking speed (see
     SamplerConfig.max_speed). u_min can fall below H near the goal, and the model only knows
-    [mc.u_min, mc.u_max): the clamp is explicit.
+    [mc.u_min, mc.u_max): the clamp is explicit. dt: s, WorldConfig.dt.
     """
+    u_max = mc.u_max
     d = jnp.linalg.norm(goal - start, axis=-1)
     u_lo = cfg.urgency_lambda * jnp.minimum(d, cfg.delta_close)
-    u_lo = jnp.minimum(jnp.maximum(u_lo, d / (cfg.max_speed * dt)), cfg.u_max - 1)
+    u_lo = jnp.minimum(jnp.maximum(u_lo, d / (cfg.max_speed * dt)), u_max - 1)
     frac = jnp.arange(cfg.samples, dtype=jnp.float32) / cfg.samples
-    u = jnp.floor(u_lo[:, None] + (cfg.u_max - u_lo[:, None]) * frac[None, :]).astype(jnp.int32)
+    u = jnp.floor(u_lo[:, None] + (u_max - u_lo[:, None]) * frac[None, :]).astype(jnp.int32)
     return jnp.clip(u, mc.u_min, mc.u_max - 1)
 
 
-def second_differences(horizon: int) -> np.ndarray:
-    """(H - 2, H) float64 matrix D2 with (D2 x)_i = x_i - 2 x_{i+1} + x_{i+2}."""
-    d2 = np.zeros((horizon - 2, horizon))
-    for i in range(horizon - 2):
-        d2[i, i : i + 3] = (1.0, -2.0, 1.0)
-    return d2
+def sampling_steps(cfg: SamplerConfig, pcfg: TrainedModelConfig) -> int:
+    """The denoising steps of the sampler; ConfigError when more are asked than the model was trained with."""
+    if cfg.steps > pcfg.diffusion.steps:
+        raise ConfigError(f"sampler.steps = {cfg.steps} exceeds the model's {pcfg.diffusion.steps} training "
+                          "diffusion steps (a respaced schedule can only drop steps)")
+    return cfg.steps
 
 
-def smoothing_matrices(horizon: int, pinned: int, lam: float, start_boost: float = 0.0,
-                       start_decay: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
-    """Whittaker smoother with the first ``pinned`` waypoints fixed.
+def check_samples(flat: jax.Array, scene: SceneInputs, centres: jax.Array, times: jax.Array, cmask: jax.Array,
+                  cfg: SamplerConfig, world: WorldConfig, pinned: int) -> SampleChecks:
+    """Feasibility checks of R sample paths (R, H, 2) m against the scene.
 
-    Minimises |x_F - y_F|^2 + lam sum_i w_i (D2 x)_i^2 over the free waypoints F (D2: second
-    differences over the whole path, pinned values included), so x_F = A y_F + B x_P, with
-    w_i = 1 + start_boost * exp(-i / start_decay): the rows next to the pinned start weigh
-    more, so the path leaves the pins with the robot's velocity instead of kinking where the
-    first free waypoint of a new segment does not quite continue it (measured: that kink was
-    most of the executed acceleration, see SamplerConfig.smoothing_start_boost). Constants and
-    straight lines pass unchanged (D2 annihilates them), so it commutes with the
-    start-offset/scale map. Returns A (F, F) and B (F, P) as float32.
+    centres (R, C, 2) m, times (R, C) int32, cmask (R, C) bool: each row's sphere constraints;
+    pinned: leading waypoints fixed to the robot's state (the first ``pinned - 1`` steps are its
+    current velocity, not the sample's choice, and are exempt from the speed limit). A sample
+    collides with a human at a centre distance below ``world.robot_human_distance`` plus the
+    growing prediction margin (``cfg.prediction_margin_rate`` m/s times the look-ahead).
     """
-    d2 = second_differences(horizon)
-    w = 1.0 + start_boost * np.exp(-np.arange(horizon - 2) / max(start_decay, 1e-6))
-    dp, df = d2[:, :pinned], d2[:, pinned:]
-    a = np.linalg.inv(np.eye(horizon - pinned) + lam * df.T @ (w[:, None] * df))
-    b = -lam * a @ df.T @ (w[:, None] * dp)
-    return a.astype(np.float32), b.astype(np.float32)
+    growth = cfg.prediction_margin_rate * world.dt  # m per waypoint step
+    hum = jax.vmap(lambda p: robot_human_collision(
+        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth))(flat)
+    obs = jax.vmap(lambda p: robot_obstacle_collision(p, scene.world_map, world.robot_radius, world.substeps))(flat)
+    viol = jax.vmap(lambda p, c, t, m: constraint_cost(p, c, t, m, cfg.constraint_radius, cfg.constraint_half_window))(
+        flat, centres, times, cmask)
+    oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1)
+    step_speed = jnp.linalg.norm(jnp.diff(flat, axis=1), axis=-1) / world.dt  # (R, H-1) m/s
+    too_fast = jnp.any(step_speed[:, pinned - 1 :] > cfg.speed_limit, axis=-1)
+    oob = oob | too_fast
+    clearance = jax.vmap(lambda p: robot_human_min_distance(p, scene.humans, scene.human_mask, world.substeps))(flat)
+    clearance = jnp.where(obs | oob, -1.0, clearance)
+    return SampleChecks(human_collision=hum, obstacle_collision=obs, out_of_bounds=oob, constraint_violation=viol,
+                        clearance=clearance)
 
 
-def smooth_paths(x: jax.Array, a: np.ndarray, b: np.ndarray) -> jax.Array:
-    """x (R, H, 2) -> smoothed copy; the leading P = b.shape[1] waypoints are kept exactly."""
-    p = b.shape[1]
-    free = jnp.einsum("ij,rjd->rid", a, x[:, p:]) + jnp.einsum("ij,rjd->rid", b, x[:, :p])
-    return jnp.concatenate([x[:, :p], free], axis=1)
+def choose_samples(feasible: jax.Array, violation: jax.Array, urgency: jax.Array,
+                   clearance: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The selection rule over (N, B) samples -> (choice (N,) int32, any_feasible (N,) bool).
+
+    With a feasible sample: the feasible one that honours its sphere constraints (violation
+    <= 1e-6) with the smallest urgency (fastest); a feasible one that violates them ranks after
+    every feasible one that does not, ties by the lowest index. With none: the largest human
+    clearance (the least bad; ``clearance`` is -1 where the sample hits an obstacle or leaves
+    the workspace).
+    """
+    any_ok = jnp.any(feasible, axis=1)
+    rank = jnp.where(feasible, 0, 2) + jnp.where(violation > 1e-6, 1, 0)
+    fastest = jnp.argmin(rank * 100000 + urgency, axis=1).astype(jnp.int32)
+    safest = jnp.argmax(clearance, axis=1).astype(jnp.int32)
+    return jnp.where(any_ok, fastest, safest), any_ok
 
 
-def clip_per_waypoint(g: jax.Array, max_norm: float = 1.0) -> jax.Array:
-    """(..., H, 2) gradient with every waypoint's vector clipped to norm ``max_norm``."""
-    n = jnp.sqrt(jnp.sum(g * g, axis=-1, keepdims=True) + 1e-12)
-    return g * jnp.minimum(1.0, max_norm / n)
-
-
-def _cost_params(cfg: SamplerConfig, world: WorldConfig) -> tuple[GuidanceWeights, CostParams]:
-    weights = GuidanceWeights(constraint=cfg.weight_constraint, human=cfg.weight_human, obstacle=cfg.weight_obstacle)
-    params = CostParams(
-        constraint_radius=cfg.constraint_radius,
-        constraint_half_window=cfg.constraint_half_window,
-        robot_radius=world.robot_radius,
-        obstacle_margin=cfg.obstacle_margin,
-    )
-    return weights, params
-
-
-def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: WorldConfig, guided: bool = True):
+def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world: WorldConfig, guided: bool = True):
     """Pure function generate(params, key, query, scene) -> SampleBatch (not yet jitted)."""
     mc = pcfg.model
     horizon = mc.horizon
     scale = mc.position_scale
-    sched = make_schedule(pcfg.diffusion, min(cfg.steps, pcfg.diffusion.steps))
-    n_guided = int(np.ceil(sched.num_steps * cfg.guide_fraction))
-    weights, cparams = _cost_params(cfg, world)
+    sched = make_schedule(pcfg.diffusion, sampling_steps(cfg, pcfg))
+    weights, cparams = GuidanceWeights.from_config(cfg), CostParams.from_config(cfg, world)
     max_pins = min(pcfg.diffusion.pinned, 2)
-
+    settings = GuidanceSettings.of(cfg)
+    movable = movable_mask(horizon, max_pins)
+    smoother = (pinned_smoother(horizon, max_pins, cfg.smoothing, cfg.smoothing_start_boost, cfg.smoothing_start_decay)
+                if cfg.smoothing > 0 else None)  # the smoothed path is what gets checked, selected and executed
     growth = cfg.prediction_margin_rate * world.dt  # m per waypoint step
-    collide_h = jax.vmap(lambda p, scene: robot_human_collision(
-        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth), in_axes=(0, None))
+
+    def collide_h(paths, scene):
+        return jax.vmap(lambda p: robot_human_collision(
+            p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth))(paths)
 
     def generate(params, key, query: RobotQuery, scene: SceneInputs) -> SampleBatch:
         model = nnx.merge(graphdef, params)
         n = query.start.shape[0]
         b = cfg.samples
-        at_goal = jnp.linalg.norm(query.goal - query.start, axis=-1) < world.goal_tolerance
+        at_goal = within_goal(query.start, query.goal, world.goal_tolerance)
         hold = jnp.broadcast_to(query.start[:, None, :], (n, horizon, 2))
         hold_hit = collide_h(hold, scene)  # (N,) holding would be walked into by a predicted human
         escaping = at_goal & hold_hit & query.active & (cfg.escape_distance > 0)
@@ -245,75 +210,41 @@ def build_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: Wor
             )
 
         grad_rows = jax.vmap(jax.grad(cost_of_normalised))
-        movable = (jnp.arange(horizon) >= max_pins).astype(jnp.float32)[None, :, None]
-
-        def descend(x, step_m):
-            """Inner gradient steps; returns the moved x (normalised units)."""
-
-            def one(_, x):
-                g_world = grad_rows(x, start_r, centres_r, times_r, cmask_r) / scale
-                move_world = -step_m * clip_per_waypoint(g_world)
-                return x + movable * move_world / scale
-
-            return jax.lax.fori_loop(0, cfg.guidance_inner_steps, one, x)
-
-        def guide(x, k):
-            def shift(x):
-                step_m = cfg.guidance_step
-                if cfg.scale_by_variance:
-                    step_m = step_m * sched.posterior_variance[k] * scale**2
-                return descend(x, step_m) - x
-
-            return jax.lax.cond(k < n_guided, shift, jnp.zeros_like, x)
-
-        x = denoise(model, sched, keys, pins, n_pins, goal_n, urg.reshape(-1), horizon,
-                    guide=guide if guided else None, clip=pcfg.diffusion.clip_denoised)
-        if guided and cfg.final_guidance_steps > 0:
-            def final(_, x):
-                return descend(x, cfg.guidance_step)
-            x = jax.lax.fori_loop(0, cfg.final_guidance_steps, final, x)
-        if cfg.smoothing > 0:
-            # the smoothed path is what gets checked, selected and executed
-            x = smooth_paths(x, *smoothing_matrices(horizon, max_pins, cfg.smoothing,
-                                                      cfg.smoothing_start_boost, cfg.smoothing_start_decay))
+        guidance = (make_guidance(lambda x: grad_rows(x, start_r, centres_r, times_r, cmask_r), movable, scale,
+                                  sched, settings) if guided else None)
+        x = guided_sample(model, sched, keys, pins=pins, n_pins=n_pins, goal=goal_n, urgency=urg.reshape(-1),
+                          horizon=horizon, guidance=guidance, smoother=smoother, clip=pcfg.diffusion.clip_denoised)
         paths = (start_r[:, None, :] + scale * x).reshape(n, b, horizon, 2)
 
-        collide_o = jax.vmap(lambda p: robot_obstacle_collision(p, scene.world_map, world.robot_radius, world.substeps))
-        violation = jax.vmap(lambda p, c, t, m: constraint_cost(p, c, t, m, cfg.constraint_radius, cfg.constraint_half_window))
         flat = paths.reshape(n * b, horizon, 2)
-        hum = collide_h(flat, scene).reshape(n, b)
-        obs = collide_o(flat).reshape(n, b)
-        viol = violation(flat, centres_r, times_r, cmask_r).reshape(n, b)
-        oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1).reshape(n, b)
-        step_speed = jnp.linalg.norm(jnp.diff(flat, axis=1), axis=-1) / world.dt  # (R, H-1) m/s
-        # the pinned first step is the robot's current velocity, not the sample's choice
-        too_fast = jnp.any(step_speed[:, max_pins - 1 :] > cfg.speed_limit, axis=-1).reshape(n, b)
-        oob = oob | too_fast
-        feasible = ~hum & ~obs & ~oob
-        any_ok = jnp.any(feasible, axis=1)
-        rank = jnp.where(feasible, 0, 2) + jnp.where(viol > 1e-6, 1, 0)
-        fastest = jnp.argmin(rank * 100000 + urg, axis=1).astype(jnp.int32)
-        # with no feasible sample, the least bad one: the largest clearance from the humans
-        clearance = jax.vmap(lambda p: robot_human_min_distance(p, scene.humans, scene.human_mask, world.substeps))(flat)
-        clearance = jnp.where(obs | oob, -1.0, clearance.reshape(n, b))
-        safest = jnp.argmax(clearance, axis=1).astype(jnp.int32)
-        choice = jnp.where(any_ok, fastest, safest)
+        checks = check_samples(flat, scene, centres_r, times_r, cmask_r, cfg, world, max_pins)
+        checks = jax.tree.map(lambda a: a.reshape(n, b), checks)
+        feasible = checks.feasible
+        choice, any_ok = choose_samples(feasible, checks.constraint_violation, urg, checks.clearance)
         chosen = jnp.take_along_axis(paths, choice[:, None, None, None], axis=1)[:, 0]
-        # a robot at its goal holds, unless a (non-reactive) human would walk into it and some
-        # sample (drawn toward an escape point, see escape_points) avoids that: then it steps
-        # aside and the goal pulls it back next segment.
-        # A robot with no feasible sample stops if stopping is safe (the paper halts there).
-        evade = at_goal & hold_hit & any_ok
-        holding = (at_goal & ~evade) | ~query.active | (~any_ok & ~hold_hit)
-        path = jnp.where(holding[:, None, None], hold, chosen)
+        path = held_paths(chosen, hold, at_goal=at_goal, hold_hit=hold_hit, any_feasible=any_ok, active=query.active)
         return SampleBatch(
-            paths=paths, urgency=urg, human_collision=hum, obstacle_collision=obs, out_of_bounds=oob,
-            constraint_violation=viol, feasible=feasible, choice=choice, path=path,
+            paths=paths, urgency=urg, human_collision=checks.human_collision,
+            obstacle_collision=checks.obstacle_collision, out_of_bounds=checks.out_of_bounds,
+            constraint_violation=checks.constraint_violation, feasible=feasible, choice=choice, path=path,
             chosen_urgency=jnp.take_along_axis(urg, choice[:, None], axis=1)[:, 0],
             any_feasible=any_ok, at_goal=at_goal,
         )
 
     return generate
+
+
+def held_paths(chosen: jax.Array, hold: jax.Array, *, at_goal, hold_hit, any_feasible, active) -> jax.Array:
+    """(N, H, 2) m: the chosen sample, or the held position ``hold`` where a robot holds.
+
+    A robot at its goal holds, unless a (non-reactive) human would walk into it and some sample
+    (drawn toward an escape point, see :func:`escape_points`) avoids that: then it steps aside
+    and the goal pulls it back next segment. A robot with no feasible sample stops if stopping
+    is safe (the paper halts there). Inactive padding slots hold.
+    """
+    evade = at_goal & hold_hit & any_feasible
+    holding = (at_goal & ~evade) | ~active | (~any_feasible & ~hold_hit)
+    return jnp.where(holding[:, None, None], hold, chosen)
 
 
 def escape_points(start: jax.Array, scene: SceneInputs, distance: float, world_map: Map) -> jax.Array:
@@ -349,7 +280,7 @@ def escape_points(start: jax.Array, scene: SceneInputs, distance: float, world_m
 
 
 @functools.lru_cache(maxsize=64)
-def compiled_generate(graphdef, pcfg: PlannerConfig, cfg: SamplerConfig, world: WorldConfig, guided: bool = True):
+def compiled_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world: WorldConfig, guided: bool = True):
     """The jitted sampler for one (model, sampler config, world config): built once, reused."""
     return jax.jit(build_generate(graphdef, pcfg, cfg, world, guided))
 
@@ -362,15 +293,18 @@ def make_query(
     active=None,
     robot_id=None,
     constraints=None,
-    slots: int = 8,
-    bounds=(-10.0, -10.0, 10.0, 10.0),
+    slots: int | None = None,
+    bounds=None,
 ) -> RobotQuery:
     """Validated :class:`RobotQuery` from plain arrays (N robots).
 
     constraints: None or a list (length N) of lists of (x, y, t) sphere constraints per robot.
     Raises InputError naming the field for NaN, wrong shapes, positions outside ``bounds`` or
-    more constraints than ``slots``.
+    more constraints than ``slots`` (default: SamplerConfig.constraint_slots); bounds default to
+    WorldConfig.workspace.
     """
+    slots = SamplerConfig().constraint_slots if slots is None else slots
+    bounds = WorldConfig().workspace if bounds is None else bounds
     s, g, v = robot_arrays(start, goal, velocity, names=("start", "goal", "velocity"))
     n = s.shape[0]
     check_in_bounds("start", s, bounds)
@@ -396,9 +330,14 @@ def make_query(
     )
 
 
-def make_scene(humans=None, human_mask=None, world_map=None, horizon: int = 32) -> SceneInputs:
-    """Validated :class:`SceneInputs`; humans (M, H, 2) m (M may be 0), world_map a Map or a name."""
+def make_scene(humans=None, human_mask=None, world_map=None, horizon: int | None = None) -> SceneInputs:
+    """Validated :class:`SceneInputs`; humans (M, H, 2) m (M may be 0), world_map a Map or a name.
+
+    horizon: H when humans is None (default WorldConfig.horizon).
+    """
     from mrrd_jax.world.maps import get_map
+
+    horizon = WorldConfig().horizon if horizon is None else horizon
 
     m = get_map("empty" if world_map is None else world_map)
     if humans is None:

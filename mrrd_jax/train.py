@@ -25,43 +25,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import orbax.checkpoint as ocp
-from flax import nnx, struct
+from flax import nnx
 
-from mrrd_jax.checkpoint import CONFIG_FILE, CheckpointError, read_config, write_config
-from mrrd_jax.config import PlannerConfig, TrainConfig
+from mrrd_jax.checkpoint import (CHECKPOINT_DIR, CONFIG_FILE, CheckpointError, checkpoint_manager, read_config,
+                                  restore_training_state, save_training_state, write_config)
+from mrrd_jax.config import TrainedModelConfig
 from mrrd_jax.data.windows import TrackBank, sample_windows
-from mrrd_jax.diffusion import Schedule, diffusion_loss, make_schedule
-from mrrd_jax.model import create_model
+from mrrd_jax.diffusion import diffusion_loss, make_schedule
+from mrrd_jax.model import model_graphdef
+from mrrd_jax.train_state import TrainState, init_state, make_optimizer
 
-CHECKPOINT_DIR = "checkpoints"
 HISTORY_FILE = "history.json"
-
-
-@struct.dataclass
-class TrainState:
-    step: jax.Array  # () int32, optimiser steps taken
-    params: Any  # model parameters (nnx.State of Params)
-    ema_params: Any  # exponential moving average of params (same structure)
-    opt_state: Any  # optax state
-    key: jax.Array  # (2,) uint32 raw PRNG key for the next step
-
-
-def make_optimizer(tc: TrainConfig) -> optax.GradientTransformation:
-    lr = optax.warmup_cosine_decay_schedule(
-        init_value=0.0,
-        peak_value=tc.learning_rate,
-        warmup_steps=min(tc.warmup_steps, max(tc.steps - 1, 1)),
-        decay_steps=max(tc.steps, 2),
-        end_value=tc.learning_rate * 0.1,
-    )
-    return optax.chain(optax.clip_by_global_norm(tc.grad_clip), optax.adamw(lr, weight_decay=tc.weight_decay))
-
-
-def model_graphdef(cfg: PlannerConfig):
-    model = nnx.eval_shape(lambda: create_model(cfg.model, jax.random.key(0)))
-    graphdef, _ = nnx.split(model, nnx.Param)
-    return graphdef
 
 
 def make_eps_fn(graphdef, params) -> Callable:
@@ -69,22 +43,7 @@ def make_eps_fn(graphdef, params) -> Callable:
     return lambda x, t, g, u, n: model(x, t, g, u, n)
 
 
-def init_state(cfg: PlannerConfig) -> TrainState:
-    key = jax.random.PRNGKey(cfg.train.seed)
-    k_init, k_run = jax.random.split(key)
-    model = create_model(cfg.model, k_init)
-    _, params = nnx.split(model, nnx.Param)
-    opt_state = make_optimizer(cfg.train).init(params)
-    return TrainState(
-        step=jnp.zeros((), jnp.int32),
-        params=params,
-        ema_params=jax.tree.map(jnp.copy, params),
-        opt_state=opt_state,
-        key=k_run,
-    )
-
-
-def batch_to_model(windows, cfg: PlannerConfig, key: jax.Array):
+def batch_to_model(windows, cfg: TrainedModelConfig, key: jax.Array):
     """Windows in metres -> (x0 (B,H,2), goal (B,2), n_pins (B,)) in normalised model units."""
     x0 = windows.paths / cfg.model.position_scale
     goal = windows.goals / cfg.model.goal_scale
@@ -96,7 +55,7 @@ def batch_to_model(windows, cfg: PlannerConfig, key: jax.Array):
     return x0, goal, n_pins
 
 
-def make_train_step(cfg: PlannerConfig) -> Callable[[TrainState, TrackBank], tuple[TrainState, jax.Array]]:
+def make_train_step(cfg: TrainedModelConfig) -> Callable[[TrainState, TrackBank], tuple[TrainState, jax.Array]]:
     graphdef = model_graphdef(cfg)
     sched = make_schedule(cfg.diffusion)
     optimizer = make_optimizer(cfg.train)
@@ -125,7 +84,7 @@ def make_train_step(cfg: PlannerConfig) -> Callable[[TrainState, TrackBank], tup
     return jax.jit(step, donate_argnums=0)
 
 
-def make_eval_loss(cfg: PlannerConfig) -> Callable[[Any, jax.Array, TrackBank], jax.Array]:
+def make_eval_loss(cfg: TrainedModelConfig) -> Callable[[Any, jax.Array, TrackBank], jax.Array]:
     """Mean diffusion loss of ``params`` over ``val_batches`` batches drawn with ``key``."""
     graphdef = model_graphdef(cfg)
     sched = make_schedule(cfg.diffusion)
@@ -148,53 +107,7 @@ def make_eval_loss(cfg: PlannerConfig) -> Callable[[Any, jax.Array, TrackBank], 
     return jax.jit(evaluate)
 
 
-def _manager(out_dir: Path, tc: TrainConfig) -> ocp.CheckpointManager:
-    return ocp.CheckpointManager(
-        out_dir / CHECKPOINT_DIR,
-        options=ocp.CheckpointManagerOptions(max_to_keep=tc.max_to_keep, create=True),
-    )
-
-
-def _save(mngr: ocp.CheckpointManager, state: TrainState, history: list) -> None:
-    step = int(state.step)
-    if mngr.latest_step() == step:
-        return
-    mngr.save(
-        step,
-        args=ocp.args.Composite(state=ocp.args.StandardSave(state), history=ocp.args.JsonSave(history)),
-    )
-    mngr.wait_until_finished()
-
-
-def _restore(mngr: ocp.CheckpointManager, cfg: PlannerConfig, where: Path) -> tuple[TrainState, list]:
-    step = mngr.latest_step()
-    abstract = jax.eval_shape(lambda: init_state(cfg))
-    try:
-        out = mngr.restore(
-            step,
-            args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract), history=ocp.args.JsonRestore()),
-        )
-    except Exception as exc:
-        raise CheckpointError(
-            f"{where}: cannot restore training checkpoint step {step} ({type(exc).__name__}: {exc})"
-        ) from exc
-    return out["state"], list(out["history"] or [])
-
-
-def restore_ema_params(path: str | Path, cfg: PlannerConfig) -> Any:
-    """EMA weights of the latest checkpoint in a training directory."""
-    path = Path(path).resolve()
-    ckpt = path / CHECKPOINT_DIR
-    if not ckpt.is_dir():
-        raise CheckpointError(f"{path}: neither an exported planner (params/) nor a training directory (checkpoints/)")
-    mngr = _manager(path, cfg.train)
-    if mngr.latest_step() is None:
-        raise CheckpointError(f"{ckpt}: contains no checkpoint steps")
-    state, _ = _restore(mngr, cfg, path)
-    return state.ema_params
-
-
-def _check_resume_config(out_dir: Path, cfg: PlannerConfig) -> None:
+def _check_resume_config(out_dir: Path, cfg: TrainedModelConfig) -> None:
     if not (out_dir / CONFIG_FILE).exists():
         return
     stored = read_config(out_dir)
@@ -208,7 +121,7 @@ def _check_resume_config(out_dir: Path, cfg: PlannerConfig) -> None:
 
 
 def train(
-    cfg: PlannerConfig,
+    cfg: TrainedModelConfig,
     train_bank: TrackBank,
     val_bank: TrackBank | None,
     out_dir: str | Path,
@@ -231,9 +144,9 @@ def train(
     if extra_config:
         (out_dir / "data.json").write_text(json.dumps(extra_config, indent=2, sort_keys=True))
     tc = cfg.train
-    mngr = _manager(out_dir, tc)
+    mngr = checkpoint_manager(out_dir, tc)
     if resume and mngr.latest_step() is not None:
-        state, history = _restore(mngr, cfg, out_dir)
+        state, history = restore_training_state(mngr, cfg, out_dir)
     else:
         # starting over: drop earlier steps, else orbax silently skips every save at a step
         # <= the old latest one and the directory keeps serving the old run's weights
@@ -270,16 +183,16 @@ def train(
                 history.append(entry)
                 bar.set_postfix({k: f"{v:.4f}" for k, v in entry.items() if k != "step"})
             if step % tc.checkpoint_every == 0 or step == tc.steps:
-                _save(mngr, state, history)
+                save_training_state(mngr, state, history)
                 write_history(out_dir, history)
     except KeyboardInterrupt:
         bar.close()
-        _save(mngr, state, history)
+        save_training_state(mngr, state, history)
         write_history(out_dir, history)
         print(f"\ninterrupted: saved checkpoint at step {int(state.step)} in {out_dir / CHECKPOINT_DIR}; rerun to resume")
         raise
     bar.close()
-    _save(mngr, state, history)
+    save_training_state(mngr, state, history)
     write_history(out_dir, history)
     plot_history(history, out_dir / "loss.png")
     run_s = time.perf_counter() - t_run if t_run is not None else 0.0

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.data.eth_ucy import EXTRA_TRAIN_SCENES, TRAIN_SCENES, DataError, find_data_root
 from mrrd_jax.data.resample import load_resampled
 from mrrd_jax.data.synthetic import synthetic_tracks
@@ -26,7 +27,7 @@ def training_banks(
     horizon: int = 32,
     u_max: int = 200,
     extra: bool = True,
-    dt: float = 0.1,
+    dt: float = WorldConfig.dt,
     synthetic_paths: int = 2000,
     seed: int = 0,
 ) -> tuple[TrackBank, TrackBank, dict]:

@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import platform
 import shutil
 import time
 from pathlib import Path
 
-import jax
-import numpy as np
 
 from mrrd_jax.checkpoint import export_params
-from mrrd_jax.config import PlannerConfig
+from mrrd_jax.config import TrainedModelConfig
+from mrrd_jax.machine import machine_info
 from mrrd_jax.model import count_params
 
 
-def train_and_export(cfg: PlannerConfig, train_bank, val_bank, data_info: dict, out_dir, *, export=None, resume=True, progress=True,
+def train_and_export(cfg: TrainedModelConfig, train_bank, val_bank, data_info: dict, out_dir, *, export=None, resume=True, progress=True,
                      card_extra: dict | None = None) -> dict:
     """Train (resuming if possible); optionally export the EMA weights with a model card.
 
@@ -51,7 +49,7 @@ def train_and_export(cfg: PlannerConfig, train_bank, val_bank, data_info: dict, 
             "data": data_info,
             "training": {**summary, "batch_size": cfg.train.batch_size, "loss_curve": "loss.png"},
             "sample_statistics": fixed_time_statistics(planner) if cfg.diffusion.pin_goal else sample_statistics(planner),
-            "machine": {"platform": platform.platform(), "processor": platform.processor(), "jax_backend": jax.default_backend(), "devices": len(jax.devices())},
+            "machine": machine_info(),
         }
         card.update(card_extra or {})
         path = export_params(export, ema, cfg, card)

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mrrd_jax.config import DiffusionConfig, ModelConfig, PlannerConfig, TrainConfig
+from mrrd_jax.config import DiffusionConfig, ModelConfig, TrainedModelConfig, TrainConfig
 from mrrd_jax.data.synthetic import synthetic_tracks
 from mrrd_jax.data.windows import TrackBank, build_bank
 from mrrd_jax.train import make_eval_loss as _real_make_eval_loss
@@ -62,8 +62,8 @@ def tiny_train_config(**changes) -> TrainConfig:
     return TrainConfig(**base)
 
 
-def tiny_planner_config(model=None, diffusion=None, train=None) -> PlannerConfig:
-    return PlannerConfig(
+def tiny_planner_config(model=None, diffusion=None, train=None) -> TrainedModelConfig:
+    return TrainedModelConfig(
         model=model or tiny_model_config(),
         diffusion=diffusion or DiffusionConfig(steps=10),
         train=train or tiny_train_config(),
@@ -88,7 +88,7 @@ def _uncommitted(tree):
 
 
 @functools.lru_cache(maxsize=None)
-def cached_train_step(cfg: PlannerConfig):
+def cached_train_step(cfg: TrainedModelConfig):
     compiled = _real_make_train_step(cfg)
 
     def step(state, bank):
@@ -98,7 +98,7 @@ def cached_train_step(cfg: PlannerConfig):
 
 
 @functools.lru_cache(maxsize=None)
-def cached_eval_loss(cfg: PlannerConfig):
+def cached_eval_loss(cfg: TrainedModelConfig):
     return _real_make_eval_loss(cfg)
 
 
@@ -116,7 +116,7 @@ def fast_train(monkeypatch):
 
 
 @pytest.fixture(scope="session")
-def tiny_cfg() -> PlannerConfig:
+def tiny_cfg() -> TrainedModelConfig:
     return tiny_planner_config()
 
 

@@ -20,7 +20,7 @@ import pytest
 from conftest import tiny_model_config
 from mrrd_jax.baselines import cobl
 from mrrd_jax.baselines.cobl import CoblConfig, CoblModelError
-from mrrd_jax.config import ConfigError, DiffusionConfig, PlannerConfig, TrainConfig, WorldConfig
+from mrrd_jax.config import ConfigError, DiffusionConfig, TrainedModelConfig, TrainConfig, WorldConfig
 from mrrd_jax.data.synthetic import synthetic_tracks
 from mrrd_jax.data.windows import build_bank, sample_windows
 from mrrd_jax.diffusion import apply_end_pin, diffusion_loss, make_schedule, reverse_step
@@ -34,8 +34,8 @@ WORLD = WorldConfig()
 STEPS = WORLD.max_iterations * WORLD.execute + 1  # executed positions per trial (177)
 
 
-def tiny_fixed_time_config() -> PlannerConfig:
-    return PlannerConfig(
+def tiny_fixed_time_config() -> TrainedModelConfig:
+    return TrainedModelConfig(
         model=tiny_model_config(u_min=TINY_H - 1, u_max=TINY_H),
         diffusion=DiffusionConfig(steps=10, pinned=1, p_velocity=0.0, pin_goal=True),
         train=TrainConfig(steps=4, batch_size=8, warmup_steps=1, balance_urgency=False),
@@ -136,10 +136,10 @@ def test_goal_at_end_windows_end_at_their_goal():
 def test_old_config_json_without_pin_goal_still_loads():
     bundled = json.loads((ROOT / "mrrd_jax" / "assets" / "model" / "config.json").read_text())
     assert "pin_goal" not in bundled["diffusion"]
-    cfg = PlannerConfig.from_dict(bundled)
+    cfg = TrainedModelConfig.from_dict(bundled)
     assert cfg.diffusion.pin_goal is False
     fixed = tiny_fixed_time_config()
-    assert PlannerConfig.from_json(fixed.to_json()) == fixed
+    assert TrainedModelConfig.from_json(fixed.to_json()) == fixed
 
 
 def test_fixed_time_training_step_runs_with_finite_loss():
@@ -179,16 +179,6 @@ def test_cbf_cost_matches_hand_computation():
     np.testing.assert_allclose(float(cobl.cbf_cost(path, both, jnp.ones((3, 3), bool), 0.5, 1.0, 0.1)), expected, rtol=1e-6)
     grad = jax.grad(lambda p: cobl.cbf_cost(p, agent, mask, 0.5, 1.0, 0.1))(path)
     assert np.all(np.isfinite(np.asarray(grad)))
-
-
-def test_end_pinned_smoother_keeps_ends_and_straight_lines():
-    s = cobl.end_pinned_smoother(10, 10.0)
-    line = np.stack([np.linspace(-2, 3, 10), np.linspace(1, -1, 10)], axis=-1).astype(np.float32)
-    np.testing.assert_allclose(s @ line, line, atol=1e-5)
-    wiggly = line + 0.1 * np.random.default_rng(0).normal(size=line.shape).astype(np.float32)
-    out = s @ wiggly
-    np.testing.assert_array_equal(out[[0, -1]], wiggly[[0, -1]])
-    assert np.abs(np.diff(out, 2, axis=0)).mean() < np.abs(np.diff(wiggly, 2, axis=0)).mean()
 
 
 # ---------------------------------------------------------------------------------------

@@ -181,12 +181,38 @@ def test_priority_fewest_collisions_then_infeasible_then_index():
     assert int(best_node(tree)) == 4  # the fallback also considers closed nodes
 
 
-def test_step_is_noop_once_done():
-    _, tree, query = _search(*SWAP, detour=1.0)
-    assert bool(tree.done)
-    again = cbs_step(tree, None, jax.random.PRNGKey(0), query, _scene(), generate=straight_generate(1.0), world=WORLD)
-    for a, b in zip(jax.tree.leaves(tree), jax.tree.leaves(again)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+def test_expansion_pops_the_open_node_with_fewest_collisions():
+    # two open nodes with the same conflict: slot 0 claims 3 colliding pairs, slot 1 only 1
+    root, _, query = _search(*SWAP, detour=1.0, max_expansions=0)
+    assert int(root.n_used) == 1 and bool(root.open[0]) and int(root.conf_i[0]) >= 0
+    two = jax.tree.map(lambda a: a.at[1].set(a[0]) if a.ndim and a.shape[0] == root.capacity else a, root)
+    two = two.replace(collisions=two.collisions.at[0].set(3).at[1].set(1), n_used=jnp.asarray(2, jnp.int32))
+    after = cbs_step(two, None, jax.random.PRNGKey(0), query, _scene(), generate=straight_generate(1.0), world=WORLD)
+    children = np.arange(2, int(after.n_used))
+    assert children.size >= 1
+    np.testing.assert_array_equal(np.asarray(after.parent)[children], 1)
+    assert not bool(after.open[1]) and bool(after.open[0])  # the popped parent is closed, the other stays open
+
+
+def test_drivers_stop_when_the_search_is_done():
+    # cbs_step has no cond guarding a finished tree: the search's `done` tells the drivers when to stop
+    from mrrd_jax.cbs import make_cbs_search
+    from mrrd_jax.config import PlanConfig
+    from mrrd_jax.search import run_compiled
+
+    gen = straight_generate(1.0)
+    config = PlanConfig(cbs=CBSConfig(max_expansions=8, node_capacity=16, rescue_rounds=0))
+    search = make_cbs_search(gen, config)
+    query = make_query(*SWAP, slots=4)
+    _, host_tree, _ = _search(*SWAP, detour=1.0)  # host loop: stops on tree.done
+    assert bool(host_tree.done) and bool(search.done(host_tree))
+    plan, tree = jax.jit(lambda key: run_compiled(search, None, key, query, _scene()))(jax.random.PRNGKey(0))
+    assert int(tree.expansions) == int(host_tree.expansions) >= 1  # the while_loop did not step past done
+    np.testing.assert_allclose(np.asarray(plan.paths), np.asarray(host_tree.paths[int(host_tree.solution)]), atol=1e-6)
+    # the expansion bound also ends the search, solved or not
+    capped = make_cbs_search(straight_generate(0.0), dataclasses.replace(config, cbs=CBSConfig(max_expansions=2)))
+    _, unsolved = jax.jit(lambda key: run_compiled(capped, None, key, query, _scene()))(jax.random.PRNGKey(0))
+    assert int(unsolved.expansions) == 2 and not bool(unsolved.done) and bool(capped.done(unsolved))
 
 
 def test_cbs_config_validation():

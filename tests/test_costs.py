@@ -16,9 +16,16 @@ from mrrd_jax.costs import (
     safe_norm,
     total_cost,
 )
+from mrrd_jax.config import SamplerConfig, WorldConfig
 from mrrd_jax.world.maps import get_map, make_map
 
 ATOL = 1e-5
+# the shape parameters the hand-computed values below assume (the paper's / reference code's)
+HUMAN = dict(r_in=0.1, r_out=0.7)
+OBSTACLE = dict(robot_radius=0.15, margin=0.02)
+PARAMS = CostParams(constraint_radius=0.9, constraint_half_window=7, r_in=0.1, r_out=0.7, robot_radius=0.15,
+                    obstacle_margin=0.02, kappa=1.0, top_m=3)
+UNIT = GuidanceWeights(constraint=1.0, human=1.0, obstacle=1.0)
 
 
 def _line_path(horizon=10):
@@ -102,32 +109,32 @@ def test_human_penalty_top_m_rank_weights():
     # distances 0.4, 0.05, 0.65, 0.2, 0.6 (shuffled); P = 0.3, 0.6525, 0.05, 0.5, 0.1
     humans = _humans_at([[0.4, 0.0], [0.0, 0.05], [-0.65, 0.0], [0.0, -0.2], [0.6, 0.0]])
     mask = jnp.ones((5, 1), bool)
-    got = float(human_cost(path, humans, mask))
+    got = float(human_cost(path, humans, mask, **HUMAN, top_m=3))
     assert got == pytest.approx(3 * 0.6525 + 2 * 0.5 + 1 * 0.3, abs=ATOL)
     # top_m = 1 keeps only the largest, weight 1
-    assert float(human_cost(path, humans, mask, top_m=1)) == pytest.approx(0.6525, abs=ATOL)
+    assert float(human_cost(path, humans, mask, **HUMAN, top_m=1)) == pytest.approx(0.6525, abs=ATOL)
     # top_m = 5: weights 5..1 over all
     expected5 = 5 * 0.6525 + 4 * 0.5 + 3 * 0.3 + 2 * 0.1 + 1 * 0.05
-    assert float(human_cost(path, humans, mask, top_m=5)) == pytest.approx(expected5, abs=ATOL)
+    assert float(human_cost(path, humans, mask, **HUMAN, top_m=5)) == pytest.approx(expected5, abs=ATOL)
 
 
 def test_human_masked_cost_nothing():
     path = jnp.zeros((1, 2))
     humans = _humans_at([[0.4, 0.0], [0.0, 0.05], [-0.65, 0.0], [0.0, -0.2], [0.6, 0.0]])
     mask = jnp.asarray([[True], [False], [True], [True], [True]])
-    got = float(human_cost(path, humans, mask))
+    got = float(human_cost(path, humans, mask, **HUMAN, top_m=3))
     assert got == pytest.approx(3 * 0.5 + 2 * 0.3 + 1 * 0.1, abs=ATOL)
-    assert float(human_cost(path, humans, jnp.zeros((5, 1), bool))) == 0.0
+    assert float(human_cost(path, humans, jnp.zeros((5, 1), bool), **HUMAN, top_m=3)) == 0.0
 
 
 def test_human_fewer_than_top_m_and_none():
     path = jnp.zeros((1, 2))
     two = _humans_at([[0.4, 0.0], [0.2, 0.0]])
-    assert float(human_cost(path, two, jnp.ones((2, 1), bool))) == pytest.approx(3 * 0.5 + 2 * 0.3, abs=ATOL)
-    none = float(human_cost(path, jnp.zeros((0, 1, 2)), jnp.zeros((0, 1), bool)))
+    assert float(human_cost(path, two, jnp.ones((2, 1), bool), **HUMAN, top_m=3)) == pytest.approx(3 * 0.5 + 2 * 0.3, abs=ATOL)
+    none = float(human_cost(path, jnp.zeros((0, 1, 2)), jnp.zeros((0, 1), bool), **HUMAN, top_m=3))
     assert none == 0.0
     far = _humans_at([[5.0, 0.0]])
-    assert float(human_cost(path, far, jnp.ones((1, 1), bool))) == 0.0
+    assert float(human_cost(path, far, jnp.ones((1, 1), bool), **HUMAN, top_m=3)) == 0.0
 
 
 def test_human_cost_sums_over_steps_with_per_step_presence():
@@ -136,15 +143,15 @@ def test_human_cost_sums_over_steps_with_per_step_presence():
     mask = jnp.asarray([[True, False, True], [True, True, False]])
     # step 0: both -> 3*0.5 + 2*0.3; step 1: only the far -> 3*0.3; step 2: only the near -> 3*0.5
     expected = (1.5 + 0.6) + 0.9 + 1.5
-    assert float(human_cost(path, humans, mask)) == pytest.approx(expected, abs=ATOL)
+    assert float(human_cost(path, humans, mask, **HUMAN, top_m=3)) == pytest.approx(expected, abs=ATOL)
 
 
 def test_human_grad_finite_at_zero_distance():
     path = jnp.zeros((2, 2))
     humans = _humans_at([[0.0, 0.0], [0.05, 0.0], [0.0, 0.0], [3.0, 0.0]], horizon=2)
-    g = jax.grad(human_cost)(path, humans, jnp.ones((4, 2), bool))
+    g = jax.grad(human_cost)(path, humans, jnp.ones((4, 2), bool), 0.1, 0.7, 3)
     assert _finite(g)
-    g_h = jax.grad(human_cost, argnums=1)(path, humans, jnp.ones((4, 2), bool))
+    g_h = jax.grad(human_cost, argnums=1)(path, humans, jnp.ones((4, 2), bool), 0.1, 0.7, 3)
     assert _finite(g_h)
 
 
@@ -154,18 +161,18 @@ def test_human_grad_finite_at_zero_distance():
 def test_obstacle_cost_values():
     m = get_map("simple")
     far = jnp.asarray([[0.0, 0.0], [0.0, 5.0], [-5.0, 1.2]])  # sdf 4.1, >4, 0.3: all beyond 0.17
-    assert float(obstacle_cost(far, m)) == 0.0
+    assert float(obstacle_cost(far, m, **OBSTACLE)) == 0.0
     path = jnp.asarray([[-5.0, 0.0], [-5.0, 1.0], [0.0, 0.0]])  # sdf -0.9, 0.1, 4.1
     expected = (0.02 + 0.15 + 0.9) + (0.02 + 0.15 - 0.1)
-    assert float(obstacle_cost(path, m)) == pytest.approx(expected, abs=ATOL)
-    assert float(obstacle_cost(path, m, kappa=2.0)) == pytest.approx(2 * expected, abs=ATOL)
-    assert float(obstacle_cost(path, get_map("empty"))) == 0.0
+    assert float(obstacle_cost(path, m, **OBSTACLE)) == pytest.approx(expected, abs=ATOL)
+    assert float(obstacle_cost(path, m, **OBSTACLE, kappa=2.0)) == pytest.approx(2 * expected, abs=ATOL)
+    assert float(obstacle_cost(path, get_map("empty"), **OBSTACLE)) == 0.0
 
 
 def test_obstacle_grad_finite_and_pushes_out():
     m = make_map(circles=[[0.0, 0.0, 1.0]], boxes=[[4.0, 0.0, 1.0, 1.0]])
     path = jnp.asarray([[0.0, 0.0], [0.5, 0.0], [4.0, 0.0], [5.0, 1.0]])  # centre, inside, box centre, corner
-    g = jax.grad(obstacle_cost, argnums=0)(path, m)
+    g = jax.grad(obstacle_cost, argnums=0)(path, m, 0.15, 0.02)
     assert _finite(g)
     assert float(g[1, 0]) < 0.0  # descending moves the inside point outward (+x)
 
@@ -187,7 +194,7 @@ def _scene():
 def test_total_cost_is_weighted_sum_of_terms():
     s = _scene()
     path = s.pop("path")
-    params = CostParams()
+    params = PARAMS
     terms = cost_terms(path, params=params, **s)
     assert isinstance(terms, CostTerms)
     assert all(float(t) > 0.0 for t in terms)
@@ -196,14 +203,14 @@ def test_total_cost_is_weighted_sum_of_terms():
     w = GuidanceWeights(constraint=2.0, human=0.5, obstacle=3.0)
     got = total_cost(path, weights=w, params=params, **s)
     np.testing.assert_allclose(got, 2.0 * terms.constraint + 0.5 * terms.human + 3.0 * terms.obstacle, rtol=1e-6)
-    default = total_cost(path, **s)
-    np.testing.assert_allclose(default, sum(terms), rtol=1e-6)
+    unit = total_cost(path, weights=UNIT, params=params, **s)
+    np.testing.assert_allclose(unit, sum(terms), rtol=1e-6)
 
 
 def test_total_cost_grad_finite_with_degenerate_distances():
     s = _scene()
     path = s.pop("path")
-    g = jax.grad(lambda p: total_cost(p, **s))(path)  # human 2 sits exactly on the path; waypoint 0 at circle centre
+    g = jax.grad(lambda p: total_cost(p, weights=UNIT, params=PARAMS, **s))(path)  # human 2 sits exactly on the path; waypoint 0 at circle centre
     assert g.shape == path.shape and _finite(g)
     assert float(jnp.abs(g).sum()) > 0.0
 
@@ -215,14 +222,14 @@ def test_total_cost_jit_and_vmap_over_paths_and_weights():
 
     @jax.jit
     def batched(paths, w):
-        return jax.vmap(jax.grad(lambda p: total_cost(p, weights=w, **s)))(paths)
+        return jax.vmap(jax.grad(lambda p: total_cost(p, weights=w, params=PARAMS, **s)))(paths)
 
     g = batched(paths, GuidanceWeights(1.0, 1.0, 1.0))
     assert g.shape == (3, 8, 2) and _finite(g)
     ws = GuidanceWeights(jnp.asarray([1.0, 0.0]), jnp.asarray([1.0, 0.0]), jnp.asarray([1.0, 0.0]))
-    vals = jax.vmap(lambda w: total_cost(path, weights=w, **s))(ws)
+    vals = jax.vmap(lambda w: total_cost(path, weights=w, params=PARAMS, **s))(ws)
     assert float(vals[1]) == 0.0 and float(vals[0]) > 0.0
-    np.testing.assert_allclose(g[0], jax.grad(lambda p: total_cost(p, **s))(path), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(g[0], jax.grad(lambda p: total_cost(p, weights=UNIT, params=PARAMS, **s))(path), rtol=1e-5, atol=1e-6)
 
 
 def test_safe_norm_reexported_and_safe():
@@ -232,4 +239,19 @@ def test_safe_norm_reexported_and_safe():
 
 def test_human_cost_rejects_bad_top_m():
     with pytest.raises(ValueError, match="top_m must be >= 1"):
-        human_cost(jnp.zeros((1, 2)), jnp.zeros((1, 1, 2)), jnp.ones((1, 1), bool), top_m=0)
+        human_cost(jnp.zeros((1, 2)), jnp.zeros((1, 1, 2)), jnp.ones((1, 1), bool), **HUMAN, top_m=0)
+
+
+def test_cost_parameters_come_from_the_sampler_and_world_configs():
+    sampler = SamplerConfig(obstacle_margin=0.3, constraint_half_window=5, weight_human=2.5, human_r_out=0.8)
+    world = WorldConfig(robot_radius=0.2)
+    p = CostParams.from_config(sampler, world)
+    assert (p.obstacle_margin, p.constraint_half_window, p.r_out, p.robot_radius) == (0.3, 5, 0.8, 0.2)
+    assert (p.constraint_radius, p.r_in, p.kappa, p.top_m) == (sampler.constraint_radius, sampler.human_r_in,
+                                                                sampler.obstacle_kappa, sampler.human_top_m)
+    w = GuidanceWeights.from_config(sampler)
+    assert (w.constraint, w.human, w.obstacle) == (sampler.weight_constraint, 2.5, sampler.weight_obstacle)
+    # the defaults the sampler runs with (no second set of defaults to disagree with)
+    d = CostParams.from_config(SamplerConfig(), WorldConfig())
+    assert (d.obstacle_margin, d.constraint_half_window) == (SamplerConfig().obstacle_margin,
+                                                             SamplerConfig().constraint_half_window)

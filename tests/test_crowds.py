@@ -16,7 +16,6 @@ from mrrd_jax.world.crowds import (
     Crowd,
     CrowdError,
     build_timelines,
-    crowd_slice,
     empty_crowd,
     ucy_catalogue,
     ucy_windows,
@@ -56,34 +55,6 @@ def _ramp_crowd(m: int = 3, t: int = 10) -> Crowd:
 # ---------------------------------------------------------------------------------------
 # Crowd and slicing
 # ---------------------------------------------------------------------------------------
-
-
-def test_crowd_slice_values_and_masks():
-    c = _ramp_crowd()
-    s = crowd_slice(c, 2, 4)
-    assert s.positions.shape == (3, 4, 2) and s.present.shape == (3, 4)
-    np.testing.assert_array_equal(s.positions[0, :, 0], [2, 3, 4, 5])
-    np.testing.assert_array_equal(s.present[1], [False, False, True, True])
-    assert c.capacity == 3 and c.steps == 10
-
-
-def test_crowd_slice_jit_with_traced_start_and_clamping():
-    c = _ramp_crowd()
-    sliced = jax.jit(crowd_slice, static_argnums=2)
-    np.testing.assert_array_equal(sliced(c, jnp.int32(5), 3).positions[0, :, 0], [5, 6, 7])
-    # explicit clamp: past the end -> last `length` steps; negative -> first steps
-    np.testing.assert_array_equal(sliced(c, jnp.int32(9), 3).positions[0, :, 0], [7, 8, 9])
-    np.testing.assert_array_equal(sliced(c, jnp.int32(-4), 3).positions[0, :, 0], [0, 1, 2])
-
-
-def test_crowd_slice_keeps_batch_axes_and_rejects_bad_length():
-    c = _ramp_crowd()
-    batched = jax.tree_util.tree_map(lambda x: jnp.stack([x, x + 1]), c)
-    s = crowd_slice(batched, 1, 2)
-    assert s.positions.shape == (2, 3, 2, 2)
-    np.testing.assert_array_equal(s.positions[1, 0, :, 0], [2, 3])
-    with pytest.raises(CrowdError, match="length must be an int in"):
-        crowd_slice(c, 0, 11)
 
 
 def test_empty_crowd_is_absent_and_finite():
@@ -311,12 +282,11 @@ def test_social_force_redraws_reached_goal():
 # ---------------------------------------------------------------------------------------
 
 
-def test_predict_perfect_equals_slice_and_masks_past_the_end():
+def test_predict_perfect_is_the_timeline_window_and_masks_past_the_end():
     c = _ramp_crowd()
     pos, present = jax.jit(predict_perfect, static_argnums=2)(c, jnp.int32(2), 4)
-    s = crowd_slice(c, 2, 4)
-    np.testing.assert_array_equal(pos, s.positions)
-    np.testing.assert_array_equal(present, s.present)
+    np.testing.assert_array_equal(pos, c.positions[:, 2:6])
+    np.testing.assert_array_equal(present, c.present[:, 2:6])
     pos, present = predict_perfect(c, 8, 4)
     np.testing.assert_array_equal(present[0], [True, True, False, False])
     np.testing.assert_array_equal(pos[0, :, 0], [8, 9, 9, 9])

@@ -273,6 +273,18 @@ def test_resample_grid_endpoints_and_no_extrapolation():
     assert out.t[-1] <= 0.75
 
 
+def test_resample_defaults_to_the_planner_time_step():
+    # the public default grid is the planner's dt (WorldConfig.dt = 0.1 s), not another spacing
+    import inspect
+
+    from mrrd_jax.config import WorldConfig
+
+    for fn in (resample_track, resample_tracks):
+        assert inspect.signature(fn).parameters["dt"].default == WorldConfig().dt
+    out = resample_track(_track([0.0, 0.5, 1.0], [[0, 0], [0.5, 0], [1, 0]]))
+    np.testing.assert_allclose(np.diff(out.t), WorldConfig().dt, atol=1e-9)
+
+
 def test_resample_constant_speed_line_exact():
     t = np.arange(6) * 0.4
     v = np.array([1.2, -0.5])

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from mrrd_jax.evaluate import EvalError, EvalOptions, check_options, recompute_summary, run_eval
+from mrrd_jax.evaluation import EvalError, EvalOptions, check_options, recompute_summary, run_eval
 
 KEYS = ("rr", "rh", "ro", "sr", "gr", "tt", "acc", "arrival")
 

@@ -17,12 +17,16 @@ from mrrd_jax.world.maps import (
     get_map,
     inside_bounds,
     make_map,
-    num_obstacles,
     safe_norm,
     sdf,
 )
 
 ATOL = 1e-5
+
+
+def num_obstacles(m) -> int:
+    """Real circles plus boxes of a map."""
+    return int(np.sum(np.asarray(m.circle_mask)) + np.sum(np.asarray(m.box_mask)))
 
 
 def _sdf(m, *points):

@@ -270,7 +270,7 @@ def test_core_vmaps_and_matches_wrapper():
 
 
 def test_rollout_and_batch_rollout_metrics():
-    from mrrd_jax.rollout import Rollout
+    from mrrd_jax.rolling import Rollout
     from mrrd_jax.world.crowds import Crowd
     from mrrd_jax.world.scenarios import Scenario
 

@@ -1,4 +1,4 @@
-"""Rolling-horizon rollout (mrrd_jax.rollout): continuity, arrival, batching, sharding, drivers.
+"""Rolling-horizon rollout (mrrd_jax.rolling): continuity, arrival, batching, sharding, drivers.
 
 Every test uses the bundled model with a small search (B = 4 samples, the default S = 10
 denoising steps, at most 4 CBS expansions) and the default 11 iterations, so one compiled
@@ -33,7 +33,7 @@ import pytest
 
 from mrrd_jax.config import CBSConfig, SamplerConfig, WorldConfig
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner
-from mrrd_jax.rollout import Carry, execute, make_rollout, make_rollout_batch, pad_trials, rollout_host
+from mrrd_jax.rolling import Carry, execute, make_rollout, make_rollout_batch, pad_trials, rollout_host
 from mrrd_jax.segment import STATUS_AT_GOAL, STATUS_OK, PlanConfig, SegmentPlan, make_compiled_planner, plan_segment
 from mrrd_jax.world.crowds import empty_crowd
 from mrrd_jax.world.maps import get_map
@@ -292,7 +292,7 @@ SHARD_SCRIPT = textwrap.dedent(
     """
     import jax, numpy as np
     from mrrd_jax.config import CBSConfig, SamplerConfig, WorldConfig
-    from mrrd_jax.rollout import make_rollout_batch, pad_trials
+    from mrrd_jax.rolling import make_rollout_batch, pad_trials
     from mrrd_jax.segment import PlanConfig, make_compiled_planner
     from mrrd_jax.world.scenarios import make_scenarios
     assert jax.local_device_count() == 4, jax.local_devices()
@@ -340,8 +340,8 @@ def test_pad_trials_is_a_no_op_on_a_multiple(batch, batch_keys):
 
 
 def test_rollout_host_matches_the_compiled_rollout(planner, crossing, crossing_rollout):
-    def plan(state, key):
-        return plan_segment(state, planner, key, CONFIG)
+    def plan(key, state):
+        return plan_segment(state, planner, key=key, config=CONFIG)
 
     host, times = rollout_host(crossing, plan, KEY, WORLD)
     _assert_rollouts_close(host, crossing_rollout, "host vs compiled")

@@ -5,9 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mrrd_jax.config import ModelConfig, PlannerConfig, SamplerConfig, WorldConfig
-from mrrd_jax.planner import planner_from_params
+from mrrd_jax.config import ConfigError, ModelConfig, SamplerConfig, TrainedModelConfig, WorldConfig
+from mrrd_jax.planner import load_planner, planner_from_params
 from mrrd_jax.sampler import (
+    build_generate,
+    check_samples,
+    choose_samples,
     compiled_generate,
     generate_sequential,
     make_query,
@@ -17,7 +20,7 @@ from mrrd_jax.sampler import (
 from mrrd_jax.train import init_state
 from mrrd_jax.validation import InputError
 
-TINY = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4))
+TINY = TrainedModelConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4))
 SCFG = SamplerConfig(samples=4, steps=3, guidance_inner_steps=1, final_guidance_steps=1)
 WORLD = WorldConfig()
 
@@ -26,6 +29,14 @@ WORLD = WorldConfig()
 def tiny_planner():
     state = init_state(TINY)
     return planner_from_params(TINY, state.params)
+
+
+@pytest.fixture(scope="module")
+def model_sampler():
+    """The bundled model's compiled sampler at a small B and S (one compile for the module)."""
+    planner = load_planner()
+    cfg = SamplerConfig(samples=6, steps=4)
+    return compiled_generate(planner.graphdef, planner.config, cfg, WORLD, True), planner
 
 
 def _fn(planner, cfg=SCFG, guided=True):
@@ -49,7 +60,7 @@ def test_urgency_spread_linear_and_clamped():
     mc = ModelConfig()
     start = jnp.zeros((3, 2))
     goal = jnp.array([[10.0, 0.0], [2.0, 0.0], [0.5, 0.0]])
-    u = np.asarray(urgency_spread(start, goal, cfg, mc))
+    u = np.asarray(urgency_spread(start, goal, cfg, mc, WORLD.dt))
     assert u.shape == (3, 8)
     # far goal: u_min = 10 * 4 = 40; linear to (not including) 200
     np.testing.assert_array_equal(u[0], np.floor(40 + 160 * np.arange(8) / 8))
@@ -57,7 +68,7 @@ def test_urgency_spread_linear_and_clamped():
     assert u[1, 0] == mc.u_min and np.all(np.diff(u[1]) >= 0)
     assert u.max() <= mc.u_max - 1 and u.min() >= mc.u_min
     # the walking-speed floor: 10 m at <= 1.5 m/s needs >= 66.7 waypoints
-    slow = np.asarray(urgency_spread(start, goal, SamplerConfig(samples=8, max_speed=1.5), mc))  # explicit, not the default
+    slow = np.asarray(urgency_spread(start, goal, SamplerConfig(samples=8, max_speed=1.5), mc, WORLD.dt))  # explicit, not the default
     assert slow[0, 0] == 66 and slow[1, 0] == 32
 
 
@@ -106,15 +117,67 @@ def test_sequential_mode_matches_parallel(tiny_planner):
     np.testing.assert_array_equal(np.asarray(par.choice), np.asarray(seq.choice))
 
 
-def test_selection_prefers_feasible_then_fastest(tiny_planner):
+def _expected_choice(feasible, violation, urgency):
+    """The selection rule written out: feasible first, then constraint-honouring, then smallest u, then index."""
+    keys = [(not f, v > 1e-6, u, i) for i, (f, v, u) in enumerate(zip(feasible, violation, urgency))]
+    return min(keys)[-1]
+
+
+def test_selection_rule_on_a_hand_built_batch():
+    # rows: (a) the fastest sample is infeasible; (b) a faster feasible sample violates its sphere
+    # constraints; (c) nothing is feasible: the largest clearance wins (-1: hits an obstacle)
+    feasible = jnp.asarray([[False, True, True, False], [True, True, False, False], [False] * 4])
+    violation = jnp.asarray([[0.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0], [0.0] * 4])
+    urgency = jnp.asarray([[30, 50, 40, 20], [40, 45, 35, 32], [40, 50, 60, 70]], jnp.int32)
+    clearance = jnp.asarray([[0.1, 0.9, 0.8, 0.3], [0.5] * 4, [0.20, 0.41, -1.0, 0.35]])
+    choice, any_ok = choose_samples(feasible, violation, urgency, clearance)
+    np.testing.assert_array_equal(np.asarray(choice), [2, 1, 1])
+    np.testing.assert_array_equal(np.asarray(any_ok), [True, True, False])
+    for r in range(2):
+        assert int(choice[r]) == _expected_choice(*(np.asarray(a[r]) for a in (feasible, violation, urgency)))
+
+
+def test_selection_wired_into_the_sampler_with_the_bundled_model(model_sampler):
+    fn, planner = model_sampler
+    q = make_query([[-3.0, 0.0], [0.0, -3.0], [2.0, 2.0]], [[3.0, 0.5], [0.5, 3.0], [-4.0, 2.5]])
+    out = fn(planner.params, jax.random.PRNGKey(0), q, make_scene(_humans(m=3)))
+    feas, viol, urg, choice = (np.asarray(a) for a in (out.feasible, out.constraint_violation, out.urgency, out.choice))
+    assert feas.any(axis=1).all(), "the scene is meant to leave every robot a feasible sample"
+    for r in range(3):
+        assert choice[r] == _expected_choice(feas[r], viol[r], urg[r])
+        assert feas[r, choice[r]]
+    np.testing.assert_array_equal(np.asarray(out.chosen_urgency), urg[np.arange(3), choice])
+    np.testing.assert_array_equal(np.asarray(out.any_feasible), feas.any(axis=1))
+
+
+def test_with_no_feasible_sample_the_least_bad_is_chosen(tiny_planner):
+    # the untrained tiny model's samples all leave the workspace: the no-feasible branch
     out = _fn(tiny_planner)(tiny_planner.params, jax.random.PRNGKey(0), _query(n=4), make_scene(_humans(m=12), world_map="spheres"))
-    feas, choice, urg = np.asarray(out.feasible), np.asarray(out.choice), np.asarray(out.urgency)
-    for r in range(4):
-        if feas[r].any():
-            assert feas[r, choice[r]], "a feasible sample existed but an infeasible one was chosen"
-            assert urg[r, choice[r]] == urg[r][feas[r]].min() or np.asarray(out.constraint_violation)[r, choice[r]] == 0
-        assert bool(out.any_feasible[r]) == bool(feas[r].any())
-    np.testing.assert_array_equal(np.asarray(out.chosen_urgency), urg[np.arange(4), choice])
+    feas, choice = np.asarray(out.feasible), np.asarray(out.choice)
+    assert not feas.any() and not np.asarray(out.any_feasible).any()
+    bad = np.asarray(out.obstacle_collision) | np.asarray(out.out_of_bounds)
+    assert bad.all()  # every sample scores clearance -1: the first index wins the argmax
+    np.testing.assert_array_equal(choice, 0)
+
+
+def test_a_human_closer_than_the_robot_human_distance_makes_a_sample_infeasible():
+    # a straight sample along y = 0; a standing human 0.40 m beside it: inside the 0.45 m
+    # robot-human collision distance but outside the 0.30 m robot-robot one
+    path = jnp.stack([jnp.linspace(-1.0, 1.0, 32), jnp.zeros(32)], axis=-1)[None]  # (1, H, 2), 0.6 m/s
+    cfg = SamplerConfig()
+    empty = jnp.zeros((1, cfg.constraint_slots, 2)), jnp.zeros((1, cfg.constraint_slots), jnp.int32), \
+        jnp.zeros((1, cfg.constraint_slots), bool)
+    assert WORLD.robot_robot_distance < 0.40 < WORLD.robot_human_distance
+    for gap, hit in ((0.40, True), (0.50, False)):
+        scene = make_scene(np.broadcast_to([[0.0, gap]], (1, 32, 2)))
+        checks = check_samples(path, scene, *empty, cfg, WORLD, pinned=2)
+        assert bool(checks.human_collision[0]) is hit and bool(checks.feasible[0]) is not hit
+        np.testing.assert_allclose(float(checks.clearance[0]), gap, atol=1e-3)  # closest dense point passes x = 0 within 1 mm
+
+
+def test_more_sampling_steps_than_trained_is_an_error(tiny_planner):
+    with pytest.raises(ConfigError, match="exceeds the model's 25 training diffusion steps"):
+        build_generate(tiny_planner.graphdef, tiny_planner.config, SamplerConfig(steps=50), WORLD)
 
 
 def test_robot_at_goal_and_inactive_robot_hold_position(tiny_planner):
@@ -158,20 +221,6 @@ def test_guidance_pushes_away_from_a_human_standing_on_the_path(bundled):
 
     assert min_dist(guided.paths) > min_dist(plain.paths) + 0.05
     assert np.asarray(guided.human_collision).mean() < np.asarray(plain.human_collision).mean()
-
-
-def test_smoothing_keeps_pins_and_straight_lines():
-    from mrrd_jax.sampler import smooth_paths, smoothing_matrices
-
-    a, b = smoothing_matrices(32, 2, 10.0)
-    line = jnp.asarray(np.stack([np.linspace(0, 3, 32), np.linspace(1, -2, 32)], -1)[None], jnp.float32)
-    np.testing.assert_allclose(np.asarray(smooth_paths(line, a, b)), np.asarray(line), atol=1e-4)
-    rng = np.random.default_rng(0)
-    noisy = line + jnp.asarray(rng.normal(0, 0.01, line.shape), jnp.float32)
-    out = np.asarray(smooth_paths(noisy, a, b))
-    np.testing.assert_array_equal(out[:, :2], np.asarray(noisy)[:, :2])
-    rough = lambda p: np.abs(np.diff(p, 2, axis=1)).mean()
-    assert rough(out) < 0.3 * rough(np.asarray(noisy))
 
 
 @pytest.mark.parametrize(

@@ -1,11 +1,10 @@
-"""plan_segment / plan_segment_compiled: inputs, drivers, vmap, retracing, fallback, quality.
+"""plan_segment / build_plan_segment: inputs, drivers, vmap, retracing, fallback, quality.
 
 Mechanics tests use a tiny randomly initialised U-net (its paths are meaningless but the search,
 drivers and fallback must behave the same); quality tests use the bundled model and skip when it
 is absent (set MRRD_TEST_PLANNER to a model directory to run them against another export).
 """
 
-import functools
 import os
 
 import jax
@@ -16,7 +15,7 @@ from flax import nnx
 
 from mrrd_jax import segment
 from mrrd_jax.cbs import find_conflicts, rescue_infeasible
-from mrrd_jax.config import CBSConfig, ConfigError, DiffusionConfig, ModelConfig, PlannerConfig, SamplerConfig, WorldConfig
+from mrrd_jax.config import CBSConfig, ConfigError, DiffusionConfig, ModelConfig, TrainedModelConfig, SamplerConfig, WorldConfig
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner, planner_from_params
 from mrrd_jax.sampler import compiled_generate
 from mrrd_jax.segment import (
@@ -26,8 +25,8 @@ from mrrd_jax.segment import (
     STATUS_NAMES,
     PlanConfig,
     SegmentState,
+    build_plan_segment,
     plan_segment,
-    plan_segment_compiled,
     state_inputs,
 )
 from mrrd_jax.model import create_model
@@ -35,7 +34,7 @@ from mrrd_jax.validation import InputError
 
 # clip_denoised keeps the untrained model's samples within 4 m of the start (inside the map), so
 # they are feasible and the robots' conflicts, not the no-feasible-sample hold rule, drive the tests
-TINY = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4),
+TINY = TrainedModelConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4),
                      diffusion=DiffusionConfig(clip_denoised=1.0))
 # the untrained tiny model jumps 1-2 m per step: lift the speed limit so these search-mechanics
 # tests see feasible samples and real robot-robot conflicts
@@ -83,7 +82,7 @@ def _crowded(seed: int = 0, n: int = 6) -> SegmentState:
 
 
 def _compiled(planner, config=CONFIG):
-    return functools.partial(plan_segment_compiled, graphdef=planner.graphdef, planner_config=planner.config, config=config)
+    return build_plan_segment(planner.graphdef, planner.config, config)
 
 
 def _min_pair_distance(paths) -> float:
@@ -165,7 +164,7 @@ def test_conflict_free_input_returns_root_paths_and_statuses(tiny_planner):
     humans = np.broadcast_to(np.array([[-3.0, 0.0], [0.0, 0.0], [3.0, 0.0]])[:, None], (3, H, 2))  # standing
     state = SegmentState.create(starts, goals, humans=humans, robot_mask=[True, True, False, True, True, True])
     key = jax.random.PRNGKey(3)
-    plan, tree = plan_segment(state, tiny_planner, key, CONFIG, return_tree=True)
+    plan, tree = plan_segment(state, tiny_planner, key=key, config=CONFIG, return_tree=True)
     query, scene = state_inputs(state, SAMPLER.constraint_slots)
     gen = compiled_generate(tiny_planner.graphdef, tiny_planner.config, SAMPLER, WORLD)
     root_key = jax.random.fold_in(key, 0)
@@ -184,7 +183,7 @@ def test_conflict_free_input_returns_root_paths_and_statuses(tiny_planner):
 
 def test_search_is_bounded_and_fallback_is_safe(tiny_planner):
     state = _crowded(0)
-    plan, tree = plan_segment(state, tiny_planner, jax.random.PRNGKey(0), CONFIG, return_tree=True)
+    plan, tree = plan_segment(state, tiny_planner, key=jax.random.PRNGKey(0), config=CONFIG, return_tree=True)
     assert int(plan.expansions) > 0, "the crowded scene should need the search"
     assert int(plan.expansions) <= CONFIG.cbs.max_expansions and int(tree.n_used) <= CONFIG.cbs.node_capacity
     status = np.asarray(plan.status)
@@ -203,7 +202,7 @@ def test_search_is_bounded_and_fallback_is_safe(tiny_planner):
 def test_drivers_agree(tiny_planner, compiled_single):
     state = _crowded(1)
     key = jax.random.PRNGKey(7)
-    py = plan_segment(state, tiny_planner, key, CONFIG)
+    py = plan_segment(state, tiny_planner, key=key, config=CONFIG)
     co = compiled_single(tiny_planner.params, key, state)
     assert int(py.expansions) > 0
     for name in ("expansions", "status", "urgency", "solved", "remaining_conflicts", "search_conflicts", "best_node"):
@@ -226,23 +225,26 @@ def test_vmap_over_states_matches_single_calls(tiny_planner, compiled_single):
 
 
 def test_no_retracing_across_calls(tiny_planner):
-    # every tiny-model test of this module plans N = 6 robots, M = 3 humans with CONFIG: one trace each
-    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(CONFIG))
+    # after one call of a shape (N = 6 robots, M = 3 humans), new states of that shape and a time
+    # budget reuse every compiled program (the cache is per process: other modules may have
+    # traced other shapes with an equal model and config, so only growth is checked)
+    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(CONFIG), None)
+    plan_segment(_crowded(19), tiny_planner, key=jax.random.PRNGKey(99), config=CONFIG)
+    sizes = [f._cache_size() for f in (progs.init, progs.step, progs.done, progs.finish)]
     for seed in range(3):
-        plan_segment(_crowded(seed + 20), tiny_planner, jax.random.PRNGKey(seed), CONFIG)
+        plan_segment(_crowded(seed + 20), tiny_planner, key=jax.random.PRNGKey(seed), config=CONFIG)
     # a time budget does not change the compiled code either
     budget = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=3, node_capacity=7, time_budget_s=60.0))
-    plan_segment(_crowded(30), tiny_planner, jax.random.PRNGKey(9), budget)
-    assert progs.root._cache_size() == 1
-    assert progs.step._cache_size() == 1
-    assert progs.finish._cache_size() == 1
+    plan_segment(_crowded(30), tiny_planner, key=jax.random.PRNGKey(9), config=budget)
+    assert [f._cache_size() for f in (progs.init, progs.step, progs.done, progs.finish)] == sizes
+    assert progs.step._cache_size() >= 1  # the search expanded, so the step program exists
 
 
 def test_deterministic_under_a_key(tiny_planner):
     state = _crowded(2)
-    a, ta = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG, return_tree=True)
-    b, tb = plan_segment(state, tiny_planner, jax.random.PRNGKey(5), CONFIG, return_tree=True)
-    c, tc = plan_segment(state, tiny_planner, jax.random.PRNGKey(6), CONFIG, return_tree=True)
+    a, ta = plan_segment(state, tiny_planner, key=jax.random.PRNGKey(5), config=CONFIG, return_tree=True)
+    b, tb = plan_segment(state, tiny_planner, key=jax.random.PRNGKey(5), config=CONFIG, return_tree=True)
+    c, tc = plan_segment(state, tiny_planner, key=jax.random.PRNGKey(6), config=CONFIG, return_tree=True)
     np.testing.assert_array_equal(np.asarray(a.paths), np.asarray(b.paths))
     np.testing.assert_array_equal(np.asarray(ta.paths), np.asarray(tb.paths))
     # this crowded scene ends with every robot holding whatever the key, so compare the root node
@@ -251,7 +253,7 @@ def test_deterministic_under_a_key(tiny_planner):
 
 def test_time_budget_stops_before_expanding(tiny_planner):
     cfg = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=3, node_capacity=7, time_budget_s=1e-9))
-    plan = plan_segment(_crowded(0), tiny_planner, jax.random.PRNGKey(0), cfg)
+    plan = plan_segment(_crowded(0), tiny_planner, key=jax.random.PRNGKey(0), config=cfg)
     assert int(plan.expansions) == 0 and not bool(plan.solved)
     assert int(plan.remaining_conflicts) == 0 and (np.asarray(plan.status) == STATUS_HOLDING).any()
 
@@ -263,7 +265,7 @@ QUALITY = PlanConfig(sampler=SamplerConfig(samples=8, steps=5), cbs=CBSConfig(ma
 
 def test_head_on_swap_is_resolved(model_planner):
     state = SegmentState.create([[-3.0, 0.0], [3.0, 0.0]], [[3.0, 0.0], [-3.0, 0.0]])
-    plan, tree = plan_segment(state, model_planner, jax.random.PRNGKey(0), QUALITY, return_tree=True)
+    plan, tree = plan_segment(state, model_planner, key=jax.random.PRNGKey(0), config=QUALITY, return_tree=True)
     assert bool(plan.solved) and int(plan.remaining_conflicts) == 0
     assert int(plan.expansions) <= QUALITY.cbs.max_expansions
     assert _min_pair_distance(plan.paths) >= WORLD.robot_robot_distance
@@ -295,7 +297,7 @@ def test_adversarial_crossing_stops_within_bounds(model_planner):
     starts = 5.0 * np.stack([np.cos(angle), np.sin(angle)], 1)
     cfg = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=6, node_capacity=13))
     state = SegmentState.create(starts, -starts)
-    plan, tree = plan_segment(state, model_planner, jax.random.PRNGKey(0), cfg, return_tree=True)
+    plan, tree = plan_segment(state, model_planner, key=jax.random.PRNGKey(0), config=cfg, return_tree=True)
     assert int(plan.expansions) <= 6 and int(tree.n_used) <= 13
     assert plan.paths.shape == (n, H, 2) and np.all(np.isfinite(np.asarray(plan.paths)))
     assert set(np.asarray(plan.status).tolist()) <= set(STATUS_NAMES)
@@ -306,17 +308,17 @@ def test_adversarial_crossing_stops_within_bounds(model_planner):
 
 def test_sequential_root_matches_parallel_root():
     """The no-parallelization ablation builds the same root (same keys) robot by robot."""
-    from mrrd_jax.config import CBSConfig, ModelConfig, PlannerConfig, SamplerConfig
+    from mrrd_jax.config import CBSConfig, ModelConfig, TrainedModelConfig, SamplerConfig
     from mrrd_jax.planner import planner_from_params
     from mrrd_jax.segment import PlanConfig, SegmentState, plan_segment
     from mrrd_jax.train import init_state
 
-    tiny = PlannerConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4))
+    tiny = TrainedModelConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4))
     planner = planner_from_params(tiny, init_state(tiny).params)
     cfg = PlanConfig(sampler=SamplerConfig(samples=2, steps=2), cbs=CBSConfig(max_expansions=0, node_capacity=4))
     state = SegmentState.create([[-3.0, 1.0], [3.0, -1.0], [0.0, 4.0]], [[3.0, 1.0], [-3.0, -1.0], [0.0, -4.0]])
     key = jax.random.PRNGKey(5)
-    par = plan_segment(state, planner, key, cfg)
-    seq = plan_segment(state, planner, key, cfg, sequential_root=True)
+    par = plan_segment(state, planner, key=key, config=cfg)
+    seq = plan_segment(state, planner, key=key, config=cfg, sequential_root=True)
     np.testing.assert_allclose(np.asarray(par.paths), np.asarray(seq.paths), atol=1e-4)
     np.testing.assert_array_equal(np.asarray(par.status), np.asarray(seq.status))

@@ -14,7 +14,7 @@ from conftest import TRAINED_STEPS, cached_eval_loss, cached_train_step, leaves_
 from mrrd_jax import cli
 from mrrd_jax import train as train_lib
 from mrrd_jax.checkpoint import CONFIG_FILE, CheckpointError, load_params
-from mrrd_jax.config import DiffusionConfig, PlannerConfig, replace
+from mrrd_jax.config import DiffusionConfig, TrainedModelConfig, replace
 from mrrd_jax.train import CHECKPOINT_DIR, init_state, train
 
 # a failed orbax restore (corrupt-checkpoint test) leaves callbacks on a closed asyncio loop
@@ -68,7 +68,7 @@ def test_train_writes_run_directory(trained_run, tiny_cfg):
     out = trained_run
     run = Path(out["out_dir"])
     assert out["start_step"] == 0 and out["final_step"] == TRAINED_STEPS == int(out["state"].step)
-    assert PlannerConfig.from_json((run / CONFIG_FILE).read_text()) == tiny_cfg
+    assert TrainedModelConfig.from_json((run / CONFIG_FILE).read_text()) == tiny_cfg
     steps = _steps_on_disk(run)
     assert steps[-1] == TRAINED_STEPS and len(steps) <= tiny_cfg.train.max_to_keep
     history = json.loads((run / "history.json").read_text())
@@ -147,7 +147,7 @@ def test_resume_with_other_model_config_raises_naming_config_json(tmp_path, trai
     with pytest.raises(CheckpointError, match=r"config\.json: the diffusion config stored there differs"):
         train(other, train_bank, None, tmp_path, progress=False)
     # the stored config was left as it was
-    assert PlannerConfig.from_json((tmp_path / CONFIG_FILE).read_text()) == tiny_cfg
+    assert TrainedModelConfig.from_json((tmp_path / CONFIG_FILE).read_text()) == tiny_cfg
 
 
 def test_resume_with_corrupt_checkpoint_raises(tmp_path, tiny_cfg, train_bank, trained_run):
@@ -201,7 +201,7 @@ def test_cli_train_plumbs_arguments(tmp_path, monkeypatch, capsys):
     cfg = seen["cfg"]
     assert cfg.train.steps == 3
     assert cfg.train.checkpoint_every <= 3 and cfg.train.val_every <= 3 and cfg.train.warmup_steps <= 3
-    assert cfg.model == PlannerConfig().model  # the CLI trains the default model
+    assert cfg.model == TrainedModelConfig().model  # the CLI trains the default model
     assert seen["out_dir"] == str(tmp_path) and seen["export"] is None and seen["resume"] is True
     assert seen["data_info"]["source"] == "synthetic"
     assert seen["bank"].horizon == cfg.model.horizon

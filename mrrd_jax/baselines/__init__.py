@@ -7,10 +7,10 @@ Every baseline module exposes one function
 with ``scenario`` a single-trial :class:`mrrd_jax.world.scenarios.Scenario`, ``key`` a PRNG key,
 ``world`` a :class:`mrrd_jax.config.WorldConfig` and ``predictor`` the name of the human
 predictor ("perfect" | "constant_velocity") that the baseline may use. It returns the same
-:class:`mrrd_jax.rollout.Rollout` the rolling-horizon rollout returns (executed positions
+:class:`mrrd_jax.rolling.Rollout` the rolling-horizon rollout returns (executed positions
 every dt over ``world.max_iterations * world.execute`` steps, humans over the same steps) and
 ``planning_times`` (I,) float64 seconds per horizon block with NaN where nothing was planned,
-so `mrrd_jax.evaluate.run_eval` computes every metric the same way for every planner.
+so `mrrd_jax.evaluation.run_eval` computes every metric the same way for every planner.
 
 Planners: ``cobl`` (fixed-time prioritized diffusion, CoBL-style) and ``orca`` (reciprocal
 velocity obstacles through the optional ``pyrvo`` binding: ``pip install 'mrrd-jax[baselines]'``).
@@ -70,8 +70,8 @@ def rollout_from_positions(scenario, positions, world: WorldConfig = WorldConfig
     (-1 if never) and ``arrived`` whether the robot ends within it.
     """
     from mrrd_jax.metrics import arrival_steps
-    from mrrd_jax.rollout import Rollout, _human_track
-    from mrrd_jax.segment import STATUS_INACTIVE, STATUS_OK
+    from mrrd_jax.rolling import Rollout, _human_track
+    from mrrd_jax.status import STATUS_INACTIVE, STATUS_OK, at_goal
 
     iters, k, h = world.max_iterations, world.execute, world.horizon
     length = iters * k + 1
@@ -83,7 +83,7 @@ def rollout_from_positions(scenario, positions, world: WorldConfig = WorldConfig
     mask = np.asarray(scenario.robot_mask, bool)
     goals = np.asarray(scenario.goals, np.float32)
     arrival_step = np.asarray(arrival_steps(pos, goals, mask, None, world.goal_tolerance), np.int32)
-    arrived = (np.linalg.norm(pos[:, -1] - goals, axis=-1) < world.goal_tolerance) & mask
+    arrived = at_goal(pos[:, -1], goals, world.goal_tolerance) & mask
     if planned is None:
         held = _hold_last(pos, (iters - 1) * k + h)
         planned = np.stack([held[:, i * k: i * k + h] for i in range(iters)])

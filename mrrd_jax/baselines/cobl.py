@@ -39,8 +39,6 @@ import dataclasses
 import functools
 import time
 from pathlib import Path
-from typing import Callable
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,18 +46,18 @@ from flax import nnx, struct
 
 from mrrd_jax.baselines import rollout_from_positions
 from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance, robot_obstacle_collision
-from mrrd_jax.config import ConfigError, PlannerConfig, WorldConfig
+from mrrd_jax.config import ConfigError, TrainedModelConfig, WorldConfig
 from mrrd_jax.costs import obstacle_cost
-from mrrd_jax.diffusion import Schedule, apply_end_pin, apply_pins, make_schedule, reverse_step
-from mrrd_jax.sampler import clip_per_waypoint, row_noise, second_differences
-from mrrd_jax.segment import STATUS_INACTIVE, STATUS_NO_FEASIBLE, STATUS_OK
+from mrrd_jax.denoiser import GuidanceSettings, end_pinned_smoother, guided_sample, make_guidance, movable_mask
+from mrrd_jax.diffusion import make_schedule
+from mrrd_jax.status import STATUS_INACTIVE, STATUS_NO_FEASIBLE, STATUS_OK
 from mrrd_jax.world.maps import Map, inside_bounds
 from mrrd_jax.world.predictors import get_predictor
 
 BUNDLED_COBL_MODEL = Path(__file__).resolve().parents[1] / "assets" / "cobl_model"
 HORIZON = 80  # waypoints of a fixed-time path (8 s at dt = 0.1 s, start included)
 
-# status codes of mrrd_jax.segment: OK = collision-free candidate chosen, NO_FEASIBLE = none was
+# status codes of mrrd_jax.status: OK = collision-free candidate chosen, NO_FEASIBLE = none was
 # collision-free (the lowest-cost one is executed), INACTIVE = padding slot
 
 
@@ -71,7 +69,7 @@ class CoblModelError(ValueError):
 class CoblConfig:
     """Sampling, guidance and selection settings of the fixed-time baseline."""
 
-    horizon: int = HORIZON  # waypoints per path, start and goal included (the model must match)
+    horizon: int = HORIZON  # waypoints per path, start and goal included (the model must match: checked)
     samples: int = 16  # B, candidate paths per robot
     steps: int = 10  # denoising steps at sampling time (respaced from the model's training steps)
     guidance_step: float = 0.1  # m, largest move of one waypoint per inner guidance step (per-waypoint clip)
@@ -129,7 +127,7 @@ class RobotPlan:
 # ----------------------------------------------------------------------------------------------
 
 
-def check_fixed_time_model(cfg: PlannerConfig, horizon: int = HORIZON, where: str = "planner") -> None:
+def check_fixed_time_model(cfg: TrainedModelConfig, horizon: int = HORIZON, where: str = "planner") -> None:
     """Raise CoblModelError naming the problem unless ``cfg`` is a fixed-time goal-pinned model."""
     problems = []
     if not cfg.diffusion.pin_goal:
@@ -214,50 +212,7 @@ def robot_cost(path, humans, human_mask, others, others_mask, world_map: Map, cf
 # ----------------------------------------------------------------------------------------------
 
 
-def end_pinned_smoother(horizon: int, lam: float) -> np.ndarray:
-    """(H, H) float32 matrix S with S @ y the Whittaker-smoothed path keeping waypoints 0 and H-1.
-
-    Minimises |x_F - y_F|^2 + lam |D2 x|^2 over the free waypoints F = 1..H-2 (D2: second
-    differences over the whole path). Straight lines pass unchanged.
-    """
-    d2 = second_differences(horizon)
-    free = np.arange(1, horizon - 1)
-    ends = np.array([0, horizon - 1])
-    df, de = d2[:, free], d2[:, ends]
-    a = np.linalg.inv(np.eye(free.size) + lam * df.T @ df)
-    s = np.zeros((horizon, horizon))
-    s[0, 0] = s[-1, -1] = 1.0
-    s[np.ix_(free, free)] = a
-    s[np.ix_(free, ends)] = -lam * a @ df.T @ de
-    return s.astype(np.float32)
-
-
-def denoise_fixed_time(eps_fn, sched: Schedule, keys: jax.Array, end_pin: jax.Array, goal: jax.Array,
-                       urgency: jax.Array, horizon: int, guide: Callable | None = None, clip: float = 0.0) -> jax.Array:
-    """Ancestral sampling with waypoint 0 pinned to the origin and waypoint H-1 to ``end_pin``.
-
-    keys (B,); end_pin (B, 2) and goal (B, 2) normalised; urgency (B,) int32; guide(x, k) -> mean
-    shift (B, H, 2) or None. Both ends are re-pinned after every step. Returns (B, H, 2) normalised.
-    """
-    b = keys.shape[0]
-    pins = jnp.zeros((b, 1, 2), jnp.float32)
-    n_pins = jnp.ones((b,), jnp.int32)
-    x_init, noises = row_noise(keys, sched.num_steps, horizon)
-    x = apply_end_pin(apply_pins(x_init, pins, n_pins), end_pin)
-
-    def body(x, inputs):
-        k, noise = inputs
-        t = jnp.full((b,), sched.timesteps[k], jnp.int32)
-        eps = eps_fn(x, t, goal, urgency, n_pins)
-        shift = guide(x, k) if guide is not None else 0.0
-        return reverse_step(x, eps, sched, k, noise, pins, n_pins, shift, clip, end_pin=end_pin), None
-
-    ks = jnp.arange(sched.num_steps - 1, -1, -1, dtype=jnp.int32)
-    x, _ = jax.lax.scan(body, x, (ks, noises[::-1]))
-    return x
-
-
-def build_plan_robot(graphdef, pcfg: PlannerConfig, cfg: CoblConfig, world: WorldConfig):
+def build_plan_robot(graphdef, pcfg: TrainedModelConfig, cfg: CoblConfig, world: WorldConfig):
     """Pure ``plan_robot(params, key, start, goal, humans, human_mask, others, others_mask, world_map)``.
 
     start, goal (2,) m; humans (M, H, 2), human_mask (M, H); others (N, H, 2) m, others_mask (N,)
@@ -265,11 +220,10 @@ def build_plan_robot(graphdef, pcfg: PlannerConfig, cfg: CoblConfig, world: Worl
     """
     check_fixed_time_model(pcfg, cfg.horizon)
     mc = pcfg.model
-    horizon, scale = cfg.horizon, mc.position_scale
-    sched = make_schedule(pcfg.diffusion, min(cfg.steps, pcfg.diffusion.steps))
-    n_guided = int(np.ceil(sched.num_steps * cfg.guide_fraction))
-    movable = np.ones((1, horizon, 1), np.float32)
-    movable[:, 0] = movable[:, -1] = 0.0
+    horizon, scale = mc.horizon, mc.position_scale
+    sched = make_schedule(pcfg.diffusion, fixed_time_steps(cfg, pcfg))
+    settings = GuidanceSettings.of(cfg)
+    movable = movable_mask(horizon, 1, pinned_end=True)
     smoother = end_pinned_smoother(horizon, cfg.smoothing) if cfg.smoothing > 0 else None
 
     def plan_robot(params, key, start, goal, humans, human_mask, others, others_mask, world_map) -> RobotPlan:
@@ -281,26 +235,8 @@ def build_plan_robot(graphdef, pcfg: PlannerConfig, cfg: CoblConfig, world: Worl
             return robot_cost(path, humans, human_mask, others, other_steps, world_map, cfg, world)
 
         grad_rows = jax.vmap(jax.grad(lambda x: cost(start + scale * x)))
-
-        def descend(x, step_m):
-            def one(_, x):
-                move = -step_m * clip_per_waypoint(grad_rows(x) / scale)  # m per waypoint
-                return x + movable * move / scale
-
-            return jax.lax.fori_loop(0, cfg.guidance_inner_steps, one, x)
-
-        def guide(x, k):
-            return jax.lax.cond(k < n_guided, lambda x: descend(x, cfg.guidance_step) - x, jnp.zeros_like, x)
-
-        end = jnp.broadcast_to((goal - start) / scale, (b, 2))
-        goal_n = jnp.broadcast_to((goal - start) / mc.goal_scale, (b, 2))
-        urgency = jnp.full((b,), horizon - 1, jnp.int32)
-        keys = jax.random.split(key, b)
-        x = denoise_fixed_time(model, sched, keys, end, goal_n, urgency, horizon, guide, pcfg.diffusion.clip_denoised)
-        if cfg.final_guidance_steps > 0:
-            x = jax.lax.fori_loop(0, cfg.final_guidance_steps, lambda _, x: descend(x, cfg.guidance_step), x)
-        if smoother is not None:
-            x = jnp.einsum("ij,bjd->bid", smoother, x)
+        guidance = make_guidance(grad_rows, movable, scale, sched, settings)
+        x = _sample(model, pcfg, sched, jax.random.split(key, b), start, goal, guidance, smoother)
         paths = start + scale * x
         paths = paths.at[:, 0].set(start).at[:, -1].set(goal)  # exact ends (no rounding in the map back)
 
@@ -343,7 +279,7 @@ class CompiledRobotPlanner:
 
 
 @functools.lru_cache(maxsize=16)
-def compiled_plan_robot(graphdef, pcfg: PlannerConfig, cfg: CoblConfig, world: WorldConfig) -> CompiledRobotPlanner:
+def compiled_plan_robot(graphdef, pcfg: TrainedModelConfig, cfg: CoblConfig, world: WorldConfig) -> CompiledRobotPlanner:
     """The compiled per-robot planner for one (model, config, world): built once, reused."""
     return CompiledRobotPlanner(build_plan_robot(graphdef, pcfg, cfg, world))
 
@@ -363,15 +299,30 @@ def sample_fixed_time(planner, key: jax.Array, start, goal, n: int, steps: int |
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _sample_unguided(graphdef, pcfg: PlannerConfig, params, sched, keys, start, goal):
+def _sample_unguided(graphdef, pcfg: TrainedModelConfig, params, sched, keys, start, goal):
+    x = _sample(nnx.merge(graphdef, params), pcfg, sched, keys, start, goal)
+    return start + pcfg.model.position_scale * x
+
+
+def _sample(model, pcfg: TrainedModelConfig, sched, keys, start, goal, guidance=None, smoother=None):
+    """(B, H, 2) normalised fixed-time samples from ``start`` to ``goal`` (2,) m, both ends pinned."""
     mc = pcfg.model
     b = keys.shape[0]
     end = jnp.broadcast_to((goal - start) / mc.position_scale, (b, 2))
     goal_n = jnp.broadcast_to((goal - start) / mc.goal_scale, (b, 2))
     urgency = jnp.full((b,), mc.horizon - 1, jnp.int32)
-    x = denoise_fixed_time(nnx.merge(graphdef, params), sched, keys, end, goal_n, urgency, mc.horizon,
-                           clip=pcfg.diffusion.clip_denoised)
-    return start + mc.position_scale * x
+    pins = jnp.zeros((b, 1, 2), jnp.float32)
+    n_pins = jnp.ones((b,), jnp.int32)
+    return guided_sample(model, sched, keys, pins=pins, n_pins=n_pins, goal=goal_n, urgency=urgency,
+                         horizon=mc.horizon, guidance=guidance, smoother=smoother, clip=pcfg.diffusion.clip_denoised,
+                         end_pin=end)
+
+
+def fixed_time_steps(cfg: CoblConfig, pcfg: TrainedModelConfig) -> int:
+    """Denoising steps of the fixed-time sampler; ConfigError when more than the model's training steps."""
+    if cfg.steps > pcfg.diffusion.steps:
+        raise ConfigError(f"cobl.steps = {cfg.steps} exceeds the model's {pcfg.diffusion.steps} training diffusion steps")
+    return cfg.steps
 
 
 # ----------------------------------------------------------------------------------------------
@@ -452,11 +403,10 @@ def run_trial(scenario, key: jax.Array, world: WorldConfig = WorldConfig(), pred
 
 
 DEFAULT_CONFIG = CoblConfig()  # what `--planner cobl` runs (recorded in the evaluation summary)
-run_trial.model_path = str(BUNDLED_COBL_MODEL)  # read by mrrd_jax.evaluate for the summary's "model"
+run_trial.model_path = str(BUNDLED_COBL_MODEL)  # read by mrrd_jax.evaluation for the summary's "model"
 
 __all__ = [
     "DEFAULT_CONFIG",
     "BUNDLED_COBL_MODEL", "CoblConfig", "CoblModelError", "RobotPlan", "build_plan_robot", "cbf_cost",
-    "check_fixed_time_model", "compiled_plan_robot", "default_cobl_planner", "denoise_fixed_time",
-    "end_pinned_smoother", "load_cobl_planner", "plan_paths", "robot_cost", "run_trial", "sample_fixed_time",
+    "check_fixed_time_model", "compiled_plan_robot", "default_cobl_planner", "fixed_time_steps", "load_cobl_planner", "plan_paths", "robot_cost", "run_trial", "sample_fixed_time",
 ]

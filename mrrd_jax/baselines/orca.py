@@ -47,7 +47,7 @@ Planning time per horizon block of K = ``world.execute`` steps: the wall time
 (``time.perf_counter``) of setting the agents' positions / velocities / preferred velocities
 and of ``do_step``, summed over the block's K steps; NaN for a block in which nothing was
 planned (only with ``freeze_at_goal``: every real robot had already arrived and was frozen at
-the block's start), the convention of :func:`mrrd_jax.rollout.rollout_host`. The default
+the block's start), the convention of :func:`mrrd_jax.rolling.rollout_host`. The default
 reactive robots are simulated, and timed, in every block.
 """
 
@@ -260,7 +260,7 @@ def run_trial(scenario, key=None, world: WorldConfig = WorldConfig(), predictor:
     Raises:
       MissingExtraError when ``pyrvo`` is not installed; ValueError for a batched or malformed scenario.
     """
-    from mrrd_jax.segment import STATUS_AT_GOAL, STATUS_INACTIVE, STATUS_OK
+    from mrrd_jax.status import STATUS_AT_GOAL, STATUS_INACTIVE, STATUS_OK, at_goal
 
     get_predictor(predictor)
     starts, goals, mask, hpos, hpres = _checked_inputs(scenario)
@@ -277,14 +277,14 @@ def run_trial(scenario, key=None, world: WorldConfig = WorldConfig(), predictor:
     current = starts.copy()  # (N, 2) m, executed positions at the current step
     frozen = ~mask  # (N,) bool, not moved by the simulator (padding; arrived robots with freeze_at_goal)
     if params.freeze_at_goal:
-        frozen |= np.linalg.norm(goals - starts, axis=-1) < world.goal_tolerance
+        frozen |= (at_goal(starts, goals, world.goal_tolerance))
     planning_times = np.full(iters, np.nan, np.float64)
     status = np.full((iters, n), STATUS_OK, np.int32)
     planned_flag = np.zeros(iters, bool)
 
     for block in range(iters):
-        at_goal = np.linalg.norm(current - goals, axis=-1) < world.goal_tolerance
-        status[block:] = np.where(~mask, STATUS_INACTIVE, np.where(at_goal, STATUS_AT_GOAL, STATUS_OK))
+        arrived = (at_goal(current, goals, world.goal_tolerance))
+        status[block:] = np.where(~mask, STATUS_INACTIVE, np.where(arrived, STATUS_AT_GOAL, STATUS_OK))
         if frozen.all():  # every robot arrived and stands still: nothing to plan, nothing moves
             positions[:, block * k + 1:] = current[:, None]
             break
@@ -304,7 +304,7 @@ def run_trial(scenario, key=None, world: WorldConfig = WorldConfig(), predictor:
                     current[i] = (q.x, q.y)
             positions[:, t + 1] = current
             if params.freeze_at_goal:
-                frozen |= np.linalg.norm(current - goals, axis=-1) < world.goal_tolerance
+                frozen |= (at_goal(current, goals, world.goal_tolerance))
         planning_times[block] = elapsed
 
     rollout = rollout_from_positions(scenario, positions, world, status=status, planned_flag=planned_flag)

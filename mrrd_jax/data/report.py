@@ -12,10 +12,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.data.eth_ucy import (
     EXTRA_TRAIN_SCENES,
     SCENES,
@@ -48,7 +48,7 @@ def _quantiles(values: np.ndarray, ndigits: int = 3) -> dict:
     return {k: round(float(v), ndigits) for k, v in zip(("min", "median", "p90", "max"), q)}
 
 
-def scene_summary(data_root, name: str, dt: float = 0.1) -> dict:
+def scene_summary(data_root, name: str, dt: float = WorldConfig.dt) -> dict:
     """Statistics of one scene (see module docstring)."""
     tracks = load_scene(data_root, name, "all")
     speeds = step_speeds(tracks)
@@ -86,7 +86,7 @@ def data_report(
     data_root,
     scenes,
     *,
-    dt: float = 0.1,
+    dt: float = WorldConfig.dt,
     horizon: int = 32,
     u_max: int = 200,
     reach_u=REACH_U,

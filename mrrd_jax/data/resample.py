@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.data.eth_ucy import DataError, Track, load_scenes
 
 _GRID_TOL = 1e-6  # s, a grid time this close past the last sample counts as the last sample
@@ -57,7 +58,7 @@ def resample_grid(t0: float, t_end: float, dt: float) -> np.ndarray:
     return np.minimum(grid, t_end)
 
 
-def resample_track(track: Track, dt: float = 0.1) -> Track:
+def resample_track(track: Track, dt: float = WorldConfig.dt) -> Track:
     """Resample a track (>= 2 points, strictly increasing t) onto a uniform grid of step dt (s).
 
     The result starts at the first sample, ends at or before the last one (exactly at it when
@@ -78,7 +79,7 @@ def resample_track(track: Track, dt: float = 0.1) -> Track:
     return dataclasses.replace(track, t=tq, xy=hermite_interpolate(t, xy, tq))
 
 
-def resample_tracks(tracks: list[Track], dt: float = 0.1, min_duration_s: float = 0.0) -> list[Track]:
+def resample_tracks(tracks: list[Track], dt: float = WorldConfig.dt, min_duration_s: float = 0.0) -> list[Track]:
     """Resample every track to step dt (s); drop tracks with < 2 points or duration < min_duration_s."""
     out = []
     for track in tracks:
@@ -92,7 +93,7 @@ def load_resampled(
     data_root,
     scenes,
     split: str = "all",
-    dt: float = 0.1,
+    dt: float = WorldConfig.dt,
     min_duration_s: float = 0.0,
 ) -> list[Track]:
     """Load scenes (names of `SCENES`) with `load_scenes` and resample them to step dt (s)."""

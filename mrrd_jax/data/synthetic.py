@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.data.eth_ucy import DataError
 
 # Behaviour constants (SI units).
@@ -45,7 +46,7 @@ def _new_waypoints(rng: np.random.Generator, pos: np.ndarray, heading: np.ndarra
     return pos + dist[:, None] * np.stack([np.cos(bearing), np.sin(bearing)], axis=-1)
 
 
-def synthetic_tracks(n: int, length: int = 200, dt: float = 0.1, seed: int = 0) -> list[np.ndarray]:
+def synthetic_tracks(n: int, length: int = 200, dt: float = WorldConfig.dt, seed: int = 0) -> list[np.ndarray]:
     """`n` synthetic walks, each (length, 2) float64 m sampled every dt s. Deterministic in seed."""
     if int(n) != n or n < 1:
         raise DataError(f"n must be a positive integer, got {n!r}")

@@ -26,11 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.data.eth_ucy import EVAL_SCENES, DataError, find_data_root, load_scene
 from mrrd_jax.data.resample import resample_tracks
 from mrrd_jax.world.maps import Map, sdf
 
-DT = 0.1  # s, the crowd time grid
+DT = WorldConfig.dt  # s, the crowd time grid (the planner's waypoint spacing)
 
 
 class CrowdError(ValueError):
@@ -64,29 +65,6 @@ def empty_crowd(capacity: int, steps: int) -> Crowd:
         positions=jnp.zeros((capacity, steps, 2), jnp.float32),
         present=jnp.zeros((capacity, steps), bool),
     )
-
-
-def crowd_slice(crowd: Crowd, t0: jax.Array | int, length: int) -> Crowd:
-    """Steps [t0, t0 + length) of a crowd (any leading batch axes are kept).
-
-    Args:
-      crowd: positions (..., M, T, 2), present (..., M, T).
-      t0: first step; may be traced. It is clamped explicitly to [0, T - length] so the
-        slice always lies inside the timeline (a t0 past the end returns the last
-        `length` steps). Callers that need "no humans beyond the end" semantics should use
-        `predictors.predict_perfect`, which masks instead of clamping.
-      length: static number of steps, 1 <= length <= T.
-
-    Returns:
-      Crowd with positions (..., M, length, 2), present (..., M, length).
-    """
-    steps = crowd.present.shape[-1]
-    if not isinstance(length, (int, np.integer)) or not 1 <= length <= steps:
-        raise CrowdError(f"crowd_slice: length must be an int in [1, {steps}], got {length!r}")
-    start = jnp.clip(jnp.asarray(t0, jnp.int32), 0, steps - length)
-    positions = jax.lax.dynamic_slice_in_dim(crowd.positions, start, length, axis=-2)
-    present = jax.lax.dynamic_slice_in_dim(crowd.present, start, length, axis=-1)
-    return Crowd(positions=positions, present=present)
 
 
 # --------------------------------------------------------------------------------------
@@ -277,7 +255,7 @@ def ucy_windows(
     max_humans: int = 20,
     scenes: Sequence[str] = EVAL_SCENES,
     m: Map | None = None,
-    human_radius: float = 0.3,
+    human_radius: float = WorldConfig.human_radius,
 ) -> tuple[list[SceneTimeline], list[WindowInfo]]:
     """All candidate replay windows, in a deterministic order (scene, recording, start).
 
@@ -312,7 +290,7 @@ def ucy_catalogue(
     max_humans: int = 20,
     scenes: Sequence[str] = EVAL_SCENES,
     m: Map | None = None,
-    human_radius: float = 0.3,
+    human_radius: float = WorldConfig.human_radius,
     seed: int = 0,
     stride: int = 10,
     allow_repeats: bool = False,

@@ -1,4 +1,4 @@
-"""Static obstacle maps with analytic signed distance fields (DESIGN section 2).
+"""Static obstacle maps with analytic signed distance fields (the paper's evaluation maps).
 
 A `Map` holds fixed-capacity arrays of circles and axis-aligned boxes plus a validity mask per
 slot, so maps with different contents have identical shapes and can be stacked and vmapped.
@@ -7,7 +7,7 @@ Everything is in metres. `sdf` and `inside_bounds` are pure jnp functions (jit /
 Built-in maps (`MAP_NAMES`), all on the workspace [-10, 10]^2:
   empty           no obstacles
   simple          circles r 0.9 m at (-5, 0) and (5, 0)
-  spheres         the 15 circles listed in DESIGN section 2
+  spheres         the 15 circles of the paper's "spheres" map
   spheres_sparse  the first 7 of those
 
 A map file is JSON: ``{"bounds": [xmin, ymin, xmax, ymax], "circles": [[x, y, r], ...],
@@ -39,7 +39,7 @@ NO_OBSTACLE_DISTANCE = 1.0e3  # m, what `sdf` returns where no obstacle exists (
 
 MAP_NAMES = ("empty", "simple", "spheres", "spheres_sparse")
 
-# (x, y, r) in m, DESIGN section 2, in the order listed there (spheres_sparse = first 7).
+# (x, y, r) in m, the paper's circles in its order (spheres_sparse = the first 7).
 _SPHERES = (
     (8.0, -3.0, 0.5),
     (4.0, 5.0, 0.75),
@@ -278,11 +278,6 @@ def inside_bounds(m: Map, points: jax.Array, margin: float = 0.0) -> jax.Array:
     return (x >= xmin + margin) & (x <= xmax - margin) & (y >= ymin + margin) & (y <= ymax - margin)
 
 
-def num_obstacles(m: Map) -> jax.Array:
-    """() int32: number of real circles plus boxes."""
-    return jnp.sum(m.circle_mask, dtype=jnp.int32) + jnp.sum(m.box_mask, dtype=jnp.int32)
-
-
 __all__ = [
     "BOX_CAPACITY",
     "CIRCLE_CAPACITY",
@@ -296,7 +291,6 @@ __all__ = [
     "get_map",
     "inside_bounds",
     "make_map",
-    "num_obstacles",
     "safe_norm",
     "sdf",
 ]

@@ -13,6 +13,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.world.crowds import Crowd
 
 Predictor = Callable[[Crowd, jax.Array, int], tuple[jax.Array, jax.Array]]
@@ -48,7 +49,7 @@ def predict_perfect(crowd: Crowd, t0: jax.Array | int, horizon: int) -> tuple[ja
 
 
 def predict_constant_velocity(
-    crowd: Crowd, t0: jax.Array | int, horizon: int, dt: float = 0.1
+    crowd: Crowd, t0: jax.Array | int, horizon: int, dt: float = WorldConfig.dt
 ) -> tuple[jax.Array, jax.Array]:
     """Straight-line extrapolation at the velocity between steps t0 - 1 and t0.
 

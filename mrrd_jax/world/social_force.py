@@ -28,6 +28,7 @@ import flax
 import jax
 import jax.numpy as jnp
 
+from mrrd_jax.config import WorldConfig
 from mrrd_jax.world.crowds import Crowd
 from mrrd_jax.world.maps import Map, sdf
 
@@ -42,14 +43,14 @@ class SocialForceParams:
     human_strength: float = 8.0  # m/s^2, A, human-human repulsion at contact
     human_range: float = 0.25  # m, B, human-human repulsion decay length
     anisotropy: float = 0.5  # lambda in [0, 1], weight of interactions from behind
-    human_radius: float = 0.3  # m, r
+    human_radius: float = WorldConfig.human_radius  # m, r
     obstacle_strength: float = 20.0  # m/s^2, A_o, obstacle and wall repulsion at contact
     obstacle_range: float = 0.1  # m, B_o
     robot_strength: float = 0.0  # m/s^2, A_r; 0 = humans ignore robots
     robot_range: float = 0.3  # m, B_r
-    robot_radius: float = 0.15  # m
+    robot_radius: float = WorldConfig.robot_radius  # m
     max_speed: float = 2.0  # m/s
-    dt: float = 0.1  # s, one simulator step (= the crowd grid)
+    dt: float = WorldConfig.dt  # s, one simulator step (= the crowd grid)
     goal_radius: float = 0.5  # m, a goal this close is reached and replaced
     goal_margin: float = 1.0  # m, new goals lie at least this far inside the bounds
     goal_clearance: float = 0.5  # m, extra obstacle clearance of new goals beyond r

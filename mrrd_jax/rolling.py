@@ -1,20 +1,27 @@
 """Rolling-horizon execution (paper Algorithm 1): predict humans, plan a segment, execute K steps.
 
-The planner is injected: ``plan_fn(key, state: SegmentState) -> SegmentPlan`` must be pure and
-jittable (e.g. the ``lax.while_loop`` search of :func:`mrrd_jax.segment.make_compiled_planner`).
-:func:`make_rollout` returns ``rollout(key, scenario) -> Rollout`` built on ``lax.scan`` over
-at most ``WorldConfig.max_iterations`` horizons; :func:`make_rollout_batch` vmaps it over
-trials and can shard the trial axis over every local device.
+One horizon is two pure functions around the planning call, :func:`begin_horizon` (advance the
+key, predict the humans, build the :class:`mrrd_jax.segment.SegmentState`) and
+:func:`end_horizon` (execute K steps, record the horizon). Both drivers run exactly these:
 
-Timing: a compiled rollout cannot time its own horizons. :func:`rollout_host` runs the same
-per-horizon functions from a Python loop, calling a Python planner (``plan_segment``), and
-records the wall time of every planning call (compile excluded: the first call of each
-compiled function is warmed up first). Evaluation uses it for T_P and the histogram; the
-vmapped rollout is for throughput.
+* :func:`make_rollout` -- ``rollout(key, scenario) -> Rollout``, pure and jittable:
+  ``lax.scan`` over at most ``WorldConfig.max_iterations`` horizons with a pure planner
+  ``plan_fn(key, state) -> SegmentPlan`` (e.g. :func:`mrrd_jax.segment.make_compiled_planner`);
+  :func:`make_rollout_batch` vmaps it over trials and can shard the trial axis over every
+  local device.
+* :func:`rollout_host` -- the same horizons from a Python loop (both pieces jitted once), with
+  any planner of the same signature ``plan(key, state)`` (e.g. ``plan_segment``), timing every
+  planning call: a compiled rollout cannot time its own horizons. Evaluation uses it for T_P
+  and the histogram; the vmapped rollout is for throughput.
+
+The public entry points :func:`rollout` and :func:`rollout_batch` (also ``mrrd_jax.rolling``
+and ``mrrd_jax.rollout_batch``) wrap both with a planner and a plan configuration.
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import time
 from typing import Callable
 
@@ -24,7 +31,10 @@ import numpy as np
 from flax import struct
 
 from mrrd_jax.collisions import pairwise_min_distance, robot_human_collision
-from mrrd_jax.config import WorldConfig
+from mrrd_jax.config import PlanConfig, WorldConfig
+from mrrd_jax.segment import SegmentState, check_plan_config, default_planner, make_compiled_planner, plan_segment
+from mrrd_jax.status import STATUS_AT_GOAL
+from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.world.crowds import Crowd
 from mrrd_jax.world.predictors import get_predictor
 from mrrd_jax.world.scenarios import Scenario
@@ -73,7 +83,7 @@ PlanFn = Callable[[jax.Array, object], object]
 
 
 def initial_carry(scenario: Scenario, key: jax.Array, world: WorldConfig) -> Carry:
-    at_goal = (jnp.linalg.norm(scenario.goals - scenario.starts, axis=-1) < world.goal_tolerance) & scenario.robot_mask
+    at_goal = within_goal(scenario.starts, scenario.goals, world.goal_tolerance) & scenario.robot_mask
     return Carry(
         position=scenario.starts,
         velocity=jnp.zeros_like(scenario.starts),
@@ -85,8 +95,6 @@ def initial_carry(scenario: Scenario, key: jax.Array, world: WorldConfig) -> Car
 
 def segment_inputs(carry: Carry, scenario: Scenario, iteration, world: WorldConfig, predictor: str):
     """SegmentState for horizon ``iteration`` (humans predicted from step iteration * K)."""
-    from mrrd_jax.segment import SegmentState
-
     t0 = iteration * world.execute
     humans, present = get_predictor(predictor)(scenario.crowd, t0, world.horizon)
     return SegmentState(
@@ -114,7 +122,7 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     """
     k = world.execute
     steps = jnp.swapaxes(paths[:, 1 : k + 1], 0, 1)  # (K, N, 2)
-    close = jnp.linalg.norm(steps - goals[None], axis=-1) < world.goal_tolerance  # (K, N)
+    close = within_goal(steps, goals[None], world.goal_tolerance)  # (K, N)
     reached = jnp.cumsum(close, axis=0) > 0  # (K, N) arrived at or before this step
     first = jnp.argmax(close, axis=0)  # (N,) first close step (0 if none)
     stop_pos = steps[first, jnp.arange(steps.shape[1])]  # (N, 2)
@@ -194,11 +202,53 @@ def _assemble(scenario: Scenario, carry: Carry, records: HorizonRecord, world: W
     )
 
 
-def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, horizon: int):
-    """(paths (N, H, 2), status (N,), expansions (), solved ()) of ``plan_fn``, or a hold when ``done``.
+def held_plan(state, horizon: int):
+    """What a horizon records when nothing is planned (every robot has arrived).
 
-    A hold keeps every robot at its position (status STATUS_AT_GOAL = 1, no expansion). The
-    planner runs in a ``lax.while_loop`` of at most one iteration rather than a ``lax.cond``:
+    (paths (N, H, 2): every robot at its position, status (N,) STATUS_AT_GOAL, expansions () 0,
+    solved () True).
+    """
+    n = state.positions.shape[0]
+    return (jnp.broadcast_to(state.positions[:, None], (n, horizon, 2)), jnp.full((n,), STATUS_AT_GOAL, jnp.int32),
+            jnp.zeros((), jnp.int32), jnp.ones((), bool))
+
+
+def plan_outputs(plan, dtype):
+    """(paths, status, expansions, solved) of a SegmentPlan, with the dtypes the records hold."""
+    return (plan.paths.astype(dtype), plan.status.astype(jnp.int32), jnp.asarray(plan.expansions, jnp.int32),
+            jnp.asarray(plan.solved, bool))
+
+
+def begin_horizon(carry: Carry, scenario: Scenario, iteration, world: WorldConfig, predictor: str):
+    """Start horizon ``iteration``: ``(carry, plan_key, state, all_done)`` (pure).
+
+    The carry's key is split into the next carry key and this horizon's planning key; state is
+    the segment's input (humans predicted from step iteration * K); all_done: () bool, every
+    robot has arrived (nothing to plan).
+    """
+    key, sub = jax.random.split(carry.key)
+    carry = carry.replace(key=key)
+    state = segment_inputs(carry, scenario, iteration, world, predictor)
+    return carry, sub, state, jnp.all(carry.arrived)
+
+
+def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran, world: WorldConfig):
+    """Execute the plan ``outputs`` = (paths, status, expansions, solved): ``(carry, HorizonRecord)`` (pure).
+
+    ran: () bool, the planner ran this horizon (False: ``outputs`` is :func:`held_plan`).
+    """
+    paths, status, expansions, solved = outputs
+    new, executed = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask,
+                            scenario.robot_mask)
+    rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions, solved=solved,
+                        planned_flag=jnp.asarray(ran, bool))
+    return new, rec
+
+
+def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, horizon: int):
+    """:func:`plan_outputs` of ``plan_fn``, or :func:`held_plan` when ``done``.
+
+    The planner runs in a ``lax.while_loop`` of at most one iteration rather than a ``lax.cond``:
     under ``vmap`` a cond with a batched predicate becomes a select whose batching rule
     broadcasts every operand, including the model weights closed over by ``plan_fn``, to the
     trial axis (one copy of the weights per trial, every convolution turned into a grouped
@@ -206,15 +256,10 @@ def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, h
     its carry and leaves closed-over constants unbatched; unbatched, it still skips the
     planner once every robot has arrived.
     """
-    n = state.positions.shape[0]
-    held = (jnp.broadcast_to(state.positions[:, None], (n, horizon, 2)), jnp.ones((n,), jnp.int32),
-            jnp.zeros((), jnp.int32), jnp.ones((), bool))
+    held = held_plan(state, horizon)
 
     def body(carry):
-        p = plan_fn(key, state)
-        out = (p.paths.astype(held[0].dtype), p.status.astype(jnp.int32), jnp.asarray(p.expansions, jnp.int32),
-               jnp.asarray(p.solved, bool))
-        return (jnp.ones((), bool), out)
+        return (jnp.ones((), bool), plan_outputs(plan_fn(key, state), held[0].dtype))
 
     _, out = jax.lax.while_loop(lambda carry: ~carry[0], body, (jnp.asarray(done, bool), held))
     return out
@@ -226,17 +271,9 @@ def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor:
 
     def rollout(key: jax.Array, scenario: Scenario) -> Rollout:
         def horizon(carry: Carry, iteration):
-            key, sub = jax.random.split(carry.key)
-            carry = carry.replace(key=key)
-            state = segment_inputs(carry, scenario, iteration, world, predictor)
-            all_done = jnp.all(carry.arrived)
-
-            paths, status, expansions, solved = _plan_unless_done(plan_fn, sub, state, all_done, world.horizon)
-            new, executed = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask,
-                                    scenario.robot_mask)
-            rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions,
-                                solved=solved, planned_flag=~all_done)
-            return new, rec
+            carry, sub, state, all_done = begin_horizon(carry, scenario, iteration, world, predictor)
+            outputs = _plan_unless_done(plan_fn, sub, state, all_done, world.horizon)
+            return end_horizon(carry, scenario, state, iteration, outputs, ~all_done, world)
 
         carry = initial_carry(scenario, key, world)
         carry, records = jax.lax.scan(horizon, carry, jnp.arange(world.max_iterations))
@@ -297,37 +334,32 @@ def pad_trials(keys: jax.Array, scenarios: Scenario, multiple: int):
 
 def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: WorldConfig = WorldConfig(),
                  predictor: str = "perfect", progress=None, max_iterations: int | None = None):
-    """Python-loop rollout with a Python planner ``plan(state, key) -> SegmentPlan``, timing each call.
+    """Python-loop rollout with any planner ``plan(key, state) -> SegmentPlan``, timing each call.
 
-    Returns (Rollout, planning_times_s (I,) with NaN where the planner did not run). The
-    per-horizon input/execute functions are jitted once (module-level cache).
-    ``max_iterations`` stops early (e.g. 1 to warm up every compiled program).
+    Runs the same :func:`begin_horizon` / :func:`end_horizon` as :func:`make_rollout` (each
+    jitted once per (world, predictor)). Returns (Rollout, planning_times_s (I,) with NaN where
+    the planner did not run). ``max_iterations`` stops early (e.g. 1 to warm up every compiled
+    program); ``progress(iteration)`` is called after every horizon.
     """
     get_predictor(predictor)
-    prepare, advance = _host_fns(world, predictor)
+    begin, end = _host_fns(world, predictor)
     carry = initial_carry(scenario, key, world)
     iters = world.max_iterations if max_iterations is None else min(max_iterations, world.max_iterations)
     times = np.full(iters, np.nan)
     recs = []
     for it in range(iters):
-        key, sub = jax.random.split(carry.key)
-        carry = carry.replace(key=key)
-        if bool(jnp.all(carry.arrived)):
-            n = carry.position.shape[0]
-            paths = jnp.broadcast_to(carry.position[:, None], (n, world.horizon, 2))
-            status, expansions, solved, ran = jnp.ones((n,), jnp.int32), 0, True, False
-            state = prepare(carry, scenario, it)
-        else:
-            state = prepare(carry, scenario, it)
+        carry, sub, state, all_done = begin(carry, scenario, it)
+        ran = not bool(all_done)
+        if ran:
             t0 = time.perf_counter()
-            p = plan(state, sub)
+            p = plan(sub, state)
             jax.block_until_ready(p.paths)
             times[it] = time.perf_counter() - t0
-            paths, status, expansions, solved, ran = p.paths, p.status, p.expansions, p.solved, True
-        carry, executed = advance(carry, paths, scenario.goals, it, state.humans, state.human_mask, scenario.robot_mask)
-        recs.append(HorizonRecord(executed=executed, planned=paths, status=jnp.asarray(status, jnp.int32),
-                                  expansions=jnp.asarray(expansions, jnp.int32), solved=jnp.asarray(solved, bool),
-                                  planned_flag=jnp.asarray(ran)))
+            outputs = plan_outputs(p, state.positions.dtype)
+        else:
+            outputs = held_plan(state, world.horizon)
+        carry, rec = end(carry, scenario, state, it, outputs, ran)
+        recs.append(rec)
         if progress is not None:
             progress(it)
     records = jax.tree.map(lambda *xs: jnp.stack(xs), *recs)
@@ -338,9 +370,71 @@ _HOST_CACHE: dict = {}
 
 
 def _host_fns(world: WorldConfig, predictor: str):
+    """(begin, end) of one horizon, jitted once per (world, predictor); the horizon count does not matter."""
+    world = dataclasses.replace(world, max_iterations=WorldConfig.max_iterations)
     key = (world, predictor)
     if key not in _HOST_CACHE:
-        prepare = jax.jit(lambda c, s, i: segment_inputs(c, s, i, world, predictor))
-        advance = jax.jit(lambda c, p, g, i, h, hm, rm: execute(c, p, g, i, world, h, hm, rm))
-        _HOST_CACHE[key] = (prepare, advance)
+        begin = jax.jit(lambda c, s, i: begin_horizon(c, s, i, world, predictor))
+        end = jax.jit(lambda c, s, st, i, out, ran: end_horizon(c, s, st, i, out, ran, world))
+        _HOST_CACHE[key] = (begin, end)
     return _HOST_CACHE[key]
+
+
+# ----------------------------------------------------------------------------------------------
+# Public entry points: a planner and a plan configuration in, executed trials out
+# ----------------------------------------------------------------------------------------------
+
+
+def rollout(scenario: Scenario, planner=None, *, key: jax.Array, config: PlanConfig | None = None,
+            predictor: str = "perfect", timed: bool = False):
+    """One executed trial with MRRD: a :class:`Rollout` (and planning times with ``timed=True``).
+
+    scenario: ONE trial (e.g. ``jax.tree.map(lambda a: a[i], make_scenarios(...))``); planner:
+    a :class:`mrrd_jax.planner.Planner` (None: the bundled model); key: PRNG key (required,
+    keyword-only); config: :class:`mrrd_jax.config.PlanConfig` (None: defaults); predictor:
+    "perfect" | "constant_velocity". ``timed=False`` runs the compiled rollout (one program,
+    compiled once per shape); ``timed=True`` runs :func:`rollout_host` with ``plan_segment``
+    and returns ``(Rollout, planning_times_s (I,))``. Both give the same trajectories.
+    """
+    config = check_plan_config(config)
+    planner = default_planner() if planner is None else planner
+    if timed:
+        return rollout_host(scenario, lambda k, state: plan_segment(state, planner, key=k, config=config), key,
+                            config.world, predictor)
+    return _compiled_rollout(planner, config, predictor, False)(key, scenario)
+
+
+def rollout_batch(scenarios: Scenario, planner=None, *, keys: jax.Array, config: PlanConfig | None = None,
+                  predictor: str = "perfect", shard: bool = True) -> Rollout:
+    """T trials vmapped (and sharded over local devices): a :class:`Rollout` with a leading T axis.
+
+    scenarios: a batch from :func:`mrrd_jax.world.scenarios.make_scenarios`; keys: (T,) PRNG keys
+    (required, keyword-only); see :func:`rollout` and :func:`make_rollout_batch`. With several
+    devices the batch is padded to a multiple of the device count (:func:`pad_trials`) and the
+    padding is cut from the result, so any T works.
+    """
+    config = check_plan_config(config)
+    planner = default_planner() if planner is None else planner
+    devices = len(jax.local_devices()) if shard else 1
+    keys, padded, count = pad_trials(keys, scenarios, devices)
+    out = _compiled_rollout(planner, config, predictor, True, shard)(keys, padded)
+    return out if keys.shape[0] == count else jax.tree.map(lambda a: a[:count], out)
+
+
+_ROLLOUT_CACHE: collections.OrderedDict = collections.OrderedDict()
+_ROLLOUT_CACHE_SIZE = 8  # compiled rollouts kept (each holds its planner's weights)
+
+
+def _compiled_rollout(planner, config: PlanConfig, predictor: str, batched: bool, shard: bool = True):
+    """The jitted (batched) rollout for one (planner, config, predictor): built once, reused (LRU of 8)."""
+    key = (id(planner), config, predictor, batched, shard)
+    if key in _ROLLOUT_CACHE:
+        _ROLLOUT_CACHE.move_to_end(key)
+    else:
+        plan_fn = make_compiled_planner(planner, config)
+        fn = (make_rollout_batch(plan_fn, config.world, predictor, shard=shard) if batched
+              else jax.jit(make_rollout(plan_fn, config.world, predictor)))
+        _ROLLOUT_CACHE[key] = (planner, fn)  # the planner is kept so its id stays unique while cached
+        while len(_ROLLOUT_CACHE) > _ROLLOUT_CACHE_SIZE:
+            _ROLLOUT_CACHE.popitem(last=False)
+    return _ROLLOUT_CACHE[key][1]

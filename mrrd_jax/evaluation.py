@@ -1,0 +1,356 @@
+"""``mrrd-jax eval`` / :func:`evaluate`: many trials of one setting, metrics from executed trajectories, result files.
+
+Every trial runs the rolling-horizon loop from Python (``rollout_host``) so each horizon's
+planning call is timed (compile excluded: all programs are warmed up on the first scenario
+before timing). Trials are written as they finish (``DIR/trials/NNNN.npz`` + one line of
+``DIR/trials.jsonl``), so an interrupted run keeps them and a rerun with the same options
+resumes after the last finished trial. At the end ``DIR/summary.json``, ``DIR/trials.npz`` (all
+trials stacked: robot trajectories, starts, goals, humans with masks, obstacles, per-horizon
+times) and ``DIR/table.md`` are written; :func:`recompute_summary` recomputes the metrics from
+``trials.npz`` and the world recorded in ``summary.json``.
+
+The plan configuration is an argument (``config=``; default :func:`eval_plan_config` of the
+options); it is written to ``DIR/plan_config.json`` and a resume with another one is refused.
+:func:`trial_runner` exposes the per-trial function the loop uses (the reproduction check
+``eval/check_reproduction.py`` reruns chosen trials with it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import jax
+import numpy as np
+
+PLANNERS = ("mrrd", "mrrd_sequential", "cobl", "orca")
+MRRD_PLANNERS = ("mrrd", "mrrd_sequential")
+CROWDS = ("ucy", "social_force")
+
+def _predictor_names() -> tuple:
+    from mrrd_jax.world.predictors import PREDICTORS as registered
+
+    return tuple(registered)
+
+
+PREDICTORS = _predictor_names()  # every predictor registered in mrrd_jax.world.predictors
+
+
+class EvalError(ValueError):
+    """An evaluation option is invalid; raised before any work starts."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalOptions:
+    map: str = "empty"  # a built-in map name or a JSON map file
+    robots: int = 6
+    trials: int = 50
+    crowd: str = "ucy"  # ucy | social_force
+    predictor: str = "perfect"  # perfect | constant_velocity
+    planner: str = "mrrd"  # mrrd | mrrd_sequential | cobl | orca (baselines: mrrd_jax.baselines)
+    seed: int = 0
+    data: str | None = None  # ETH/UCY folder (None: MRRD_DATA or ../shared/data/eth_ucy)
+    samples: int | None = None  # override SamplerConfig.samples
+    steps: int | None = None  # override SamplerConfig.steps
+
+
+def check_options(opt: EvalOptions, out: Path):
+    """Validate everything before work starts; returns (data_root or None, Map)."""
+    from mrrd_jax.data.eth_ucy import find_data_root
+    from mrrd_jax.world.maps import MapError, get_map
+
+    if opt.planner not in PLANNERS:
+        raise EvalError(f"--planner {opt.planner!r}: unknown planner; choose from {', '.join(PLANNERS)}")
+    if opt.planner == "orca":
+        from mrrd_jax.baselines import MissingExtraError, require
+
+        try:
+            require("pyrvo", "baselines", "orca")
+        except MissingExtraError as exc:
+            raise EvalError(str(exc)) from exc
+    if opt.planner not in MRRD_PLANNERS and (opt.samples is not None or opt.steps is not None):
+        raise EvalError(f"--samples/--steps set the MRRD sampler; --planner {opt.planner} does not use them")
+    if opt.crowd not in CROWDS:
+        raise EvalError(f"--crowd {opt.crowd!r}: unknown crowd; choose from {', '.join(CROWDS)}")
+    if opt.predictor not in PREDICTORS:
+        raise EvalError(f"--predictor {opt.predictor!r}: unknown predictor; choose from {', '.join(PREDICTORS)}")
+    if opt.robots < 1 or opt.trials < 1:
+        raise EvalError(f"--robots and --trials must be >= 1 (got {opt.robots}, {opt.trials})")
+    try:
+        wmap = get_map(opt.map)
+    except MapError as exc:
+        raise EvalError(f"--map: {exc}") from exc
+    root = None
+    if opt.crowd == "ucy":
+        root = find_data_root(opt.data)
+        if root is None:
+            raise EvalError("--crowd ucy needs the ETH/UCY data folder: pass --data PATH or set MRRD_DATA")
+    from mrrd_jax.validation import InputError, check_writable_dir
+
+    try:
+        check_writable_dir("--out", out)
+    except InputError as exc:
+        raise EvalError(str(exc)) from exc
+    return root, wmap
+
+
+# SamplerConfig.prediction_margin_rate per predictor (m/s): an uncertain prediction asks for more
+# clearance the further it looks ahead. 0.2 was chosen on tuning seed 1000 (9 robots, 30 trials,
+# eval/results/tune_rescue.json): R-H 0.83 -> 0.67, SR 0.17 -> 0.33, at a cost in goal reaching
+# (all robots arrived 0.80 -> 0.40, GR 0.22 -> 0.32 m); 0.4 gave R-H 0.63 but GR 0.60 m.
+# A predictor missing here gets no margin.
+PREDICTION_MARGIN_RATE = {"perfect": 0.0, "constant_velocity": 0.2}
+
+
+def eval_plan_config(opt: EvalOptions, base=None):
+    """The PlanConfig an evaluation of ``opt`` runs by default: ``base`` (None: defaults) with the
+    predictor's prediction margin and the ``--samples`` / ``--steps`` overrides."""
+    from mrrd_jax.config import PlanConfig
+
+    base = PlanConfig() if base is None else base
+    changes = {k: v for k, v in (("samples", opt.samples), ("steps", opt.steps)) if v is not None}
+    margin = PREDICTION_MARGIN_RATE.get(opt.predictor, 0.0)
+    sampler = dataclasses.replace(base.sampler, prediction_margin_rate=margin, **changes)
+    return dataclasses.replace(base, sampler=sampler)
+
+
+def _baseline_config(name: str) -> dict:
+    """The default configuration of baseline ``name`` as a dict (its module's DEFAULT_CONFIG)."""
+    import importlib
+
+    from mrrd_jax.baselines import BASELINES
+
+    cfg = getattr(importlib.import_module(BASELINES[name]), "DEFAULT_CONFIG", None)
+    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else {}
+
+
+def _trial_record(i: int, times, metrics) -> dict:
+    return {"trial": i, **{k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.items()
+                           if not isinstance(v, (list, np.ndarray))},
+            "planning_times": [None if np.isnan(t) else float(t) for t in times]}
+
+
+class TrialRunner(NamedTuple):
+    """Everything an evaluation loop needs: the trials and the function that runs one."""
+
+    scenarios: object  # Scenario batch with a leading T axis
+    keys: jax.Array  # (T,) PRNG keys, one per trial
+    run: Callable  # run(scenario, key, max_iterations=None) -> (Rollout, planning_times (I,))
+    config: object  # the PlanConfig of an MRRD planner (None for a baseline)
+    model_path: object  # str or None: the model the planner used
+
+
+def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None) -> TrialRunner:
+    """The scenarios, keys and per-trial function of an evaluation (no files written).
+
+    config: PlanConfig of the MRRD planners (None: :func:`eval_plan_config`); planner: a
+    Planner (None: the bundled model); data_root: ETH/UCY folder for ``--crowd ucy``.
+    """
+    from mrrd_jax.config import PlanConfig, WorldConfig
+    from mrrd_jax.rolling import rollout_host
+    from mrrd_jax.segment import default_planner, plan_segment
+    from mrrd_jax.world.scenarios import make_scenarios
+
+    scenarios = make_scenarios(opt.seed, opt.trials, opt.robots, opt.map, opt.crowd, data_root=data_root)
+    keys = jax.random.split(jax.random.PRNGKey(opt.seed), opt.trials)
+    if opt.planner in MRRD_PLANNERS:
+        config = eval_plan_config(opt) if config is None else config
+        if not isinstance(config, PlanConfig):
+            raise EvalError(f"config: expected a PlanConfig, got {type(config).__name__}")
+        planner = default_planner() if planner is None else planner
+        sequential = opt.planner == "mrrd_sequential"
+
+        def plan(key, state):
+            return plan_segment(state, planner, key=key, config=config, sequential_root=sequential)
+
+        def run(scenario, key, max_iterations=None):
+            return rollout_host(scenario, plan, key, config.world, opt.predictor, max_iterations=max_iterations)
+
+        return TrialRunner(scenarios, keys, run, config, planner.path)
+    if config is not None:
+        raise EvalError(f"config: a PlanConfig sets the MRRD planners; --planner {opt.planner} does not use it")
+    from mrrd_jax.baselines import get_baseline
+
+    baseline = get_baseline(opt.planner)
+    world = WorldConfig()
+
+    def run(scenario, key, max_iterations=None):  # baselines always run the whole trial
+        return baseline(scenario, key, world, opt.predictor)
+
+    model_path = getattr(baseline, "model_path", None)
+    return TrialRunner(scenarios, keys, run, None, model_path() if callable(model_path) else model_path)
+
+
+def _read_plan_config(path: Path):
+    from mrrd_jax.config import ConfigError, PlanConfig
+
+    try:
+        return PlanConfig.from_dict(json.loads(path.read_text()), where=str(path))
+    except (json.JSONDecodeError, ConfigError) as exc:
+        raise EvalError(f"{path}: unreadable plan configuration ({exc}); use another --out") from exc
+
+
+def _check_resume(out: Path, opt: EvalOptions, config) -> None:
+    """Refuse to resume a folder written with other options or another plan configuration."""
+    opts_file, cfg_file = out / "options.json", out / "plan_config.json"
+    if opts_file.exists() and json.loads(opts_file.read_text()) != dataclasses.asdict(opt):
+        raise EvalError(f"{out}: holds a run with other options ({opts_file}); use another --out")
+    if config is not None and cfg_file.exists() and _read_plan_config(cfg_file) != config:
+        raise EvalError(f"{out}: holds a run with another plan configuration ({cfg_file}); use another --out")
+
+
+def trial_arrays(scenario, result, times) -> dict:
+    """The arrays one trial stores (``trials/NNNN.npz``; stacked in ``trials.npz``), as numpy."""
+    return dict(
+        positions=np.asarray(result.positions), starts=np.asarray(scenario.starts), goals=np.asarray(scenario.goals),
+        robot_mask=np.asarray(scenario.robot_mask), human_positions=np.asarray(result.human_positions),
+        human_present=np.asarray(result.human_present), circles=np.asarray(scenario.map.circles),
+        circle_mask=np.asarray(scenario.map.circle_mask), boxes=np.asarray(scenario.map.boxes),
+        box_mask=np.asarray(scenario.map.box_mask), bounds=np.asarray(scenario.map.bounds),
+        arrival_step=np.asarray(result.arrival_step), status=np.asarray(result.status),
+        planned_flag=np.asarray(result.planned_flag), expansions=np.asarray(result.expansions),
+        planning_times=np.asarray(times, np.float64),
+    )
+
+
+def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool = True, planner=None) -> dict:
+    """Run (or resume) the evaluation ``opt`` into folder ``out``; returns the summary dict.
+
+    config: the PlanConfig of ``--planner mrrd`` / ``mrrd_sequential`` (None:
+    :func:`eval_plan_config` of ``opt``); it is recorded in ``plan_config.json`` and in the
+    summary, and a resume with another config is refused. planner: a Planner (None: bundled).
+    """
+    from tqdm.auto import tqdm
+
+    from mrrd_jax.machine import machine_info
+    from mrrd_jax.metrics import halted_from_status, markdown_table, summarize, trial_metrics
+
+    out = Path(out)
+    root, _ = check_options(opt, out)
+    runner = trial_runner(opt, config=config, planner=planner, data_root=root)  # fails before any file is written
+    config, scenarios, keys = runner.config, runner.scenarios, runner.keys
+    world = config.world if config is not None else _baseline_world()
+    _check_resume(out, opt, config)
+    (out / "trials").mkdir(exist_ok=True)
+    (out / "options.json").write_text(json.dumps(dataclasses.asdict(opt), indent=2))
+    if config is not None:
+        (out / "plan_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+
+    log = out / "trials.jsonl"
+    done = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            if line.strip():
+                rec = json.loads(line)
+                if (out / "trials" / f"{rec['trial']:04d}.npz").exists():
+                    done[rec["trial"]] = rec
+    t0 = time.perf_counter()
+    first = jax.tree.map(lambda a: a[0], scenarios)
+    runner.run(first, keys[0], max_iterations=1)  # compile everything once (a baseline runs trial 0 once more)
+    compile_s = time.perf_counter() - t0
+    bar = tqdm(total=opt.trials, initial=len(done), desc=f"eval {opt.map} x{opt.robots}", unit="trial", disable=not progress)
+    with log.open("a") as fh:
+        for i in range(opt.trials):
+            if i in done:
+                continue
+            scenario = jax.tree.map(lambda a: a[i], scenarios)
+            result, times = runner.run(scenario, keys[i])
+            metrics = trial_metrics(
+                result.positions, scenario.goals, scenario.robot_mask, result.human_positions, result.human_present,
+                scenario.map, arrival_step=result.arrival_step, planning_times=times,
+                halted=bool(halted_from_status(result.status, result.planned_flag)), world=world,
+            )
+            np.savez_compressed(out / "trials" / f"{i:04d}.npz", **trial_arrays(scenario, result, times))
+            rec = _trial_record(i, times, metrics)
+            fh.write(json.dumps(rec, default=float) + "\n")
+            fh.flush()
+            done[i] = rec
+            bar.update(1)
+    bar.close()
+    records = [done[i] for i in range(opt.trials)]
+    summary = summarize(records, world=world)
+    summary.update({
+        "trials": opt.trials, "robots": opt.robots, "map": opt.map, "crowd": opt.crowd, "predictor": opt.predictor,
+        "planner": opt.planner, "seed": opt.seed, "compile_s": compile_s,
+        "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
+                    "world": dataclasses.asdict(world)} if config is not None else
+                   {"world": dataclasses.asdict(world), opt.planner: _baseline_config(opt.planner)}),
+        "model": runner.model_path,
+        "machine": machine_info(),
+    })
+    _stack_trials(out, opt.trials)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    (out / "table.md").write_text(markdown_table(summary, label=opt.planner) + "\n")
+    return summary
+
+
+def _baseline_world():
+    from mrrd_jax.config import WorldConfig
+
+    return WorldConfig()
+
+
+def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str | Path, crowd: str = "ucy",  # noqa: A002
+             predictor: str = "perfect", planner: str = "mrrd", seed: int = 0, data: str | None = None,
+             config=None, model=None, progress: bool = True) -> dict:
+    """The function behind ``mrrd-jax eval``: run (or resume) one evaluation, return its summary.
+
+    map: a built-in map name or a JSON map file; robots, trials: per cell; out: result folder
+    (``summary.json``, ``trials.npz``, ``table.md``; rerun to resume); crowd: "ucy" |
+    "social_force"; predictor: "perfect" | "constant_velocity"; planner: "mrrd" |
+    "mrrd_sequential" | "cobl" | "orca"; seed: 0 is the evaluation seed (tune on others);
+    data: ETH/UCY folder; config: PlanConfig of the MRRD planners (None: the defaults plus the
+    predictor's margin, :func:`eval_plan_config`); model: a Planner (None: the bundled model).
+    """
+    opt = EvalOptions(map=str(map), robots=robots, trials=trials, crowd=crowd, predictor=predictor, planner=planner,
+                      seed=seed, data=data)
+    return run_eval(opt, out, config=config, progress=progress, planner=model)
+
+
+def _stack_trials(out: Path, n: int) -> None:
+    files = [np.load(out / "trials" / f"{i:04d}.npz") for i in range(n)]
+    stacked = {k: np.stack([f[k] for f in files]) for k in files[0].files}
+    np.savez_compressed(out / "trials.npz", **stacked)
+
+
+def recorded_world(folder: str | Path):
+    """The WorldConfig an evaluation folder was run with (``config.world`` of its ``summary.json``).
+
+    EvalError when the folder has no readable record (a fresh default could silently differ).
+    """
+    from mrrd_jax.config import ConfigError, WorldConfig, _from_dict
+
+    summary_file = Path(folder) / "summary.json"
+    try:
+        recorded = json.loads(summary_file.read_text())["config"]["world"]
+        return _from_dict(WorldConfig, recorded, f"{summary_file}: config.world")
+    except (OSError, KeyError, TypeError, json.JSONDecodeError, ConfigError) as exc:
+        raise EvalError(f"{folder}: no recorded world config ({summary_file}: {exc}); pass world=WorldConfig(...)") from exc
+
+
+def recompute_summary(trials_npz: str | Path, world=None) -> dict:
+    """Summary metrics recomputed from a ``trials.npz`` file and the world it was run with.
+
+    world: a WorldConfig; None reads the one recorded beside the file (:func:`recorded_world`).
+    """
+    import jax.numpy as jnp
+
+    from mrrd_jax.metrics import halted_from_status, summarize, trial_metrics
+    from mrrd_jax.world.maps import Map
+
+    trials_npz = Path(trials_npz)
+    world = recorded_world(trials_npz.parent) if world is None else world
+    d = np.load(trials_npz)
+    recs = []
+    for i in range(d["positions"].shape[0]):
+        wmap = Map(circles=jnp.asarray(d["circles"][i]), circle_mask=jnp.asarray(d["circle_mask"][i]),
+                   boxes=jnp.asarray(d["boxes"][i]), box_mask=jnp.asarray(d["box_mask"][i]), bounds=jnp.asarray(d["bounds"][i]))
+        recs.append(trial_metrics(
+            d["positions"][i], d["goals"][i], d["robot_mask"][i], d["human_positions"][i], d["human_present"][i], wmap,
+            arrival_step=d["arrival_step"][i], planning_times=d["planning_times"][i],
+            halted=bool(halted_from_status(jnp.asarray(d["status"][i]), jnp.asarray(d["planned_flag"][i]))), world=world,
+        ))
+    return summarize(recs, world=world)

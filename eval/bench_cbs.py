@@ -22,24 +22,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import platform
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mrrd_jax import segment  # noqa: E402
-from mrrd_jax.config import CBSConfig, SamplerConfig  # noqa: E402
-from mrrd_jax.planner import load_planner  # noqa: E402
-from mrrd_jax.segment import STATUS_NAMES, PlanConfig, SegmentState, plan_segment  # noqa: E402
-from mrrd_jax.world.maps import get_map  # noqa: E402
-from mrrd_jax.world.scenarios import sample_starts_goals  # noqa: E402
+import common
+from mrrd_jax import segment
+from mrrd_jax.config import CBSConfig, PlanConfig, SamplerConfig
+from mrrd_jax.planner import load_planner
+from mrrd_jax.segment import SegmentState, plan_segment
+from mrrd_jax.status import STATUS_NAMES
+from mrrd_jax.world.maps import get_map
+from mrrd_jax.world.scenarios import sample_starts_goals
 
 
 def random_walkers(rng: np.random.Generator, m: int, horizon: int, dt: float) -> np.ndarray:
@@ -81,12 +76,13 @@ def breakdown(planner, config: PlanConfig, states, repeats: int = 3) -> dict:
     """Median wall time of one root call, one expansion and the fallback/finish (warm programs).
 
     states should have root conflicts (the expansion is forced; its cost does not depend on values)."""
-    progs = segment._programs(planner.graphdef, planner.config, segment._search_config(config))
+    # the programs plan_segment uses (same cache entry: conflict-based search, search=None)
+    progs = segment._programs(planner.graphdef, planner.config, segment._search_config(config), None)
     key = jax.random.PRNGKey(0)
     root_t, step_t, fin_t = [], [], []
     for state in states:
         for _ in range(repeats):
-            tree, t = _timed(progs.root, planner.params, key, state)
+            tree, t = _timed(progs.init, planner.params, key, state)
             root_t.append(t)
             tree2, t = _timed(progs.step, planner.params, key, state, tree)
             step_t.append(t)
@@ -108,7 +104,7 @@ def main() -> None:
     ap.add_argument("--max-expansions", type=int, default=None)
     ap.add_argument("--node-capacity", type=int, default=None)
     ap.add_argument("--time-budget", type=float, default=None, help="CBSConfig.time_budget_s (s)")
-    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "bench_cbs.json"))
+    ap.add_argument("--out", default=str(common.RESULTS / "bench_cbs.json"))
     args = ap.parse_args()
     if args.trials < 1:
         ap.error("--trials must be >= 1")
@@ -119,18 +115,18 @@ def main() -> None:
     config = PlanConfig(sampler=SamplerConfig(**sampler_changes), cbs=CBSConfig(**cbs_changes))
     planner = load_planner(args.model)
     horizon = planner.config.model.horizon
-    load_before = os.getloadavg()
+    machine = common.machine_info()  # at the start: its load average is the load before
 
     warm_state = crossing_state(args.robots, args.humans, horizon)
-    _, compile_s = _timed(lambda: plan_segment(warm_state, planner, jax.random.PRNGKey(0), config).paths)
-    _, warm_s = _timed(lambda: plan_segment(warm_state, planner, jax.random.PRNGKey(0), config).paths)
+    _, compile_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config).paths)
+    _, warm_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config).paths)
 
     rng = np.random.default_rng(args.seed)
     states = [make_trial(rng, args.robots, args.humans, horizon, config.world.dt) for _ in range(args.trials)]
     rows = []
     for trial, state in enumerate(states):
         t0, c0 = time.perf_counter(), time.process_time()
-        plan, tree = plan_segment(state, planner, jax.random.PRNGKey(trial), config, return_tree=True)
+        plan, tree = plan_segment(state, planner, key=jax.random.PRNGKey(trial), config=config, return_tree=True)
         jax.block_until_ready(plan.paths)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         status = np.asarray(plan.status)
@@ -168,20 +164,14 @@ def main() -> None:
     }
     result = {
         "summary": summary,
-        "machine": {
-            "processor": platform.processor(), "machine": platform.machine(), "cpu_count": os.cpu_count(),
-            "jax_backend": jax.default_backend(), "device": str(jax.devices()[0].device_kind),
-            "jax_version": jax.__version__, "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
-        },
+        "machine": common.machine_with_load(machine),
         "config": {
             "plan": dataclasses.asdict(config), "model": planner.path, "robots": args.robots,
             "humans": args.humans, "seed": args.seed, "map": "empty",
         },
         "trials": rows,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
+    out = common.write_json(args.out, result)
     print(json.dumps({"summary": summary, "machine": result["machine"]}, indent=2))
     print(f"wrote {out}")
 

@@ -16,22 +16,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-from eval.bench_cbs import crossing_state, make_trial  # noqa: E402
-from mrrd_jax import segment  # noqa: E402
-from mrrd_jax.config import WorldConfig  # noqa: E402
-from mrrd_jax.segment import PlanConfig, default_planner, plan_segment  # noqa: E402
+import common
+from bench_cbs import crossing_state, make_trial
+from mrrd_jax import segment
+from mrrd_jax.config import PlanConfig, WorldConfig
+from mrrd_jax.segment import default_planner, plan_segment
 
 
 def _timed(fn):
@@ -47,30 +42,32 @@ def main() -> None:
     ap.add_argument("--segments", type=int, default=20)
     ap.add_argument("--humans", type=int, default=15)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "bench_parallel_vs_sequential.json"))
+    ap.add_argument("--out", default=str(common.RESULTS / "bench_parallel_vs_sequential.json"))
     args = ap.parse_args()
     planner = default_planner()
     config = PlanConfig()
     world = WorldConfig()
-    progs = segment._programs(planner.graphdef, planner.config, segment._search_config(config))
+    # the programs plan_segment uses (same cache entry: conflict-based search, search=None)
+    progs = segment._programs(planner.graphdef, planner.config, segment._search_config(config), None)
     rows = []
-    load_start = os.getloadavg()
+    machine = common.machine_info()  # at the start: its load average is the load before
     for n in args.robots:
+        load_before = common.load_average()
         warm = crossing_state(n, args.humans, world.horizon)
         key = jax.random.PRNGKey(0)
-        _, c_par = _timed(lambda: plan_segment(warm, planner, key, config))
-        _, c_seq = _timed(lambda: plan_segment(warm, planner, key, config, sequential_root=True))
+        _, c_par = _timed(lambda: plan_segment(warm, planner, key=key, config=config))
+        _, c_seq = _timed(lambda: plan_segment(warm, planner, key=key, config=config, sequential_root=True))
         rng = np.random.default_rng(args.seed + n)
         par, seq, root_par, root_seq, same = [], [], [], [], []
         for i in range(args.segments):
             state = make_trial(rng, n, args.humans, world.horizon, world.dt)
             k = jax.random.PRNGKey(i)
-            a, t = _timed(lambda: plan_segment(state, planner, k, config))
+            a, t = _timed(lambda: plan_segment(state, planner, key=k, config=config))
             par.append(t)
-            b, t = _timed(lambda: plan_segment(state, planner, k, config, sequential_root=True))
+            b, t = _timed(lambda: plan_segment(state, planner, key=k, config=config, sequential_root=True))
             seq.append(t)
             same.append(bool(np.allclose(np.asarray(a.paths), np.asarray(b.paths), atol=1e-3)))
-            _, t = _timed(lambda: progs.root(planner.params, k, state))
+            _, t = _timed(lambda: progs.init(planner.params, k, state))
             root_par.append(t)
             _, t = _timed(lambda: segment._sequential_root(progs, planner.params, k, state).paths)
             root_seq.append(t)
@@ -83,14 +80,12 @@ def main() -> None:
             "root_ratio": float(np.median(root_seq) / np.median(root_par)),
             "same_paths_fraction": float(np.mean(same)),
             "compile_first_call_parallel_s": c_par, "compile_first_call_sequential_s": c_seq,
+            "loadavg_before": load_before, "loadavg_after": common.load_average(),
         }
         print(json.dumps(row), flush=True)
         rows.append(row)
-    out = {"rows": rows, "command": " ".join(["python"] + sys.argv),
-           "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                       "cpus": os.cpu_count(), "jax": jax.__version__, "backend": jax.default_backend(),
-                       "loadavg_start": load_start, "loadavg_end": os.getloadavg()}}
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    out = {"rows": rows, "command": " ".join(["python"] + sys.argv), "machine": common.machine_with_load(machine)}
+    common.write_json(args.out, out)
     print(f"wrote {args.out}")
 
 

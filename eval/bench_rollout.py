@@ -22,23 +22,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "eval"))
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mrrd_jax.planner import load_planner  # noqa: E402
-from mrrd_jax.rollout import make_rollout, make_rollout_batch  # noqa: E402
-from mrrd_jax.segment import make_compiled_planner  # noqa: E402
-from mrrd_jax.world.scenarios import make_scenarios  # noqa: E402
-from soak import clean, machine, plan_config, uptime  # noqa: E402
+import common
+from common import clean, uptime
+from soak import plan_config
+from mrrd_jax.planner import load_planner
+from mrrd_jax.rolling import make_rollout, make_rollout_batch
+from mrrd_jax.segment import make_compiled_planner
+from mrrd_jax.world.scenarios import make_scenarios
 
 
 def _timed(fn):
@@ -56,10 +51,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=None, help="SamplerConfig.steps (default: its default)")
     ap.add_argument("--max-expansions", type=int, default=None, help="CBSConfig.max_expansions")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "bench_rollout.json"))
+    ap.add_argument("--out", default=str(common.RESULTS / "bench_rollout.json"))
     args = ap.parse_args(argv)
 
-    load_before, uptime_before = os.getloadavg(), uptime()
+    machine, uptime_before = common.machine_info(), uptime()  # machine_info's load average: the load before
     config = plan_config(args)
     world = config.world
     planner = load_planner()
@@ -113,12 +108,9 @@ def main(argv=None) -> dict:
         "config": {"plan": dataclasses.asdict(config), "model": planner.path, "robots": args.robots,
                    "humans": [10, 20], "map": "empty", "crowd": "social_force", "predictor": "perfect",
                    "seed": args.seed},
-        "machine": {**machine(), "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
-                    "uptime_before": uptime_before, "uptime_after": uptime()},
+        "machine": {**common.machine_with_load(machine), "uptime_before": uptime_before, "uptime_after": uptime()},
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(clean(report), indent=2, allow_nan=False))
+    common.write_json(args.out, clean(report))
     print(json.dumps({k: report[k] for k in ("vmapped", "loop", "speedup_vmapped_over_loop")}, default=float))
     return report
 

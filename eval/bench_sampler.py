@@ -1,4 +1,4 @@
-"""Guided sampler benchmark (issue 3 acceptance), one process, compile time reported apart.
+"""Guided sampler benchmark, one process, compile time reported apart.
 
     python eval/bench_sampler.py [--cases 200] [--out eval/results/bench_sampler.json] [--quick]
 
@@ -16,22 +16,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import platform
-import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from mrrd_jax.config import SamplerConfig, WorldConfig  # noqa: E402
-from mrrd_jax.planner import load_planner  # noqa: E402
-from mrrd_jax.sampler import RobotQuery, SceneInputs, compiled_generate, make_query  # noqa: E402
-from mrrd_jax.world.scenarios import make_scenarios  # noqa: E402
+import common
+from mrrd_jax.config import SamplerConfig, WorldConfig
+from mrrd_jax.planner import load_planner
+from mrrd_jax.sampler import RobotQuery, SceneInputs, compiled_generate
+from mrrd_jax.world.scenarios import make_scenarios
 
 WORLD = WorldConfig()
 
@@ -46,7 +41,7 @@ def single_robot_cases(n_cases: int, seed: int):
     return queries, scenes
 
 
-def make_query_arrays(start, goal, slots: int = 8) -> RobotQuery:
+def make_query_arrays(start, goal, slots: int = SamplerConfig().constraint_slots) -> RobotQuery:
     n = start.shape[0]
     return RobotQuery(
         start=start, velocity=jnp.zeros_like(start), goal=goal, active=jnp.ones((n,), bool),
@@ -133,15 +128,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer cases/repeats, no sweep (smoke run)")
     ap.add_argument("--no-sweep", action="store_true", help="skip the B x S sweep")
     ap.add_argument("--model", default=None, help="planner directory (default: the bundled model)")
-    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "bench_sampler.json"))
+    ap.add_argument("--out", default=str(common.RESULTS / "bench_sampler.json"))
     args = ap.parse_args()
     if args.quick:
         args.cases, args.repeats = 20, 2
+    machine = common.machine_info()  # at the start: its load average is the load before
     planner = load_planner(args.model)
     default = SamplerConfig()
     result = {
-        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "jax": jax.__version__, "backend": jax.default_backend(), "devices": len(jax.devices())},
+        "machine": machine,  # completed with the load after the benchmark below
         "model": planner.path,
         "default_sampler": dataclasses.asdict(default),
         "matmul_gflops": matmul_rate(),
@@ -166,8 +161,8 @@ def main() -> None:
                               "mean_chosen_urgency": feas["mean_chosen_urgency"], "root_15_robots_median_s": t["median_s"]})
                 print(sweep[-1], flush=True)
         result["sweep_B_S"] = sweep
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2))
+    result["machine"] = common.machine_with_load(machine)
+    common.write_json(args.out, result)
     print(f"wrote {args.out}")
 
 

@@ -15,7 +15,8 @@ import argparse
 import json
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import common
+
 ROBOTS = (6, 9, 12, 15)
 MAPS = ("empty", "simple", "spheres_sparse", "spheres")
 
@@ -117,7 +118,7 @@ def build(tables: Path, predictor: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity"))
-    ap.add_argument("--tables-dir", default=str(ROOT / "eval" / "results" / "tables"))
+    ap.add_argument("--tables-dir", default=str(common.RESULTS / "tables"))
     args = ap.parse_args()
     tables = Path(args.tables_dir)
     text = build(tables, args.predictor)

@@ -18,18 +18,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from mrrd_jax.config import WorldConfig
+from mrrd_jax.evaluation import recorded_world
+from mrrd_jax.status import STATUS_NAMES
 
-from mrrd_jax.config import WorldConfig  # noqa: E402
-from mrrd_jax.segment import STATUS_NAMES  # noqa: E402
-
-WORLD = WorldConfig()
+WORLD = WorldConfig()  # sample-acceleration only; the cell commands use the world the cell recorded
 
 
 def _records(cell: Path):
@@ -37,17 +34,20 @@ def _records(cell: Path):
 
 
 def collisions(cell: Path) -> None:
-    k, dt = WORLD.execute, WORLD.dt
+    world = recorded_world(cell)
+    k, dt = world.execute, world.dt
     rows = []
+    stacked = np.load(cell / "trials.npz")  # every trial, stacked in trial order (trials/ is not committed)
     for rec in _records(cell):
         if not rec["rh"]:
             continue
-        d = np.load(cell / "trials" / f"{rec['trial']:04d}.npz")
+        d = {k: stacked[k][rec["trial"]] for k in ("positions", "human_positions", "human_present", "status",
+                                                  "arrival_step")}
         pos, hp, pres, status = d["positions"], d["human_positions"], d["human_present"], d["status"]
         steps = pos.shape[1]
         dist = np.linalg.norm(pos[:, None] - hp[None, :, :steps], axis=-1)
         dist = np.where(pres[None, :, :steps], dist, np.inf)
-        hits = np.argwhere(dist < WORLD.robot_human_distance)
+        hits = np.argwhere(dist < world.robot_human_distance)
         if len(hits) == 0:
             print(f"trial {rec['trial']}: contact between waypoints only (min {rec['min_human_distance']:.2f} m)")
             continue
@@ -68,18 +68,19 @@ def collisions(cell: Path) -> None:
 
 
 def acceleration(cell: Path) -> None:
+    world = recorded_world(cell)
     d = np.load(cell / "trials.npz")
     pos, arrival, mask = d["positions"], d["arrival_step"], d["robot_mask"]
-    acc = np.linalg.norm(pos[:, :, 2:] - 2 * pos[:, :, 1:-1] + pos[:, :, :-2], axis=-1) / WORLD.dt**2
+    acc = np.linalg.norm(pos[:, :, 2:] - 2 * pos[:, :, 1:-1] + pos[:, :, :-2], axis=-1) / world.dt**2
     centre = np.arange(acc.shape[-1]) + 1  # step index of each second difference
-    by_phase = {p: [] for p in range(WORLD.execute)}
+    by_phase = {p: [] for p in range(world.execute)}
     for trial in range(pos.shape[0]):
         for r in range(pos.shape[1]):
             if not mask[trial, r] or arrival[trial, r] < 0:
                 continue
             a, t = acc[trial, r, : arrival[trial, r] - 1], centre[: arrival[trial, r] - 1]
             for p in by_phase:
-                by_phase[p].append(a[t % WORLD.execute == p])
+                by_phase[p].append(a[t % world.execute == p])
     print("phase (step mod K) | mean |acc| m/s^2 | median | p99")
     for p, parts in by_phase.items():
         x = np.concatenate(parts)
@@ -122,7 +123,7 @@ def sample_acceleration(seed: int = 0) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=("collisions", "acceleration", "sample-acceleration"))
-    ap.add_argument("cell", nargs="?", help="a finished eval folder (trials/ and trials.npz)")
+    ap.add_argument("cell", nargs="?", help="a finished eval folder (trials.jsonl and trials.npz)")
     args = ap.parse_args()
     if args.what == "sample-acceleration":
         sample_acceleration()

@@ -16,16 +16,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "eval"))  # compare_planners (the paper's baseline rows)
-
-from mrrd_jax.evaluate import EvalOptions, run_eval  # noqa: E402
+import common
+from mrrd_jax.config import WorldConfig
+from mrrd_jax.evaluation import EvalOptions, run_eval
 
 # The paper's MRRD ("Ours") rows: Tables I-IV.
 PAPER_T1 = {6: (0.00, 0.00, 1.00, 0.29), 9: (0.00, 0.04, 0.96, 0.24), 12: (0.00, 0.08, 0.92, 0.34), 15: (0.00, 0.08, 0.92, 0.37)}
@@ -105,7 +100,7 @@ def _human_acceleration(files) -> tuple[float, float]:
             continue
         d = np.load(f)
         h, p = d["human_positions"], d["human_present"]  # (T, M, S, 2), (T, M, S)
-        a = np.linalg.norm(h[:, :, 2:] - 2 * h[:, :, 1:-1] + h[:, :, :-2], axis=-1) / 0.1**2
+        a = np.linalg.norm(h[:, :, 2:] - 2 * h[:, :, 1:-1] + h[:, :, :-2], axis=-1) / WorldConfig().dt**2
         vals.append(a[p[:, :, 2:] & p[:, :, 1:-1] & p[:, :, :-2]])
     if not vals:
         return float("nan"), float("nan")
@@ -113,8 +108,27 @@ def _human_acceleration(files) -> tuple[float, float]:
     return float(v.mean()), float(np.median(v))
 
 
+def machine_line(summaries: dict, loads: dict) -> str:
+    """The machine the cells ran on, from each cell's recorded machine block (summary.json; the
+    CPU count from machine_load.json where an older block has none); this machine where no cell
+    recorded one. Cells on different machines are named per machine."""
+    by_machine = {}
+    for name, s in summaries.items():
+        info = s.get("machine")
+        if info:
+            by_machine.setdefault(common.describe_machine(info, loads.get(name, {}).get("cpus")), []).append(name)
+    if not by_machine:
+        return common.describe_machine(common.machine_info()) + " (this machine: the cells record none)"
+    if len(by_machine) == 1:
+        return next(iter(by_machine))
+    return "; ".join(f"{desc} ({', '.join(names)})" for desc, names in by_machine.items())
+
+
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd") -> None:
     import numpy as np
+
+    load_file = out / "machine_load.json"
+    loads = json.loads(load_file.read_text()) if load_file.exists() else {}
 
     lines = [f"# Tables I-IV: planner `{planner}`, {predictor} prediction", "",
              "Each cell: ours / the paper's row for the same planner (\"-\": not in the paper). "
@@ -122,13 +136,12 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     if predictor != "perfect":
         lines += ["The paper reports perfect prediction only: its rows are shown for reference, not as a like-for-like "
                   "comparison. The harness adds SamplerConfig.prediction_margin_rate = "
-                  "mrrd_jax.evaluate.PREDICTION_MARGIN_RATE for this predictor (MRRD planners).", ""]
+                  "mrrd_jax.evaluation.PREDICTION_MARGIN_RATE for this predictor (MRRD planners).", ""]
     lines += [
              f"{trials} trials per cell, UCY crowds (zara1, zara2, univ), seed 0, "
              + ("bundled model, default PlanConfig." if planner.startswith("mrrd") else
                 "the baseline's default configuration (recorded in each cell's summary.json)."),
-             f"Machine: {platform.processor() or platform.machine()} ({platform.platform()}), JAX CPU, 2 cores. "
-             "Paper: AMD Threadripper 3990X + RTX 3090 Ti.", ""]
+             f"Machine: {machine_line(summaries, loads)}. Paper: AMD Threadripper 3990X + RTX 3090 Ti.", ""]
     any_s = next(iter(summaries.values()), None)
     if any_s:
         lines += [f"Collision semantics: {any_s.get('collision_semantics', '')}", ""]
@@ -141,7 +154,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     human_acc = _human_acceleration([out / name / "trials.npz" for name in summaries])
     lines += ["Acc here is the mean |second difference| / dt^2 of executed positions at dt = 0.1 s up to each robot's "
               "arrival (m/s^2); the paper does not define its finite difference, and its public code differentiates at "
-              "dt = 5/32 s (DESIGN section 4), so the two are not directly comparable. For scale, the replayed UCY "
+              "dt = 5/32 s, so the two are not directly comparable. For scale, the replayed UCY "
               f"humans of these same trials, on the same definition: mean {human_acc[0]:.3f} m/s^2, median "
               f"{human_acc[1]:.3f} m/s^2.", ""]
     hist = {}
@@ -159,10 +172,10 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
             lines.append(f"- {k}: per-horizon planning time median {np.median(v):.2f} s, p95 {np.percentile(v, 95):.2f} s, "
                          f"{np.mean(v > 1.6):.1%} of horizons over the 1.6 s budget ({v.size} horizons)")
         lines.append("")
-    load_file = out / "machine_load.json"
-    if load_file.exists():
-        loads = json.loads(load_file.read_text())
-        lines += ["Machine load (1-min load average before/after each cell, %d cores): " % (os.cpu_count() or 0)
+    if loads:
+        cpus = sorted({v["cpus"] for v in loads.values() if v.get("cpus")})
+        cores = "/".join(str(c) for c in cpus) if cpus else "?"
+        lines += [f"Machine load (1-min load average before/after each cell, {cores} cores): "
                   + ", ".join(f"{k} {v['loadavg_before'][0]:.1f}/{v['loadavg_after'][0]:.1f}" for k, v in loads.items())
                   + ". T_P is wall-clock planning time and grows with load.", ""]
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s`." % (trials, predictor, planner), ""]
@@ -175,7 +188,7 @@ def main() -> None:
     ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity"))
     ap.add_argument("--planner", default="mrrd")
     ap.add_argument("--tables", type=int, nargs="+", default=[1, 3])
-    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "tables"))
+    ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
     out = Path(args.out) / args.planner / args.predictor
@@ -191,10 +204,11 @@ def main() -> None:
         return
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd="ucy", predictor=args.predictor, planner=args.planner, seed=0)
-        load_before = os.getloadavg()
+        load_before = common.load_average()
         summaries[name] = run_eval(opt, out / name)
-        loads[name] = {"loadavg_before": load_before, "loadavg_after": os.getloadavg(), "cpus": os.cpu_count()}
-        loads_file.write_text(json.dumps(loads, indent=1))
+        loads[name] = {"loadavg_before": load_before, "loadavg_after": common.load_average(),
+                       "cpus": common.machine_info()["cpu_count"]}
+        common.write_json(loads_file, loads)
         print(name, json.dumps({k: summaries[name][k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc")}, default=float), flush=True)
         write_results(out, summaries, args.predictor, args.trials, args.planner)
 

@@ -24,67 +24,28 @@ import argparse
 import dataclasses
 import json
 import math
-import os
-import platform
-import sys
 import time
 import traceback
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mrrd_jax.config import CBSConfig, SamplerConfig, WorldConfig  # noqa: E402
-from mrrd_jax.data.eth_ucy import find_data_root  # noqa: E402
-from mrrd_jax.metrics import batch_rollout_metrics, summarize  # noqa: E402
-from mrrd_jax.planner import load_planner  # noqa: E402
-from mrrd_jax.rollout import make_rollout_batch, pad_trials  # noqa: E402
-from mrrd_jax.segment import STATUS_NAMES, PlanConfig, make_compiled_planner  # noqa: E402
-from mrrd_jax.world.scenarios import make_scenarios  # noqa: E402
+import common
+from common import clean, uptime
+from mrrd_jax.config import CBSConfig, PlanConfig, SamplerConfig, WorldConfig
+from mrrd_jax.data.eth_ucy import find_data_root
+from mrrd_jax.metrics import batch_rollout_metrics, summarize
+from mrrd_jax.planner import load_planner
+from mrrd_jax.rolling import make_rollout_batch, pad_trials
+from mrrd_jax.segment import make_compiled_planner
+from mrrd_jax.status import STATUS_NAMES
+from mrrd_jax.world.scenarios import make_scenarios
 
 MAPS = ("empty", "simple", "spheres", "spheres_sparse")
 TELEPORT_SPEED = 3.0  # m/s: an executed step faster than this is a jump, not motion
 HUMANS = (10, 20)
 HUMAN_SLOTS = 24
 CROWD_STEPS = 208  # 11 x 16 + 32
-
-
-def machine() -> dict:
-    cpu = platform.processor()
-    try:
-        names = [line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                 if line.startswith("model name")]
-        cpu = names[0] if names else cpu
-    except OSError:
-        pass
-    return {"cpu": cpu, "cpu_count": os.cpu_count(), "machine": platform.machine(), "python": platform.python_version(),
-            "jax_version": jax.__version__, "jax_backend": jax.default_backend(),
-            "devices": [str(d) for d in jax.local_devices()]}
-
-
-def uptime() -> str:
-    try:
-        return os.popen("uptime").read().strip()
-    except OSError:
-        return "n/a"
-
-
-def clean(value):
-    """JSON-safe copy: non-finite floats become None (strict JSON has no NaN / Infinity)."""
-    if isinstance(value, dict):
-        return {k: clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [clean(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
 
 
 def plan_config(args) -> PlanConfig:
@@ -169,14 +130,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-expansions", type=int, default=None, help="CBSConfig.max_expansions")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data", default=None, help="ETH/UCY folder (default: MRRD_DATA or ../shared/data/eth_ucy)")
-    ap.add_argument("--out", default=str(ROOT / "eval" / "results" / "soak.json"))
+    ap.add_argument("--out", default=str(common.RESULTS / "soak.json"))
     args = ap.parse_args(argv)
     lo_r, hi_r = args.robots
     if not 1 <= lo_r <= hi_r:
         ap.error(f"--robots: need 1 <= MIN <= MAX, got {lo_r} {hi_r}")
 
     t_start = time.perf_counter()
-    load_before, uptime_before = os.getloadavg(), uptime()
+    machine, uptime_before = common.machine_info(), uptime()  # machine_info's load average: the load before
     data_root = find_data_root(args.data)
     crowds = (("ucy",) if data_root is not None else ()) + ("social_force",)
     settings = [{"map": m, "crowd": c} for m in MAPS for c in crowds]
@@ -247,12 +208,9 @@ def main(argv=None) -> dict:
             "data_root": str(data_root) if data_root else None, "seed": args.seed,
             "teleport_speed_m_s": TELEPORT_SPEED,
         },
-        "machine": {**machine(), "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
-                    "uptime_before": uptime_before, "uptime_after": uptime()},
+        "machine": {**common.machine_with_load(machine), "uptime_before": uptime_before, "uptime_after": uptime()},
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(clean(report), indent=2, allow_nan=False))
+    common.write_json(args.out, clean(report))
     print(json.dumps({"totals": total, "wall_s": round(report["wall_s"], 1)}))
     return report
 

@@ -11,11 +11,16 @@ executes them end to end with ``MRRD_FAST=1``.
 Common layout of every notebook: a title with an "Open in Colab" badge, an install cell that
 only installs on Colab (or wherever ``import mrrd_jax`` fails), a setup cell with the
 ``FAST`` switch (``MRRD_FAST=1`` shrinks every size so CI runs a notebook in a minute or two).
+
+Code cells use only the public, top-level API: ``import mrrd_jax`` and ``from mrrd_jax import``
+of names in ``mrrd_jax.__all__`` (:func:`check_public_api` refuses anything else; the prose may
+still name modules when it explains the architecture).
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import textwrap
 from pathlib import Path
@@ -79,7 +84,31 @@ FAST_SWITCH = """
 """
 
 
+def _public_names() -> set:
+    try:
+        import mrrd_jax
+    except ImportError:  # run from a checkout without the package installed
+        sys.path.insert(0, str(HERE.parent))
+        import mrrd_jax
+    return set(mrrd_jax.__all__) | {"__version__", "__file__"}
+
+
+def check_public_api(name: str, cells: list) -> None:
+    """Raise ValueError where a code cell reaches past ``mrrd_jax.__all__`` (e.g. ``mrrd_jax.viz``)."""
+    public = _public_names()
+    for i, cell in enumerate(cells):
+        if cell["cell_type"] != "code":
+            continue
+        used = re.findall(r"\bmrrd_jax\.(\w+)", cell["source"])  # import mrrd_jax.x, from mrrd_jax.x, mrrd_jax.x
+        for group in re.findall(r"\bfrom mrrd_jax import (\([^)]*\)|[^\n]*)", cell["source"]):
+            used += re.findall(r"\w+", re.sub(r"#[^\n]*|\bas \w+", "", group))
+        bad = sorted(set(used) - public)
+        if bad:
+            raise ValueError(f"{name}, cell {i}: not in mrrd_jax.__all__: {', '.join(bad)}")
+
+
 def finish(name: str, cells: list):
+    check_public_api(name, cells)
     nb = new_notebook(cells=cells)
     stem = Path(name).stem
     for i, cell in enumerate(nb.cells):
@@ -126,13 +155,9 @@ def quickstart():
     import numpy as np
     from IPython.display import Image, Markdown, display
 
-    from mrrd_jax.config import CBSConfig, SamplerConfig, WorldConfig
-    from mrrd_jax.metrics import markdown_table, rollout_metrics, summarize
-    from mrrd_jax.planner import load_planner
-    from mrrd_jax.rollout import rollout_host
-    from mrrd_jax.segment import STATUS_NAMES, PlanConfig, SegmentState, plan_segment
-    from mrrd_jax.viz import animate_trial, plot_segments, plot_trial
-    from mrrd_jax.world.scenarios import make_scenarios
+    from mrrd_jax import (STATUS_NAMES, CBSConfig, PlanConfig, SamplerConfig, SegmentState, WorldConfig,
+                          animate_trial, load_planner, make_scenarios, markdown_table, plan_segment, plot_segments,
+                          plot_trial, rollout, rollout_metrics, summarize)
 
     if FAST:  # few samples, few denoising steps, a short search, 3 horizons
         world = WorldConfig(max_iterations=3)
@@ -249,9 +274,19 @@ def quickstart():
             `make_scenarios` draws trials like the paper's: starts and goals 7-12 m apart, starts
             more than 1 m from every human. A `"social_force"` crowd is simulated, so no data files
             are needed (`"ucy"` replays real UCY walks when the ETH/UCY folder is available).
-            `rollout_host` runs the rolling-horizon loop from Python with a Python planner and times
-            every planning call; a one-horizon warm-up first compiles the programs so the timings
-            exclude compilation.
+
+            `rollout(scenario, planner, key=..., config=..., timed=True)` runs the rolling-horizon
+            loop from Python, calling `plan_segment` once per horizon, and times every planning
+            call; it returns the executed trial and the planning time of every horizon. (Without
+            `timed=True`, `rollout` runs the same trial as one compiled program, which cannot read
+            a clock: notebook 02.) The number of horizons comes from `config.world`.
+
+            The first call compiles the planner's programs, and compilation is cached per array
+            shape *and* per `PlanConfig`: a cheaper warm-up with another config (say
+            `WorldConfig(max_iterations=1)`) would compile programs of its own and leave this
+            config cold. So the trial simply runs twice with the same config and key: the first
+            call's time is reported as compilation included, and only the second call's
+            per-horizon times (the trajectories are identical) are used below.
             """
         ),
         code(
@@ -262,15 +297,12 @@ def quickstart():
                                        n_humans=(6, 10) if FAST else (10, 20), steps=crowd_steps)
             scenario = jax.tree.map(lambda a: a[0], scenarios)  # the single trial, without the trial axis
 
-            def plan(state, key):
-                return plan_segment(state, planner, key, config)
-
             key = jax.random.PRNGKey(0)
             t0 = time.perf_counter()
-            rollout_host(scenario, plan, key, world, max_iterations=1)  # warm-up: compile everything once
-            print(f"warm-up (compilation) {time.perf_counter() - t0:.1f} s")
+            rollout(scenario, planner, key=key, config=config, timed=True)  # first call: compiles every program
+            print(f"first call {time.perf_counter() - t0:.1f} s (includes compilation)")
 
-            result, times = rollout_host(scenario, plan, key, world)
+            result, times = rollout(scenario, planner, key=key, config=config, timed=True)  # (Rollout, (I,) s)
             print("planning time per horizon (s; nan = everyone had arrived):", np.round(times, 3).tolist())
             print("CBS expansions per horizon:", np.asarray(result.expansions).tolist())
             print("robots arrived:", np.asarray(result.arrived).tolist())
@@ -332,12 +364,13 @@ def vmapped_evaluation():
         name,
         "MRRD evaluation: many trials at once",
         """
-        `make_compiled_planner` turns the whole segment search (one batched diffusion call, then
-        conflict-based search in a `lax.while_loop`) into a pure function; `make_rollout_batch`
-        wraps the rolling-horizon loop (`lax.scan` over horizons) around it, `vmap`s it over
-        trials and shards the trial axis over every local device. This notebook measures the
-        success rate and the planning time against the number of robots, compares the paper's
-        sequential ("no parallelization") ablation, and explains how to run on GPUs.
+        `rollout_batch` runs many rolling-horizon trials in one compiled program: the whole
+        segment search (one batched diffusion call, then conflict-based search in a
+        `lax.while_loop`; `make_compiled_planner` gives it as a pure `plan_fn(key, state)`) sits
+        inside a `lax.scan` over horizons, which is `vmap`ped over trials, and the trial axis is
+        sharded over every local device. This notebook measures the success rate and the
+        planning time against the number of robots, compares the paper's sequential ("no
+        parallelization") ablation, and explains how to run on GPUs.
         """,
     )
     cells += [
@@ -352,13 +385,9 @@ def vmapped_evaluation():
     from IPython.display import Image, Markdown, display
     from matplotlib.figure import Figure
 
-    from mrrd_jax.config import CBSConfig, SamplerConfig, WorldConfig
-    from mrrd_jax.metrics import batch_rollout_metrics, markdown_table, summarize
-    from mrrd_jax.planner import load_planner
-    from mrrd_jax.rollout import make_rollout_batch, pad_trials, rollout_host
-    from mrrd_jax.segment import PlanConfig, SegmentState, make_compiled_planner, plan_segment
-    from mrrd_jax.viz import planning_time_histogram
-    from mrrd_jax.world.scenarios import make_scenarios
+    from mrrd_jax import (CBSConfig, PlanConfig, SamplerConfig, SegmentState, WorldConfig, batch_rollout_metrics,
+                          load_planner, make_scenarios, markdown_table, pad_trials, plan_segment,
+                          planning_time_histogram, rollout, rollout_batch, summarize)
 
     if FAST:
         ROBOT_COUNTS, TRIALS, HOST_TRIALS, ABLATION_SEGMENTS = (2, 4), 4, 1, 2
@@ -410,21 +439,21 @@ def vmapped_evaluation():
             """
             ## 2. The batched rollout
 
-            `rollout_batch(keys, scenarios)` runs all trials in one compiled call. The trial count
-            must be a multiple of the number of local devices; `pad_trials` repeats the last trial
-            and returns the true count, so the padding can be sliced off. A batch takes as long as
-            its slowest trial (the search loop runs until every trial's search has stopped).
+            `rollout_batch(scenarios, planner, keys=keys, config=config)` runs all trials in one
+            compiled call; the compiled program is built once per planner, `PlanConfig` and
+            predictor and reused, so one compilation serves every robot count here (same slots,
+            same shapes). The trial count must be a multiple of the number of local devices;
+            `pad_trials(keys, scenarios, multiple)` repeats the last trial and returns the true
+            count, so the padding can be sliced off. A batch takes as long as its slowest trial
+            (the search loop runs until every trial's search has stopped).
             """
         ),
         code(
             """
-            plan_fn = make_compiled_planner(planner, config)  # pure (key, SegmentState) -> SegmentPlan
-            rollout_batch = make_rollout_batch(plan_fn, world)  # jitted (keys (T,), scenarios) -> Rollout (T, ...)
-
             def run_batch(n, seed=0):
                 keys = jax.random.split(jax.random.PRNGKey(seed), TRIALS)
                 keys, padded, count = pad_trials(keys, scenarios[n], jax.local_device_count())
-                out = rollout_batch(keys, padded)
+                out = rollout_batch(padded, planner, keys=keys, config=config)  # Rollout with a leading trial axis
                 jax.block_until_ready(out.positions)
                 return jax.tree.map(lambda a: a[:count], out)
 
@@ -465,10 +494,13 @@ def vmapped_evaluation():
             """
             ## 4. Planning time per horizon
 
-            `rollout_host` runs the same rolling horizon from Python with `plan_segment` and times
-            every planning call. The trials are cut down to their real robots, so the planner
-            works on exactly `n` robots. A first run of each robot count compiles its programs
-            and is not timed.
+            `rollout(trial, planner, key=..., config=..., timed=True)` runs the same rolling
+            horizon from Python with `plan_segment` and times every planning call. The trials are
+            cut down to their real robots, so the planner works on exactly `n` robots, and every
+            robot count compiles programs of its own shapes. Compilation is cached per shape and
+            per `PlanConfig`, so the warm-up is a full run of each robot count's first trial with
+            the *same* config (a shorter warm-up config would compile separate programs); it is
+            not timed, and the timed runs follow it.
             """
         ),
         code(
@@ -478,9 +510,6 @@ def vmapped_evaluation():
                 return scenario.replace(starts=scenario.starts[:, :n], goals=scenario.goals[:, :n],
                                         robot_mask=scenario.robot_mask[:, :n])
 
-            def plan(state, key):
-                return plan_segment(state, planner, key, config)
-
             host_times = {}
             for n in ROBOT_COUNTS:
                 trials = real_robots(scenarios[n], n)
@@ -488,9 +517,9 @@ def vmapped_evaluation():
                 for k in range(HOST_TRIALS):
                     trial = jax.tree.map(lambda a: a[k], trials)
                     key = jax.random.PRNGKey(k)
-                    if k == 0:
-                        rollout_host(trial, plan, key, world)  # warm-up: compiles this robot count's programs
-                    times.append(rollout_host(trial, plan, key, world)[1])
+                    if k == 0:  # warm-up: compiles this robot count's programs (same config, not timed)
+                        rollout(trial, planner, key=key, config=config, timed=True)
+                    times.append(rollout(trial, planner, key=key, config=config, timed=True)[1])
                 host_times[n] = np.concatenate(times)  # (HOST_TRIALS * I,) s, NaN = did not plan
                 print(f"{n} robots: mean {np.nanmean(host_times[n]):.3f} s, max {np.nanmax(host_times[n]):.3f} s "
                       f"per horizon (budget {BUDGET:.1f} s)")
@@ -552,7 +581,7 @@ def vmapped_evaluation():
 
             def timed(state, key, sequential):
                 t0 = time.perf_counter()
-                p = plan_segment(state, planner, key, config, sequential_root=sequential)
+                p = plan_segment(state, planner, key=key, config=config, sequential_root=sequential)
                 jax.block_until_ready(p.paths)
                 return p, time.perf_counter() - t0
 
@@ -587,12 +616,12 @@ def vmapped_evaluation():
             With `FAST = False` the setup cell runs 8 trials per robot count on a CPU and 64 on
             an accelerator; raise `TRIALS` further on a GPU (one call holds hundreds of trials).
 
-            **Sharding the trial axis.** `make_rollout_batch` splits the trial axis over every
+            **Sharding the trial axis.** `rollout_batch` splits the trial axis over every
             device in `jax.local_devices()` (a 1-D mesh named `"trials"` with `shard_map`: each
             device runs the vmapped rollout on its own trials, with no communication). The trial
             count must be a multiple of the device count: `pad_trials(keys, scenarios, multiple)`
-            pads it, and the results equal an unsharded run. Pass `shard=False` to keep one
-            device. To try sharding on a CPU, set `XLA_FLAGS=--xla_force_host_platform_device_count=4`
+            pads it, and the results equal an unsharded run. Pass `rollout_batch(..., shard=False)`
+            to keep one device. To try sharding on a CPU, set `XLA_FLAGS=--xla_force_host_platform_device_count=4`
             before JAX is imported (restart the kernel first): JAX then shows four CPU devices.
 
             For the paper's tables (many trials per setting, resumable result files) use the
@@ -604,7 +633,7 @@ def vmapped_evaluation():
             print("default backend:", jax.default_backend())
             for d in jax.devices():
                 print(" ", d, "|", d.device_kind)
-            print(f"make_rollout_batch shards over {jax.local_device_count()} local device(s); "
+            print(f"rollout_batch shards over {jax.local_device_count()} local device(s); "
                   f"{TRIALS} trials are padded to a multiple of that")
             """
         ),
@@ -644,13 +673,8 @@ def training():
     import numpy as np
     from matplotlib.figure import Figure
 
-    from mrrd_jax.checkpoint import export_params
-    from mrrd_jax.config import ModelConfig, PlannerConfig, TrainConfig
-    from mrrd_jax.model import count_params
-    from mrrd_jax.planner import load_planner
-    from mrrd_jax.train import train
-    from mrrd_jax.training_data import training_banks
-    from mrrd_jax.viz import figure_axes
+    from mrrd_jax import (ModelConfig, TrainConfig, TrainedModelConfig, count_params, export_params, load_planner,
+                          train_model, training_banks)
 
     warnings.filterwarnings("ignore", message="Some donated buffers were not usable")  # CPUs cannot donate
     warnings.filterwarnings("ignore", message="IProgress not found")  # no ipywidgets: text progress bar
@@ -665,7 +689,7 @@ def training():
         train_cfg = TrainConfig(steps=400, batch_size=128, learning_rate=1e-3, warmup_steps=50, log_every=20,
                                 val_every=100, checkpoint_every=200)
         SYNTHETIC_PATHS = 2000
-    cfg = PlannerConfig(model=model_cfg, train=train_cfg)
+    cfg = TrainedModelConfig(model=model_cfg, train=train_cfg)
     RUN_DIR = Path("mrrd_runs") / ("synthetic_fast" if FAST else "synthetic")  # orbax checkpoints, history
     EXPORT_DIR = Path("mrrd_runs") / ("planner_fast" if FAST else "planner")  # the exported planner
     print("FAST =", FAST, "| backend:", jax.default_backend())
@@ -688,7 +712,8 @@ def training():
             print(json.dumps({k: data_info[k] for k in ("source", "train_tracks", "val_tracks", "train_window_starts",
                                                         "track_length_s")}, indent=1))
 
-            fig, ax = figure_axes(None, (5.0, 5.0))
+            fig = Figure(figsize=(5.0, 5.0), layout="constrained")
+            ax = fig.subplots()
             tracks, lengths = np.asarray(train_bank.tracks), np.asarray(train_bank.lengths)
             for track, length in zip(tracks[:25], lengths[:25]):
                 ax.plot(track[:length, 0], track[:length, 1], lw=0.8)
@@ -700,9 +725,10 @@ def training():
             """
             ## 2. Train
 
-            `train` runs the trainer (AdamW with warm-up and cosine decay, an EMA of the weights,
-            periodic validation, orbax checkpoints, `history.json` and `loss.png` in `RUN_DIR`);
-            `export_params` then writes the EMA weights as a planner directory (`EXPORT_DIR`).
+            `train_model` (the function `train` of the module `mrrd_jax.train`) runs the trainer
+            (AdamW with warm-up and cosine decay, an EMA of the weights, periodic validation,
+            orbax checkpoints, `history.json` and `loss.png` in `RUN_DIR`); `export_params` then
+            writes the EMA weights as a planner directory (`EXPORT_DIR`).
             With `resume=True` (the default) rerunning continues from the latest checkpoint; here
             every run starts over. `mrrd-jax train --export DIR` (or
             `mrrd_jax.workflows.train_and_export`) does both and adds sample statistics to the
@@ -712,7 +738,7 @@ def training():
         code(
             """
             t0 = time.perf_counter()
-            out = train(cfg, train_bank, val_bank, RUN_DIR, resume=False, extra_config=data_info)
+            out = train_model(cfg, train_bank, val_bank, RUN_DIR, resume=False, extra_config=data_info)
             history = out["history"]  # one entry per logging window (also in RUN_DIR / "history.json")
             val_losses = [h["val_loss"] for h in history if "val_loss" in h]
             print(f"{out['final_step']} steps in {time.perf_counter() - t0:.0f} s (compilation {out['compile_s']:.0f} s, "
@@ -729,7 +755,8 @@ def training():
         ),
         code(
             """
-            fig, ax = figure_axes(None, (6.0, 3.5))
+            fig = Figure(figsize=(6.0, 3.5), layout="constrained")
+            ax = fig.subplots()
             ax.plot([h["step"] for h in history], [h["loss"] for h in history], label="train (mean per window)")
             val = [(h["step"], h["val_loss"]) for h in history if "val_loss" in h]
             ax.plot(*zip(*val), "o-", label="validation (EMA weights)")
@@ -743,7 +770,7 @@ def training():
             """
             ## 3. Load the planner back
 
-            The export is a plain directory: `config.json` (the `PlannerConfig`), `params/` (an
+            The export is a plain directory: `config.json` (the `TrainedModelConfig`), `params/` (an
             orbax checkpoint of the EMA weights) and `model_card.json`. `load_planner` reads it,
             and reads a training directory too (the EMA weights of its latest checkpoint); both
             hold the same weights.
@@ -798,9 +825,10 @@ def training():
         ),
         md(
             """
-            To plan with the new model, pass it to the planner:
-            `plan_segment(state, planner=load_planner("mrrd_runs/planner"))`, or
-            `make_compiled_planner(load_planner(...), config)` for batched rollouts (notebooks 01
+            To plan with the new model, pass it wherever a planner is taken:
+            `plan_segment(state, load_planner("mrrd_runs/planner"), key=key)` for one segment,
+            `rollout(scenario, planner, key=key, config=config)` for one trial, or
+            `rollout_batch(scenarios, planner, keys=keys, config=config)` for many (notebooks 01
             and 02).
 
             ## 5. Training on ETH/UCY

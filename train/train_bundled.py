@@ -14,12 +14,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from mrrd_jax.config import PlannerConfig, TrainConfig  # noqa: E402
-from mrrd_jax.training_data import training_banks  # noqa: E402
-from mrrd_jax.workflows import copy_training_record, train_and_export  # noqa: E402
-from mrrd_jax.model_card import write_markdown_card  # noqa: E402
+from mrrd_jax.config import TrainedModelConfig, TrainConfig
+from mrrd_jax.training_data import training_banks
+from mrrd_jax.workflows import copy_training_record, train_and_export
+from mrrd_jax.model_card import write_markdown_card
 
 
 def main() -> None:
@@ -29,7 +28,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "runs" / "bundled"))
     ap.add_argument("--export", default=str(ROOT / "mrrd_jax" / "assets" / "model"))
     args = ap.parse_args()
-    cfg = PlannerConfig(train=TrainConfig(steps=args.steps))
+    cfg = TrainedModelConfig(train=TrainConfig(steps=args.steps))
     train_bank, val_bank, info = training_banks(args.data, horizon=cfg.model.horizon, u_max=cfg.model.u_max, extra=True)
     print(json.dumps(info, indent=2), flush=True)
     result = train_and_export(cfg, train_bank, val_bank, info, args.out, export=args.export)

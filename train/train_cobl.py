@@ -32,9 +32,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from mrrd_jax.config import DiffusionConfig, ModelConfig, PlannerConfig, TrainConfig  # noqa: E402
+from mrrd_jax.config import DiffusionConfig, ModelConfig, TrainedModelConfig, TrainConfig
 
 HORIZON = 80  # waypoints per path (8 s at dt = 0.1 s)
 # Chosen from a measured rate (--bench) so that training takes at most ~20 min of wall time on
@@ -43,11 +42,11 @@ DEFAULT_STEPS = 4000
 DEFAULT_BATCH = 64
 
 
-def cobl_config(steps: int = DEFAULT_STEPS, batch: int = DEFAULT_BATCH) -> PlannerConfig:
+def cobl_config(steps: int = DEFAULT_STEPS, batch: int = DEFAULT_BATCH) -> TrainedModelConfig:
     """The fixed-time model variant (see the module docstring)."""
     warmup = min(300, max(steps // 10, 1))
     every = max(steps // 8, 1)
-    return PlannerConfig(
+    return TrainedModelConfig(
         model=ModelConfig(horizon=HORIZON, u_min=HORIZON - 1, u_max=HORIZON, position_scale=8.0, goal_scale=10.0),
         diffusion=DiffusionConfig(steps=25, pinned=1, p_velocity=0.0, pin_goal=True),
         train=TrainConfig(
@@ -57,7 +56,7 @@ def cobl_config(steps: int = DEFAULT_STEPS, batch: int = DEFAULT_BATCH) -> Plann
     )
 
 
-def measure_rate(cfg: PlannerConfig, bank, n: int) -> dict:
+def measure_rate(cfg: TrainedModelConfig, bank, n: int) -> dict:
     """Training steps/s of ``cfg`` on ``bank`` over ``n`` steps after a compile step (with the load)."""
     from mrrd_jax.bench import time_train_steps
 

@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
 
 from mrrd_jax.config import TrainedModelConfig, TrainConfig
 from mrrd_jax.training_data import training_banks
 from mrrd_jax.workflows import copy_training_record, train_and_export
 from mrrd_jax.model_card import write_markdown_card
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

@@ -28,12 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
 from mrrd_jax.config import DiffusionConfig, ModelConfig, TrainedModelConfig, TrainConfig
+
+ROOT = Path(__file__).resolve().parents[1]
 
 HORIZON = 80  # waypoints per path (8 s at dt = 0.1 s)
 # Chosen from a measured rate (--bench) so that training takes at most ~20 min of wall time on

@@ -58,7 +58,7 @@ def check_cell(cell: Path, trials: int | None, progress: bool = True) -> dict:
     runner = trial_runner(opt, config=recorded_config(cell, opt), data_root=find_data_root(opt.data))
     n = opt.trials if trials is None else min(trials, opt.trials)
     first = jax.tree.map(lambda a: a[0], runner.scenarios)
-    runner.run(first, runner.keys[0], max_iterations=1)  # compile once, as the evaluation does
+    runner.warm_up(first, runner.keys[0])  # compile once, as the evaluation does
     identical, mismatches = 0, []
     t0 = time.perf_counter()
     for i in tqdm(range(n), desc=cell.name, unit="trial", disable=not progress):

@@ -3,7 +3,8 @@
 The public API, imported lazily so that ``import mrrd_jax`` stays light:
 
 * planning one segment: :func:`plan_segment`, :class:`SegmentState`, :class:`SegmentPlan`,
-  :func:`load_planner`, :class:`PlanConfig`, :func:`make_compiled_planner`;
+  :func:`load_planner`, :class:`PlanConfig`, :func:`make_compiled_planner`, :func:`warm_up`
+  (compile before timing);
 * executing trials: :func:`rollout` (one trial), :func:`rollout_batch` (vmapped / sharded
   trials), :func:`make_scenarios`;
 * evaluating: :func:`evaluate` (what ``mrrd-jax eval`` runs), :func:`rollout_metrics`,
@@ -25,6 +26,7 @@ _LAZY = {
     # planning one segment
     "plan_segment": "mrrd_jax.segment",
     "make_compiled_planner": "mrrd_jax.segment",
+    "warm_up": "mrrd_jax.segment",
     "SegmentState": "mrrd_jax.segment",
     "SegmentPlan": "mrrd_jax.search",
     "STATUS_NAMES": "mrrd_jax.status",

@@ -46,9 +46,9 @@ def run_demo(
 
     from mrrd_jax.config import WorldConfig
     from mrrd_jax.metrics import halted_from_status, trial_metrics
-    from mrrd_jax.rolling import rollout_host
+    from mrrd_jax.rolling import first_state, rollout_host
     from mrrd_jax.config import PlanConfig
-    from mrrd_jax.segment import default_planner, plan_segment
+    from mrrd_jax.segment import default_planner, plan_segment, warm_up
     from mrrd_jax.world.scenarios import make_scenarios
 
     out = Path(out)
@@ -68,6 +68,7 @@ def run_demo(
     # warm-up: compile the root sampler, the search step and the per-horizon glue once
     t0 = time.perf_counter()
     rollout_host(scenario, plan, key, world, "perfect", max_iterations=1)
+    warm_up(first_state(scenario, key, world), planner, config=config)  # the search step too
     compile_s = time.perf_counter() - t0
 
     bar = tqdm(total=world.max_iterations, desc="horizons", unit="horizon", disable=not progress)

@@ -139,6 +139,7 @@ class TrialRunner(NamedTuple):
     scenarios: object  # Scenario batch with a leading T axis
     keys: jax.Array  # (T,) PRNG keys, one per trial
     run: Callable  # run(scenario, key, max_iterations=None) -> (Rollout, planning_times (I,))
+    warm_up: Callable  # warm_up(scenario, key) -> None: compiles what run times (call before timing)
     config: object  # the PlanConfig of an MRRD planner (None for a baseline)
     model_path: object  # str or None: the model the planner used
 
@@ -150,8 +151,8 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
     Planner (None: the bundled model); data_root: ETH/UCY folder for ``--crowd ucy``.
     """
     from mrrd_jax.config import PlanConfig, WorldConfig
-    from mrrd_jax.rolling import rollout_host
-    from mrrd_jax.segment import default_planner, plan_segment
+    from mrrd_jax.rolling import first_state, rollout_host
+    from mrrd_jax.segment import default_planner, plan_segment, warm_up
     from mrrd_jax.world.scenarios import make_scenarios
 
     scenarios = make_scenarios(opt.seed, opt.trials, opt.robots, opt.map, opt.crowd, data_root=data_root)
@@ -169,7 +170,12 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
         def run(scenario, key, max_iterations=None):
             return rollout_host(scenario, plan, key, config.world, opt.predictor, max_iterations=max_iterations)
 
-        return TrialRunner(scenarios, keys, run, config, planner.path)
+        def warm(scenario, key):  # one horizon compiles the glue; warm_up also the search step
+            run(scenario, key, max_iterations=1)
+            warm_up(first_state(scenario, key, config.world, opt.predictor), planner, config=config,
+                    sequential_root=sequential)
+
+        return TrialRunner(scenarios, keys, run, warm, config, planner.path)
     if config is not None:
         raise EvalError(f"config: a PlanConfig sets the MRRD planners; --planner {opt.planner} does not use it")
     from mrrd_jax.baselines import get_baseline
@@ -180,8 +186,11 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
     def run(scenario, key, max_iterations=None):  # baselines always run the whole trial
         return baseline(scenario, key, world, opt.predictor)
 
+    def warm(scenario, key):  # a baseline compiles inside its first whole trial (and times compile apart)
+        run(scenario, key)
+
     model_path = getattr(baseline, "model_path", None)
-    return TrialRunner(scenarios, keys, run, None, model_path() if callable(model_path) else model_path)
+    return TrialRunner(scenarios, keys, run, warm, None, model_path() if callable(model_path) else model_path)
 
 
 def _read_plan_config(path: Path):
@@ -249,7 +258,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
                     done[rec["trial"]] = rec
     t0 = time.perf_counter()
     first = jax.tree.map(lambda a: a[0], scenarios)
-    runner.run(first, keys[0], max_iterations=1)  # compile everything once (a baseline runs trial 0 once more)
+    runner.warm_up(first, keys[0])  # compile everything once (a baseline runs trial 0 once more)
     compile_s = time.perf_counter() - t0
     bar = tqdm(total=opt.trials, initial=len(done), desc=f"eval {opt.map} x{opt.robots}", unit="trial", disable=not progress)
     with log.open("a") as fh:

@@ -332,6 +332,12 @@ def pad_trials(keys: jax.Array, scenarios: Scenario, multiple: int):
     return rep(keys), jax.tree.map(rep, scenarios), t
 
 
+def first_state(scenario: Scenario, key: jax.Array, world: WorldConfig = WorldConfig(), predictor: str = "perfect"):
+    """The SegmentState the first horizon of a trial plans (e.g. to warm up a planner for its shapes)."""
+    begin, _ = _host_fns(world, predictor)
+    return begin(initial_carry(scenario, key, world), scenario, 0)[2]
+
+
 def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: WorldConfig = WorldConfig(),
                  predictor: str = "perfect", progress=None, max_iterations: int | None = None):
     """Python-loop rollout with any planner ``plan(key, state) -> SegmentPlan``, timing each call.

@@ -258,6 +258,27 @@ def plan_segment(state: SegmentState, planner=None, *, key: jax.Array | None = N
     return (plan, tree) if return_tree else plan
 
 
+def warm_up(state: SegmentState, planner=None, *, config: PlanConfig | None = None, search: SearchFactory | None = None,
+            sequential_root: bool = False) -> float:
+    """Compile every program :func:`plan_segment` runs for this state's shapes; returns the seconds spent.
+
+    A plan that needs no expansion never compiles the search step, so the first segment that
+    does would otherwise pay that compile inside its (timed) planning call. This runs init,
+    done, one step (on the root, whatever its state; the result is discarded) and finish once.
+    Call it before timing; later calls of the same shapes and config compile nothing.
+    """
+    config = check_plan_config(config)
+    planner = default_planner() if planner is None else planner
+    check_segment_state(state, planner.config.model.horizon)
+    progs = _programs(planner.graphdef, planner.config, _search_config(config), search)
+    key = jax.random.PRNGKey(0)
+    t0 = time.perf_counter()
+    tree = _sequential_root(progs, planner.params, key, state) if sequential_root else progs.init(planner.params, key, state)
+    progs.done(tree)
+    jax.block_until_ready(progs.finish(progs.step(planner.params, key, state, tree), state))
+    return time.perf_counter() - t0
+
+
 def build_plan_segment(graphdef, planner_config, config: PlanConfig | None = None, search: SearchFactory | None = None):
     """Pure ``plan(params, key, state, return_tree=False)`` (not jitted): :func:`mrrd_jax.search.run_compiled`."""
     config = _search_config(check_plan_config(config))
@@ -304,4 +325,5 @@ __all__ = [
     "make_compiled_planner",
     "plan_segment",
     "state_inputs",
+    "warm_up",
 ]

@@ -322,3 +322,17 @@ def test_sequential_root_matches_parallel_root():
     seq = plan_segment(state, planner, key=key, config=cfg, sequential_root=True)
     np.testing.assert_allclose(np.asarray(par.paths), np.asarray(seq.paths), atol=1e-4)
     np.testing.assert_array_equal(np.asarray(par.status), np.asarray(seq.status))
+
+
+def test_warm_up_compiles_the_step_before_any_timed_call(tiny_planner):
+    # a shape no other test of the suite plans (5 robots): warm_up compiles init, done, step and
+    # finish, so the first plan that expands compiles nothing inside its timed call
+    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(CONFIG), None)
+    fns = (progs.init, progs.step, progs.done, progs.finish)
+    before = [f._cache_size() for f in fns]
+    seconds = segment.warm_up(_crowded(40, n=5), tiny_planner, config=CONFIG)
+    warmed = [f._cache_size() for f in fns]
+    assert seconds > 0 and all(w == b + 1 for w, b in zip(warmed, before))
+    plan = plan_segment(_crowded(41, n=5), tiny_planner, key=jax.random.PRNGKey(3), config=CONFIG)
+    assert int(plan.expansions) >= 1
+    assert [f._cache_size() for f in fns] == warmed

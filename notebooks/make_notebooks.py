@@ -281,12 +281,13 @@ def quickstart():
             `timed=True`, `rollout` runs the same trial as one compiled program, which cannot read
             a clock: notebook 02.) The number of horizons comes from `config.world`.
 
-            The first call compiles the planner's programs, and compilation is cached per array
-            shape *and* per `PlanConfig`: a cheaper warm-up with another config (say
-            `WorldConfig(max_iterations=1)`) would compile programs of its own and leave this
-            config cold. So the trial simply runs twice with the same config and key: the first
-            call's time is reported as compilation included, and only the second call's
-            per-horizon times (the trajectories are identical) are used below.
+            The first call compiles the planner's programs (cached per array shape and per
+            `PlanConfig`; the number of horizons does not matter). The search step is compiled
+            only when some segment first needs an expansion, so the trial simply runs twice with
+            the same config and key: the first call's time is reported as compilation included,
+            and only the second call's per-horizon times (the trajectories are identical) are used
+            below. (`warm_up(state, planner, config=config)` compiles every program for a given
+            state's shapes up front, the search step included; the evaluation does that.)
             """
         ),
         code(
@@ -497,10 +498,10 @@ def vmapped_evaluation():
             `rollout(trial, planner, key=..., config=..., timed=True)` runs the same rolling
             horizon from Python with `plan_segment` and times every planning call. The trials are
             cut down to their real robots, so the planner works on exactly `n` robots, and every
-            robot count compiles programs of its own shapes. Compilation is cached per shape and
-            per `PlanConfig`, so the warm-up is a full run of each robot count's first trial with
-            the *same* config (a shorter warm-up config would compile separate programs); it is
-            not timed, and the timed runs follow it.
+            robot count compiles programs of its own shapes. The warm-up is a full, untimed run of
+            each robot count's first trial with the same config; the timed runs follow it. If a
+            timed trial is the first to need a search expansion, its planning time includes
+            compiling the search step once (`warm_up` avoids that; see notebook 01).
             """
         ),
         code(

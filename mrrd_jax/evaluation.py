@@ -141,6 +141,7 @@ class TrialRunner(NamedTuple):
     run: Callable  # run(scenario, key, max_iterations=None) -> (Rollout, planning_times (I,))
     warm_up: Callable  # warm_up(scenario, key) -> None: compiles what run times (call before timing)
     config: object  # the PlanConfig of an MRRD planner (None for a baseline)
+    world: object  # the WorldConfig the trials run in (the config's, or the default for a baseline)
     model_path: object  # str or None: the model the planner used
 
 
@@ -175,7 +176,7 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
             warm_up(first_state(scenario, key, config.world, opt.predictor), planner, config=config,
                     sequential_root=sequential)
 
-        return TrialRunner(scenarios, keys, run, warm, config, planner.path)
+        return TrialRunner(scenarios, keys, run, warm, config, config.world, planner.path)
     if config is not None:
         raise EvalError(f"config: a PlanConfig sets the MRRD planners; --planner {opt.planner} does not use it")
     from mrrd_jax.baselines import get_baseline
@@ -190,7 +191,7 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
         run(scenario, key)
 
     model_path = getattr(baseline, "model_path", None)
-    return TrialRunner(scenarios, keys, run, warm, None, model_path() if callable(model_path) else model_path)
+    return TrialRunner(scenarios, keys, run, warm, None, world, model_path() if callable(model_path) else model_path)
 
 
 def _read_plan_config(path: Path):
@@ -240,8 +241,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     out = Path(out)
     root, _ = check_options(opt, out)
     runner = trial_runner(opt, config=config, planner=planner, data_root=root)  # fails before any file is written
-    config, scenarios, keys = runner.config, runner.scenarios, runner.keys
-    world = config.world if config is not None else _baseline_world()
+    config, world, scenarios, keys = runner.config, runner.world, runner.scenarios, runner.keys
     _check_resume(out, opt, config)
     (out / "trials").mkdir(exist_ok=True)
     (out / "options.json").write_text(json.dumps(dataclasses.asdict(opt), indent=2))
@@ -294,12 +294,6 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     (out / "table.md").write_text(markdown_table(summary, label=opt.planner) + "\n")
     return summary
-
-
-def _baseline_world():
-    from mrrd_jax.config import WorldConfig
-
-    return WorldConfig()
 
 
 def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str | Path, crowd: str = "ucy",  # noqa: A002

@@ -344,8 +344,9 @@ def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: Worl
 
     Runs the same :func:`begin_horizon` / :func:`end_horizon` as :func:`make_rollout` (each
     jitted once per (world, predictor)). Returns (Rollout, planning_times_s (I,) with NaN where
-    the planner did not run). ``max_iterations`` stops early (e.g. 1 to warm up every compiled
-    program); ``progress(iteration)`` is called after every horizon.
+    the planner did not run). ``max_iterations`` stops early (e.g. 1 to compile the per-horizon
+    programs; :func:`mrrd_jax.segment.warm_up` also compiles the search step);
+    ``progress(iteration)`` is called after every horizon.
     """
     get_predictor(predictor)
     begin, end = _host_fns(world, predictor)

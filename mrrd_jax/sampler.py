@@ -116,6 +116,15 @@ def sampling_steps(cfg: SamplerConfig, pcfg: TrainedModelConfig) -> int:
     return cfg.steps
 
 
+def human_collisions(paths: jax.Array, scene: SceneInputs, cfg: SamplerConfig, world: WorldConfig) -> jax.Array:
+    """(R,) bool: each path (R, H, 2) m comes closer to a predicted human than the robot-human
+    collision distance plus the growing prediction margin (``cfg.prediction_margin_rate`` m/s of
+    look-ahead), at steps and sub-steps."""
+    growth = cfg.prediction_margin_rate * world.dt  # m per waypoint step
+    return jax.vmap(lambda p: robot_human_collision(
+        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth))(paths)
+
+
 def check_samples(flat: jax.Array, scene: SceneInputs, centres: jax.Array, times: jax.Array, cmask: jax.Array,
                   cfg: SamplerConfig, world: WorldConfig, pinned: int) -> SampleChecks:
     """Feasibility checks of R sample paths (R, H, 2) m against the scene.
@@ -126,9 +135,7 @@ def check_samples(flat: jax.Array, scene: SceneInputs, centres: jax.Array, times
     collides with a human at a centre distance below ``world.robot_human_distance`` plus the
     growing prediction margin (``cfg.prediction_margin_rate`` m/s times the look-ahead).
     """
-    growth = cfg.prediction_margin_rate * world.dt  # m per waypoint step
-    hum = jax.vmap(lambda p: robot_human_collision(
-        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth))(flat)
+    hum = human_collisions(flat, scene, cfg, world)
     obs = jax.vmap(lambda p: robot_obstacle_collision(p, scene.world_map, world.robot_radius, world.substeps))(flat)
     viol = jax.vmap(lambda p, c, t, m: constraint_cost(p, c, t, m, cfg.constraint_radius, cfg.constraint_half_window))(
         flat, centres, times, cmask)
@@ -171,11 +178,6 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
     movable = movable_mask(horizon, max_pins)
     smoother = (pinned_smoother(horizon, max_pins, cfg.smoothing, cfg.smoothing_start_boost, cfg.smoothing_start_decay)
                 if cfg.smoothing > 0 else None)  # the smoothed path is what gets checked, selected and executed
-    growth = cfg.prediction_margin_rate * world.dt  # m per waypoint step
-
-    def collide_h(paths, scene):
-        return jax.vmap(lambda p: robot_human_collision(
-            p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth))(paths)
 
     def generate(params, key, query: RobotQuery, scene: SceneInputs) -> SampleBatch:
         model = nnx.merge(graphdef, params)
@@ -183,7 +185,7 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         b = cfg.samples
         at_goal = within_goal(query.start, query.goal, world.goal_tolerance)
         hold = jnp.broadcast_to(query.start[:, None, :], (n, horizon, 2))
-        hold_hit = collide_h(hold, scene)  # (N,) holding would be walked into by a predicted human
+        hold_hit = human_collisions(hold, scene, cfg, world)  # (N,) holding would be walked into by a predicted human
         escaping = at_goal & hold_hit & query.active & (cfg.escape_distance > 0)
         target = jnp.where(escaping[:, None], escape_points(query.start, scene, cfg.escape_distance,
                                                             scene.world_map), query.goal)  # (N, 2)

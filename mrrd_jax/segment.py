@@ -222,6 +222,21 @@ def _sequential_root(progs: _Programs, params, key, state: SegmentState):
     return progs.root_from_batch(batch, state)
 
 
+def _prepare(state: SegmentState, planner, config, search: SearchFactory | None, sequential_root: bool):
+    """(config, planner, programs) of a host-driven call, after the boundary checks."""
+    config = check_plan_config(config)
+    planner = default_planner() if planner is None else planner
+    check_segment_state(state, planner.config.model.horizon)
+    if sequential_root and search is not None:
+        raise ConfigError("sequential_root=True is the conflict-based search's ablation; it takes no search=")
+    return config, planner, _programs(planner.graphdef, planner.config, _search_config(config), search)
+
+
+def _root(progs: _Programs, params, key, state: SegmentState, sequential_root: bool):
+    """The search's root: one batched call, or robot by robot for the ablation."""
+    return _sequential_root(progs, params, key, state) if sequential_root else progs.init(params, key, state)
+
+
 def plan_segment(state: SegmentState, planner=None, *, key: jax.Array | None = None, config: PlanConfig | None = None,
                  search: SearchFactory | None = None, return_tree: bool = False, sequential_root: bool = False):
     """Plan one segment with the Python-driven search.
@@ -237,19 +252,11 @@ def plan_segment(state: SegmentState, planner=None, *, key: jax.Array | None = N
     ``sequential_root=True`` generates the root robot by robot (the paper's ablation
     "Ours (No Parallelization)", conflict-based search only); everything else is identical.
     """
-    config = check_plan_config(config)
-    planner = default_planner() if planner is None else planner
-    check_segment_state(state, planner.config.model.horizon)
-    if sequential_root and search is not None:
-        raise ConfigError("sequential_root=True is the conflict-based search's ablation; it takes no search=")
+    config, planner, progs = _prepare(state, planner, config, search, sequential_root)
     key = jax.random.PRNGKey(0) if key is None else key
-    progs = _programs(planner.graphdef, planner.config, _search_config(config), search)
     budget = config.cbs.time_budget_s
     t0 = time.perf_counter()
-    if sequential_root:
-        tree = _sequential_root(progs, planner.params, key, state)
-    else:
-        tree = progs.init(planner.params, key, state)
+    tree = _root(progs, planner.params, key, state, sequential_root)
     while not bool(progs.done(tree)):
         if budget is not None and time.perf_counter() - t0 >= budget:
             break
@@ -267,13 +274,10 @@ def warm_up(state: SegmentState, planner=None, *, config: PlanConfig | None = No
     done, one step (on the root, whatever its state; the result is discarded) and finish once.
     Call it before timing; later calls of the same shapes and config compile nothing.
     """
-    config = check_plan_config(config)
-    planner = default_planner() if planner is None else planner
-    check_segment_state(state, planner.config.model.horizon)
-    progs = _programs(planner.graphdef, planner.config, _search_config(config), search)
+    _, planner, progs = _prepare(state, planner, config, search, sequential_root)
     key = jax.random.PRNGKey(0)
     t0 = time.perf_counter()
-    tree = _sequential_root(progs, planner.params, key, state) if sequential_root else progs.init(planner.params, key, state)
+    tree = _root(progs, planner.params, key, state, sequential_root)
     progs.done(tree)
     jax.block_until_ready(progs.finish(progs.step(planner.params, key, state, tree), state))
     return time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """Benchmark plan_segment (root + conflict-based search) on random 15-robot segments.
 
     python eval/bench_cbs.py [--trials 100] [--robots 15] [--humans 15] [--model DIR]
-                             [--samples B] [--steps S] [--max-expansions E] [--node-capacity K]
+                             [--samples B] [--steps S] [--solver ddpm|ddim] [--max-expansions E] [--node-capacity K]
                              [--time-budget S] [--out eval/results/bench_cbs.json]
 
 Each trial: the empty 20 m x 20 m map; --humans random walkers (uniform start, uniform heading,
@@ -92,37 +92,20 @@ def breakdown(planner, config: PlanConfig, states, repeats: int = 3) -> dict:
             "finish_s": float(np.median(fin_t))}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--robots", type=int, default=15)
-    ap.add_argument("--humans", type=int, default=15)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
-    ap.add_argument("--samples", type=int, default=None, help="SamplerConfig.samples (default: its default)")
-    ap.add_argument("--steps", type=int, default=None, help="SamplerConfig.steps (default: its default)")
-    ap.add_argument("--max-expansions", type=int, default=None)
-    ap.add_argument("--node-capacity", type=int, default=None)
-    ap.add_argument("--time-budget", type=float, default=None, help="CBSConfig.time_budget_s (s)")
-    ap.add_argument("--out", default=str(common.RESULTS / "bench_cbs.json"))
-    args = ap.parse_args()
-    if args.trials < 1:
-        ap.error("--trials must be >= 1")
-
-    sampler_changes = {k: v for k, v in (("samples", args.samples), ("steps", args.steps)) if v is not None}
-    cbs_changes = {k: v for k, v in (("max_expansions", args.max_expansions), ("node_capacity", args.node_capacity),
-                                     ("time_budget_s", args.time_budget)) if v is not None}
-    config = PlanConfig(sampler=SamplerConfig(**sampler_changes), cbs=CBSConfig(**cbs_changes))
-    planner = load_planner(args.model)
-    horizon = planner.config.model.horizon
-    machine = common.machine_info()  # at the start: its load average is the load before
-
-    warm_state = crossing_state(args.robots, args.humans, horizon)
+def warm_up_programs(planner, config: PlanConfig, robots: int, humans: int) -> tuple[float, float]:
+    """(first call s including compile, warm call s) of plan_segment on a crossing that needs the search."""
+    warm_state = crossing_state(robots, humans, planner.config.model.horizon)
     _, compile_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config).paths)
     _, warm_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config).paths)
+    return compile_s, warm_s
 
-    rng = np.random.default_rng(args.seed)
-    states = [make_trial(rng, args.robots, args.humans, horizon, config.world.dt) for _ in range(args.trials)]
+
+def run_trials(planner, config: PlanConfig, robots: int, humans: int, trials: int, seed: int,
+               verbose: bool = True) -> list[dict]:
+    """One timed plan_segment call per random trial (warm programs): a row per trial."""
+    rng = np.random.default_rng(seed)
+    horizon = planner.config.model.horizon
+    states = [make_trial(rng, robots, humans, horizon, config.world.dt) for _ in range(trials)]
     rows = []
     for trial, state in enumerate(states):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -136,14 +119,17 @@ def main() -> None:
             "remaining_conflicts": int(plan.remaining_conflicts), "nodes": int(tree.n_used),
             "status_counts": {STATUS_NAMES[s]: int(np.sum(status == s)) for s in STATUS_NAMES},
         })
-        print(f"trial {trial:3d}: {wall:6.3f} s, {rows[-1]['expansions']:2d} expansions, root conflicts "
-              f"{rows[-1]['root_conflicts']}, solved {rows[-1]['solved']}", flush=True)
+        if verbose:
+            print(f"trial {trial:3d}: {wall:6.3f} s, {rows[-1]['expansions']:2d} expansions, root conflicts "
+                  f"{rows[-1]['root_conflicts']}, solved {rows[-1]['solved']}", flush=True)
+    return rows
 
-    parts = breakdown(planner, config, [warm_state], repeats=5)
+
+def summarize(rows: list[dict], config: PlanConfig) -> dict:
     walls = [r["wall_s"] for r in rows]
     exps = [r["expansions"] for r in rows]
     statuses = {name: int(sum(r["status_counts"][name] for r in rows)) for name in STATUS_NAMES.values()}
-    summary = {
+    return {
         "trials": len(rows),
         "solved_fraction": float(np.mean([r["solved"] for r in rows])),
         "remaining_conflicts_total": int(sum(r["remaining_conflicts"] for r in rows)),
@@ -157,11 +143,45 @@ def main() -> None:
         "wall_s_median": _pct(walls, 50), "wall_s_p95": _pct(walls, 95), "wall_s_max": float(max(walls)),
         # process CPU time (all threads): insensitive to other jobs on a shared machine
         "cpu_s_median": _pct([r["cpu_s"] for r in rows], 50), "cpu_s_p95": _pct([r["cpu_s"] for r in rows], 95),
-        "first_call_s_including_compile": compile_s, "warm_call_same_state_s": warm_s,
-        "breakdown_median_s": parts,
         "robot_status_totals": statuses,
-        "targets": {"wall_s_median": 0.5, "wall_s_p95": 1.6},
     }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--robots", type=int, default=15)
+    ap.add_argument("--humans", type=int, default=15)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
+    ap.add_argument("--samples", type=int, default=None, help="SamplerConfig.samples (default: its default)")
+    ap.add_argument("--steps", type=int, default=None, help="SamplerConfig.steps (default: its default)")
+    ap.add_argument("--solver", default=None, choices=("ddpm", "ddim"), help="SamplerConfig.solver")
+    ap.add_argument("--max-expansions", type=int, default=None)
+    ap.add_argument("--node-capacity", type=int, default=None)
+    ap.add_argument("--time-budget", type=float, default=None, help="CBSConfig.time_budget_s (s)")
+    ap.add_argument("--out", default=str(common.RESULTS / "bench_cbs.json"))
+    args = ap.parse_args()
+    if args.trials < 1:
+        ap.error("--trials must be >= 1")
+
+    sampler_changes = {k: v for k, v in (("samples", args.samples), ("steps", args.steps), ("solver", args.solver))
+                       if v is not None}
+    cbs_changes = {k: v for k, v in (("max_expansions", args.max_expansions), ("node_capacity", args.node_capacity),
+                                     ("time_budget_s", args.time_budget)) if v is not None}
+    config = PlanConfig(sampler=SamplerConfig(**sampler_changes), cbs=CBSConfig(**cbs_changes))
+    planner = load_planner(args.model)
+    machine = common.machine_info()  # at the start: its load average is the load before
+
+    compile_s, warm_s = warm_up_programs(planner, config, args.robots, args.humans)
+    rows = run_trials(planner, config, args.robots, args.humans, args.trials, args.seed)
+    warm_state = crossing_state(args.robots, args.humans, planner.config.model.horizon)
+    summary = summarize(rows, config)
+    summary.update({
+        "first_call_s_including_compile": compile_s, "warm_call_same_state_s": warm_s,
+        "breakdown_median_s": breakdown(planner, config, [warm_state], repeats=5),
+        "targets": {"wall_s_median": 0.20, "wall_s_p95": 0.40},  # issue 17 (was 0.5 / 1.6)
+    })
     result = {
         "summary": summary,
         "machine": common.machine_with_load(machine),

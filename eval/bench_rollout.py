@@ -51,6 +51,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=None, help="SamplerConfig.steps (default: its default)")
     ap.add_argument("--max-expansions", type=int, default=None, help="CBSConfig.max_expansions")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-loop", action="store_true", help="vmapped only (e.g. 256 trials on a GPU); no agreement check")
     ap.add_argument("--out", default=str(common.RESULTS / "bench_rollout.json"))
     args = ap.parse_args(argv)
 
@@ -67,7 +68,9 @@ def main(argv=None) -> dict:
     single_fn = jax.jit(make_rollout(plan_fn, world))
 
     batch_exe, batch_compile, _ = _timed(lambda: batch_fn.lower(keys, scen).compile())
-    single_exe, single_compile, _ = _timed(lambda: single_fn.lower(keys[0], trial(0)).compile())
+    single_exe, single_compile = None, float("nan")
+    if not args.no_loop:
+        single_exe, single_compile, _ = _timed(lambda: single_fn.lower(keys[0], trial(0)).compile())
     trials = [trial(i) for i in range(args.trials)]  # sliced before timing
 
     batched, batch_wall, batch_cpu = _timed(lambda: batch_exe(keys, scen))
@@ -76,14 +79,22 @@ def main(argv=None) -> dict:
     def loop():
         return [single_exe(keys[i], trials[i]) for i in range(args.trials)]
 
-    singles, loop_wall, loop_cpu = _timed(loop)
-    print(f"loop: {args.trials} trials in {loop_wall:.1f} s", flush=True)
+    if args.no_loop:
+        singles, loop_wall, loop_cpu = None, float("nan"), float("nan")
+    else:
+        singles, loop_wall, loop_cpu = _timed(loop)
+        print(f"loop: {args.trials} trials in {loop_wall:.1f} s", flush=True)
 
-    pos_b = np.asarray(batched.positions)
-    pos_s = np.stack([np.asarray(r.positions) for r in singles])
-    diff = np.abs(pos_b - pos_s).max(axis=(1, 2, 3))
-    same_arrival = np.all(np.asarray(batched.arrival_step) == np.stack([np.asarray(r.arrival_step) for r in singles]),
-                          axis=1)
+    if singles is not None:
+        pos_b = np.asarray(batched.positions)
+        pos_s = np.stack([np.asarray(r.positions) for r in singles])
+        diff = np.abs(pos_b - pos_s).max(axis=(1, 2, 3))
+        same_arrival = np.all(np.asarray(batched.arrival_step)
+                              == np.stack([np.asarray(r.arrival_step) for r in singles]), axis=1)
+        agreement = {"max_abs_position_diff_m": float(diff.max()), "trials_within_1e-3_m": int(np.sum(diff < 1e-3)),
+                     "trials_same_arrival_steps": int(np.sum(same_arrival))}
+    else:
+        agreement = None
     exp_b = np.asarray(batched.expansions)
     report = {
         "what": "trials per minute of the compiled rollout: one vmapped call vs a Python loop of single-trial calls",
@@ -93,11 +104,8 @@ def main(argv=None) -> dict:
         "loop": {"wall_s": loop_wall, "cpu_s": loop_cpu, "trials_per_min": 60.0 * args.trials / loop_wall,
                  "compile_s": single_compile},
         "speedup_vmapped_over_loop": loop_wall / batch_wall,
-        "agreement": {
-            "max_abs_position_diff_m": float(diff.max()),
-            "trials_within_1e-3_m": int(np.sum(diff < 1e-3)),
-            "trials_same_arrival_steps": int(np.sum(same_arrival)),
-        },
+        "trials_per_s_vmapped": args.trials / batch_wall,
+        "agreement": agreement,
         "workload": {
             "planned_horizons": int(np.asarray(batched.planned_flag).sum()),
             "horizons_total": int(np.asarray(batched.planned_flag).size),

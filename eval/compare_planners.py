@@ -90,12 +90,30 @@ def _section(title, columns, header, paper, paper_cell, tables, predictor, cell_
     return lines
 
 
+def _sampler_lines(tables: Path, predictor: str) -> list[str]:
+    """Which sampler settings each diffusion planner's cells ran with (read from their summary.json)."""
+    lines = []
+    for planner in ("mrrd", "mrrd_sequential"):
+        folder = tables / planner / predictor
+        seen = set()
+        for summary in sorted(folder.glob("*/summary.json")) if folder.exists() else []:
+            sampler = json.loads(summary.read_text()).get("config", {}).get("sampler", {})
+            clip = sampler.get("x0_clip")
+            seen.add(f"B = {sampler.get('samples')}, S = {sampler.get('steps')} {sampler.get('solver', 'ddpm')} steps, "
+                     f"x0 clip {'none' if not clip else clip}")
+        if seen:
+            lines.append(f"- {planner} cells: " + "; ".join(sorted(seen)))
+    return (["", "Sampler settings of the diffusion planners' cells (from their summary.json):", *lines]
+            if lines else [])
+
+
 def build(tables: Path, predictor: str) -> str:
     out = [f"# Planner comparison, Tables I-IV layout ({predictor} prediction)", "",
            "Rows marked (paper) are the published numbers of the MRRD paper (its machine: Threadripper 3990X + "
            "RTX 3090 Ti); rows marked (ours) are computed here by `eval/run_tables.py --planner P` on the machine "
            "named in each cell's summary.json. Paper Acc and ours are not on the same finite difference (see "
            "RESULTS.md). Empty cells: not run."]
+    out += _sampler_lines(tables, predictor)
     safety = lambda v: " / ".join(_f(x) for x in v)  # noqa: E731
     timing = lambda v: f"{v[0]:.1f} / {v[1]:.1f} / {v[2]:.3f}"  # noqa: E731
     t1 = lambda n: f"t1_empty_{n}"  # noqa: E731

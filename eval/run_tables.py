@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import common
@@ -205,9 +206,14 @@ def main() -> None:
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd="ucy", predictor=args.predictor, planner=args.planner, seed=0)
         load_before = common.load_average()
+        t0 = time.perf_counter()
         summaries[name] = run_eval(opt, out / name)
-        loads[name] = {"loadavg_before": load_before, "loadavg_after": common.load_average(),
-                       "cpus": common.machine_info()["cpu_count"]}
+        wall = time.perf_counter() - t0
+        ran = summaries[name]["trials_run"]
+        if ran or name not in loads:  # a finished cell that only resumed keeps the record of the run that computed it
+            # wall_s: this run's evaluation of the cell (compile included) and the trials it computed
+            loads[name] = {"loadavg_before": load_before, "loadavg_after": common.load_average(),
+                           "cpus": common.machine_info()["cpu_count"], "wall_s": wall, "trials_run": ran}
         common.write_json(loads_file, loads)
         print(name, json.dumps({k: summaries[name][k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc")}, default=float), flush=True)
         write_results(out, summaries, args.predictor, args.trials, args.planner)

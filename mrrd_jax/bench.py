@@ -27,10 +27,10 @@ from typing import Any, Sequence
 import jax
 import numpy as np
 
-from mrrd_jax.config import TrainedModelConfig
+from mrrd_jax.config import SamplerConfig, TrainedModelConfig
 from mrrd_jax.machine import machine_info
 
-RESPACED_STEPS = 10  # denoising steps of the respaced sampler (SamplerConfig.steps default)
+RESPACED_STEPS = SamplerConfig().steps  # denoising steps of the respaced sampler (the planner's default)
 DEFAULT_OUT = Path("eval") / "results" / "bench_foundation.json"
 QUICK = dict(train_steps=5, sample_batches=(16, 64), repeats=2)
 

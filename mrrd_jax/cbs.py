@@ -179,54 +179,76 @@ def _node_fields(paths, urgency, feasible, centres, times, mask, conf: Conflicts
 
 def make_root(
     generate: GenerateFn, params, key: jax.Array, query: RobotQuery, scene: SceneInputs,
-    capacity: int, world: WorldConfig, rescue_rounds: int = 0,
+    capacity: int, world: WorldConfig, rescue_rounds: int = 0, rescue_capacity: int | None = None,
 ) -> CBSTree:
     """Root node from ONE sampler call for all N robots (no constraints), then the goal test.
 
     key: the search key; the root samples with fold_in(key, 0), expansion e with fold_in(key, e + 1).
     query: N robots; its constraint slots (C) fix the tree's C and are ignored (the root is unconstrained).
-    rescue_rounds: see :func:`rescue_infeasible` (0: none).
+    rescue_rounds, rescue_capacity: see :func:`rescue_infeasible` (0 rounds: none).
     """
     free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
     root_key = jax.random.fold_in(key, 0)
     batch = generate(params, root_key, free, scene)
-    batch = rescue_infeasible(generate, params, root_key, free, scene, batch, rescue_rounds, world)
+    batch = rescue_infeasible(generate, params, root_key, free, scene, batch, rescue_rounds, world, rescue_capacity)
     return root_from_batch(batch, query, capacity, world)
 
 
 def rescue_infeasible(generate: GenerateFn, params, root_key: jax.Array, query: RobotQuery, scene: SceneInputs,
-                      batch, rounds: int, world: WorldConfig):
+                      batch, rounds: int, world: WorldConfig, capacity: int | None = None):
     """Redraw the samples of robots with no feasible sample, up to ``rounds`` times.
 
-    Each round runs only while some movable robot has no feasible sample (a ``lax.while_loop``
-    that stops at the first round with none, not a ``lax.cond``: under ``vmap`` a cond becomes a
-    select that always runs the redraw and broadcasts the closed-over weights to the batch): one
-    more call of the same compiled sampler for all N rows with the key ``fold_in(root_key, r + 1)``,
-    and each such robot takes the new draw if it holds a feasible sample. Robots that had a
-    feasible sample keep theirs, so the result only changes for robots that would otherwise
-    execute their least-bad (colliding) sample or hold. A fresh draw of B samples is a cheaper
-    way to B' = 2B samples for the few robots that need them (measured: 2-3 % of horizons).
+    Round r draws, for each robot that is movable and still has no feasible sample at the start
+    of the round, B fresh samples with the key ``fold_in(root_key, r + 1)``; the robot takes the
+    new draw if it holds a feasible sample. Robots that had a feasible sample keep theirs, so
+    the result only changes for robots that would otherwise execute their least-bad (colliding)
+    sample or hold. A fresh draw of B samples is a cheaper way to B' = 2B samples for the few
+    robots that need them (measured: 2-3 % of horizons).
+
+    Only the needy robots are sampled: ``capacity`` of them per sampler call (None: all N, one
+    call per round), gathered into a small query and scattered back, so a rescue costs
+    ``capacity`` robots' samples instead of N's. The sampler's rows are independent (robot i's
+    samples depend only on ``fold_in(key, robot_id[i])`` and its own inputs), so the draw of a
+    robot is the same whichever robots share its call. The calls run in one ``lax.while_loop``
+    that stops as soon as no needy robot is left, not under a ``lax.cond``: under ``vmap`` a
+    cond becomes a select that always runs the redraw and broadcasts the closed-over weights
+    to the batch, and a while_loop over all trials runs a call only while some trial needs it.
     """
     if rounds <= 0:
         return batch
+    n = query.start.shape[0]
+    cap = n if capacity is None else max(1, min(int(capacity), n))
     movable = movable_robots(query, world)
 
     def needy(b):
         return movable & ~b.any_feasible
 
     def cond(carry):
-        r, b = carry
-        return (r < rounds) & jnp.any(needy(b))
+        r, _, pending = carry
+        return (r < rounds) & jnp.any(pending)
 
     def redraw(carry):
-        r, b = carry
-        need = needy(b)
-        alt = generate(params, jax.random.fold_in(root_key, r + 1), query, scene)
-        take = need & alt.any_feasible
-        b = jax.tree.map(lambda old, new: jnp.where(take.reshape(take.shape + (1,) * (old.ndim - 1)), new, old), b, alt)
-        return r + 1, b
+        r, b, pending = carry
+        # the first `cap` pending robots (stable order); slots past the pending count are not written
+        order = jnp.argsort(~pending, stable=True)[:cap]
+        valid = pending[order]
+        rows = jax.tree.map(lambda a: a[order], query)
+        alt = generate(params, jax.random.fold_in(root_key, r + 1), rows, scene)
+        take = valid & alt.any_feasible
+        target = jnp.where(take, order, n)  # n: dropped
 
-    return jax.lax.while_loop(cond, redraw, (jnp.zeros((), jnp.int32), batch))[1]
+        def scatter(old, new):
+            return old.at[target].set(new, mode="drop")
+
+        b = jax.tree.map(scatter, b, alt)
+        pending = pending.at[jnp.where(valid, order, n)].set(False, mode="drop")
+        round_over = ~jnp.any(pending)
+        next_r = jnp.where(round_over, r + 1, r)
+        pending = jnp.where(round_over, needy(b), pending)
+        return next_r, b, pending
+
+    init = (jnp.zeros((), jnp.int32), batch, needy(batch))
+    return jax.lax.while_loop(cond, redraw, init)[1]
 
 
 def root_from_batch(batch, query: RobotQuery, capacity: int, world: WorldConfig) -> CBSTree:
@@ -378,12 +400,14 @@ def make_cbs_search(generate: GenerateFn, config: PlanConfig) -> Search:
 
     Stops at the first conflict-free node, when no node is open, or after
     ``config.cbs.max_expansions`` expansions; the root takes ``config.cbs.rescue_rounds``
-    redraws for robots with no feasible sample; the tree holds ``config.cbs.node_capacity`` nodes.
+    redraws for robots with no feasible sample, ``config.cbs.rescue_capacity`` robots per
+    sampler call; the tree holds ``config.cbs.node_capacity`` nodes.
     """
     world, cbs = config.world, config.cbs
 
     def init(params, key, query, scene):
-        return make_root(generate, params, key, query, scene, cbs.node_capacity, world, cbs.rescue_rounds)
+        return make_root(generate, params, key, query, scene, cbs.node_capacity, world, cbs.rescue_rounds,
+                         cbs.rescue_capacity)
 
     def step(tree, params, key, query, scene):
         return cbs_step(tree, params, key, query, scene, generate=generate, world=world)

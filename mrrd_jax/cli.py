@@ -108,6 +108,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--data", default=None, help="ETH/UCY data folder (default: MRRD_DATA or ../shared/data/eth_ucy)")
     p.add_argument("--samples", type=int, default=None, help="override the sampler's samples per robot (B)")
     p.add_argument("--steps", type=int, default=None, help="override the sampler's denoising steps (S)")
+    p.add_argument("--solver", default=None, choices=("ddpm", "ddim"), help="override the sampler's reverse update")
     p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
     p.add_argument("--no-progress", action="store_true")
 
@@ -116,7 +117,8 @@ def cmd_eval(args) -> int:
     from mrrd_jax.evaluation import EvalOptions, run_eval
 
     opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
-                      planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps)
+                      planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps,
+                      solver=args.solver)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     print(json.dumps({k: summary[k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc", "arrival", "trials")}, default=float))

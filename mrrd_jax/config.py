@@ -145,7 +145,18 @@ class SamplerConfig:
     samples: int = 16  # B, urgencies per robot: B = 8 is 2x faster with the same per-sample feasibility
     #                    (eval/results/bench_sampler_sweep.json), but in 9-robot UCY rollouts (20 trials,
     #                    tuning seed 1000) B = 16 cut R-H from 0.35 to 0.10: safety wins the default
-    steps: int = 10  # S at sampling time (respaced from the training steps)
+    steps: int = 4  # S at sampling time (respaced from the training steps). 4 with x0_clip = 1.5: per-sample
+    #                 infeasibility 14 % vs 19 % at the former S = 10 unclipped (tuning seed 500), and on the
+    #                 15-robot tuning cell (seed 1000, 30 trials) R-H 0.00 / SR 1.00 vs 0.10 / 0.90, at ~40 % of
+    #                 the time (eval/results/bench_sampler.json sweep, eval/results/tune_steps.json)
+    solver: str = "ddpm"  # reverse update over the S kept steps: "ddpm" (ancestral) or "ddim" (mrrd_jax.diffusion);
+    #                       DDIM measured no better than DDPM once x0 is clipped (same sweep)
+    ddim_eta: float = 0.0  # DDIM only: 0 deterministic, 1 the DDPM variance
+    x0_clip: float | None = 1.5  # clip of the predicted x0 to +-this (normalised units: 1.5 x position_scale = 6 m
+    #                              from the start per axis; the fastest urgency asks for ~4 m, 1.3 m/s x 3.1 s); None: the model's diffusion.clip_denoised; 0: no clip. The
+    #                              last training step has alpha_bar = 4e-6, so the unclipped x0 estimate of a
+    #                              respaced first step amplifies the model's error ~500x: at S = 4 unclipped, 71 %
+    #                              of samples were infeasible, clipped 14 %
     guidance_step: float = 0.1  # m per inner guidance step and waypoint (after clipping)
     guidance_inner_steps: int = 2  # gradient steps per guided denoising step
     guide_fraction: float = 0.5  # guide only the last fraction of the denoising steps
@@ -195,6 +206,12 @@ class SamplerConfig:
             raise ConfigError(f"sampler.samples must be >= 1, got {self.samples}")
         if self.steps < 1:
             raise ConfigError(f"sampler.steps must be >= 1, got {self.steps}")
+        if self.solver not in ("ddpm", "ddim"):
+            raise ConfigError(f"sampler.solver must be 'ddpm' or 'ddim', got {self.solver!r}")
+        if self.x0_clip is not None and not self.x0_clip >= 0.0:
+            raise ConfigError(f"sampler.x0_clip must be None or >= 0, got {self.x0_clip}")
+        if not 0.0 <= self.ddim_eta <= 1.0:
+            raise ConfigError(f"sampler.ddim_eta must be in [0, 1], got {self.ddim_eta}")
         if not 0.0 <= self.guide_fraction <= 1.0:
             raise ConfigError(f"sampler.guide_fraction must be in [0, 1], got {self.guide_fraction}")
         if self.constraint_slots < 1:
@@ -252,6 +269,8 @@ class CBSConfig:
     node_capacity: int = 64  # K, node slots in the tree; >= 1 + 2 * max_expansions never drops a child
     time_budget_s: float | None = None  # s, wall-clock cap of the Python driver (None: no cap); ignored when compiled
     rescue_rounds: int = 2  # root: redraws of the samples of robots with no feasible sample (cbs.rescue_infeasible)
+    rescue_capacity: int = 2  # robots redrawn per rescue sampler call (only the needy robots are sampled; under vmap a
+    #                           rescue then costs 2 robots' samples per trial, not N's)
 
     def __post_init__(self):
         if isinstance(self.max_expansions, bool) or not isinstance(self.max_expansions, int) or self.max_expansions < 0:
@@ -262,6 +281,9 @@ class CBSConfig:
             raise ConfigError(f"cbs.time_budget_s must be > 0 or None, got {self.time_budget_s!r}")
         if isinstance(self.rescue_rounds, bool) or not isinstance(self.rescue_rounds, int) or self.rescue_rounds < 0:
             raise ConfigError(f"cbs.rescue_rounds must be an int >= 0, got {self.rescue_rounds!r}")
+        if (isinstance(self.rescue_capacity, bool) or not isinstance(self.rescue_capacity, int)
+                or self.rescue_capacity < 1):
+            raise ConfigError(f"cbs.rescue_capacity must be an int >= 1, got {self.rescue_capacity!r}")
 
 
 @dataclasses.dataclass(frozen=True)

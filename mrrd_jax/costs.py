@@ -4,11 +4,20 @@ Every cost takes ONE path (H, 2) in metres and returns a scalar; callers vmap ov
 samples. All are differentiable with finite (NaN-free) gradients everywhere, including at zero
 distance, thanks to `safe_norm` (whose gradient is 0 at the origin).
 
-The sampler differentiates `total_cost` once:
+`total_cost` is the reference definition, one path at a time. The sampler's guidance
+evaluates the same cost many times per call (every inner step of every guided denoising step),
+on R = robots x samples paths at once, so it uses the batched form instead:
 
     w, p = GuidanceWeights.from_config(sampler), CostParams.from_config(sampler, world)
-    grad = jax.grad(total_cost)(path, centres=..., times=..., constraint_mask=...,
-                                humans=..., human_mask=..., world_map=..., weights=w, params=p)
+    scene = prepare_scene(humans, human_mask, world_map)           # once per call
+    window = constraint_windows(times, constraint_mask, H, p)      # once per call
+    grad = jax.grad(lambda x: batched_total_cost(x, centres, window, scene, w, p).sum())(paths)
+
+`prepare_scene` does the sample-independent work once (absent humans and empty obstacle slots
+moved far away instead of masked, humans and obstacles stored by coordinate), and
+`batched_total_cost` lays every distance out as (R, M, H) with H minor, which XLA's CPU code
+vectorises (the per-path form reduces over a minor axis of 2 coordinates). Row r's value equals
+`total_cost` of path r to float32 rounding, and so do the gradients (tests/test_costs.py).
 """
 
 from __future__ import annotations
@@ -19,16 +28,21 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mrrd_jax.world.maps import Map, safe_norm, sdf
+from mrrd_jax.world.maps import NO_OBSTACLE_DISTANCE, Map, safe_norm, sdf
 
 __all__ = [
     "CostParams",
     "CostTerms",
     "GuidanceWeights",
+    "PreparedScene",
+    "batched_cost_terms",
+    "batched_total_cost",
     "constraint_cost",
+    "constraint_windows",
     "cost_terms",
     "human_cost",
     "obstacle_cost",
+    "prepare_scene",
     "safe_norm",
     "total_cost",
 ]
@@ -229,4 +243,113 @@ def total_cost(
         world_map=world_map,
         params=params,
     )
+    return weights.constraint * terms.constraint + weights.human * terms.human + weights.obstacle * terms.obstacle
+
+
+# ----------------------------------------------------------------------------------------------
+# The batched form used by the guidance loop
+# ----------------------------------------------------------------------------------------------
+
+FAR = 1.0e4  # m, where prepare_scene puts absent humans and empty obstacle slots (no cost reaches it)
+
+
+@struct.dataclass
+class PreparedScene:
+    """The sample-independent part of the guidance cost (see :func:`prepare_scene`)."""
+
+    human_x: jax.Array  # (M, H) m, predicted human x per step; FAR where the human is absent
+    human_y: jax.Array  # (M, H) m, the same for y
+    circle_x: jax.Array  # (Q,) m, circle centres; FAR in empty slots
+    circle_y: jax.Array  # (Q,) m
+    circle_r: jax.Array  # (Q,) m, radii; 0 in empty slots
+    box_x: jax.Array  # (P,) m, box centres; FAR in empty slots
+    box_y: jax.Array  # (P,) m
+    box_half_w: jax.Array  # (P,) m, half sizes; 0 in empty slots
+    box_half_h: jax.Array  # (P,) m
+
+
+def prepare_scene(humans: jax.Array, human_mask: jax.Array, world_map: Map) -> PreparedScene:
+    """Once per call: humans (M, H, 2) m with presence (M, H), and the map, laid out for the batched cost.
+
+    An absent human or an empty obstacle slot is moved FAR away, where its penalty is exactly 0,
+    as the mask made it; no mask is then needed inside the guidance loop.
+    """
+    hx = jnp.where(human_mask, humans[..., 0], FAR)
+    hy = jnp.where(human_mask, humans[..., 1], FAR)
+    c, cm = world_map.circles, world_map.circle_mask
+    b, bm = world_map.boxes, world_map.box_mask
+    return PreparedScene(
+        human_x=hx, human_y=hy,
+        circle_x=jnp.where(cm, c[:, 0], FAR), circle_y=jnp.where(cm, c[:, 1], FAR), circle_r=jnp.where(cm, c[:, 2], 0.0),
+        box_x=jnp.where(bm, b[:, 0], FAR), box_y=jnp.where(bm, b[:, 1], FAR),
+        box_half_w=jnp.where(bm, b[:, 2], 0.0), box_half_h=jnp.where(bm, b[:, 3], 0.0),
+    )
+
+
+def constraint_windows(times: jax.Array, mask: jax.Array, horizon: int, params: CostParams) -> jax.Array:
+    """(R, C, H) float 0/1: steps inside each active constraint's window |u - t_c| <= t0 (once per call).
+
+    times (R, C) int waypoint index of each constraint, mask (R, C) bool slot in use.
+    """
+    steps = jnp.arange(horizon)
+    inside = jnp.abs(steps[None, None, :] - jnp.asarray(times)[..., None]) <= params.constraint_half_window
+    return (inside & mask[..., None]).astype(jnp.float32)
+
+
+def _coordinate_norm(dx: jax.Array, dy: jax.Array) -> jax.Array:
+    """:func:`safe_norm` of the vector (dx, dy) given by coordinates."""
+    return jnp.sqrt(jnp.maximum(dx * dx + dy * dy, 1e-12))
+
+
+def _rank_weighted_top(penalty: jax.Array, top_m: int) -> jax.Array:
+    """(R, M, H) penalties >= 0 -> (R,) sum over H of the top_m largest over M weighted top_m .. 1.
+
+    Repeated max-and-remove (top_m is small), which XLA's CPU code runs far faster than
+    ``lax.top_k`` and its gradient; ties give the same value, removed entries become -1 and
+    fewer than top_m humans count as zero penalties, as in :func:`human_cost`.
+    """
+    total = jnp.zeros(penalty.shape[0], penalty.dtype)
+    if penalty.shape[1] == 0:
+        return total
+    slot = jnp.arange(penalty.shape[1])[None, :, None]
+    for weight in range(top_m, 0, -1):
+        largest = jnp.max(penalty, axis=1)  # (R, H)
+        total = total + weight * jnp.sum(jnp.maximum(largest, 0.0), axis=-1)
+        if weight > 1:
+            first = jnp.argmax(penalty, axis=1)  # (R, H)
+            penalty = jnp.where(slot == first[:, None, :], -1.0, penalty)
+    return total
+
+
+def batched_cost_terms(paths: jax.Array, centres: jax.Array, window: jax.Array, scene: PreparedScene,
+                       params: CostParams) -> CostTerms:
+    """The three unweighted costs of R paths at once, each (R,): equal to :func:`cost_terms` row by row.
+
+    Args:
+      paths: (R, H, 2) m.
+      centres: (R, C, 2) m, each row's sphere-constraint centres.
+      window: (R, C, H) from :func:`constraint_windows` (its mask included).
+      scene: from :func:`prepare_scene`.
+      params: radii, margins and top_m.
+    """
+    px, py = paths[..., 0], paths[..., 1]  # (R, H)
+    d_c = _coordinate_norm(px[:, None, :] - centres[..., 0:1], py[:, None, :] - centres[..., 1:2])  # (R, C, H)
+    constraint = jnp.sum(window * jnp.maximum(params.constraint_radius - d_c, 0.0), axis=(1, 2))
+    d_h = _coordinate_norm(px[:, None, :] - scene.human_x[None], py[:, None, :] - scene.human_y[None])  # (R, M, H)
+    human = _rank_weighted_top(human_penalty(d_h, params.r_in, params.r_out), params.top_m)
+    d_circ = _coordinate_norm(px[:, None, :] - scene.circle_x[None, :, None],
+                              py[:, None, :] - scene.circle_y[None, :, None]) - scene.circle_r[None, :, None]
+    qx = jnp.abs(px[:, None, :] - scene.box_x[None, :, None]) - scene.box_half_w[None, :, None]  # (R, P, H)
+    qy = jnp.abs(py[:, None, :] - scene.box_y[None, :, None]) - scene.box_half_h[None, :, None]
+    d_box = _coordinate_norm(jnp.maximum(qx, 0.0), jnp.maximum(qy, 0.0)) + jnp.minimum(jnp.maximum(qx, qy), 0.0)
+    big = jnp.asarray(NO_OBSTACLE_DISTANCE, paths.dtype)
+    nearest = jnp.minimum(jnp.min(d_circ, axis=1, initial=big), jnp.min(d_box, axis=1, initial=big))  # (R, H)
+    obstacle = params.kappa * jnp.sum(jnp.maximum(params.obstacle_margin + params.robot_radius - nearest, 0.0), axis=-1)
+    return CostTerms(constraint=constraint, human=human, obstacle=obstacle)
+
+
+def batched_total_cost(paths: jax.Array, centres: jax.Array, window: jax.Array, scene: PreparedScene,
+                       weights: GuidanceWeights, params: CostParams) -> jax.Array:
+    """(R,) J of R paths (R, H, 2) m: :func:`total_cost` row by row, in the batched layout."""
+    terms = batched_cost_terms(paths, centres, window, scene, params)
     return weights.constraint * terms.constraint + weights.human * terms.human + weights.obstacle * terms.obstacle

@@ -30,6 +30,8 @@ import numpy as np
 
 from mrrd_jax.diffusion import EpsFn, Schedule, apply_end_pin, apply_pins, reverse_step
 
+SOLVERS = ("ddpm", "ddim")  # reverse updates over the kept steps (mrrd_jax.diffusion)
+
 # guide(x (B,H,2) normalised, k () int32 sampling-step index) -> mean shift (B,H,2)
 GuideFn = Callable[[jax.Array, jax.Array], jax.Array]
 # grad_fn(x (B,H,2) normalised) -> dJ/dx (B,H,2), the cost's gradient in normalised units
@@ -64,15 +66,20 @@ def denoise(
     guide: GuideFn | None = None,
     clip: float = 0.0,
     end_pin: jax.Array | None = None,
+    solver: str = "ddpm",
+    eta: float = 0.0,
 ) -> jax.Array:
-    """Sample normalised paths by ancestral reverse diffusion.
+    """Sample normalised paths by reverse diffusion (ancestral DDPM or DDIM steps).
 
     keys: (B,) PRNG keys, one per row; pins: (B, P, 2) normalised leading waypoints;
     n_pins: (B,) int32 pins used per row; goal: (B, 2) normalised; urgency: (B,) int32;
     guide: optional mean shift (see :func:`make_guidance`); clip: clip of the predicted x0
-    (0: none); end_pin: (B, 2) normalised value of the last waypoint, or None (free).
-    Returns (B, H, 2) normalised paths (row b starts at pins[b, 0]).
+    (0: none); end_pin: (B, 2) normalised value of the last waypoint, or None (free);
+    solver: "ddpm" or "ddim" (with ``eta``), see :func:`mrrd_jax.diffusion.reverse_step`. Returns (B, H, 2) normalised paths
+    (row b starts at pins[b, 0]).
     """
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     b = keys.shape[0]
     x_init, noises = row_noise(keys, sched.num_steps, horizon)
     x = apply_end_pin(apply_pins(x_init, pins, n_pins), end_pin)
@@ -82,7 +89,8 @@ def denoise(
         t = jnp.full((b,), sched.timesteps[k], jnp.int32)
         eps = eps_fn(x, t, goal, urgency, n_pins)
         shift = guide(x, k) if guide is not None else 0.0
-        return reverse_step(x, eps, sched, k, noise, pins, n_pins, shift, clip, end_pin=end_pin), None
+        return reverse_step(x, eps, sched, k, noise, pins, n_pins, shift, clip, end_pin=end_pin, solver=solver,
+                            eta=eta), None
 
     ks = jnp.arange(sched.num_steps - 1, -1, -1, dtype=jnp.int32)
     x, _ = jax.lax.scan(body, x, (ks, noises[::-1]))
@@ -234,14 +242,16 @@ def end_pinned_smoother(horizon: int, lam: float) -> SmoothFn:
 
 def guided_sample(eps_fn: EpsFn, sched: Schedule, keys: jax.Array, *, pins, n_pins, goal, urgency, horizon: int,
                   guidance: tuple[GuideFn, Callable] | None = None, smoother: SmoothFn | None = None,
-                  clip: float = 0.0, end_pin: jax.Array | None = None) -> jax.Array:
+                  clip: float = 0.0, end_pin: jax.Array | None = None, solver: str = "ddpm",
+                  eta: float = 0.0) -> jax.Array:
     """Denoise (guided during the last steps), finish the guidance, smooth: (B, H, 2) normalised.
 
-    guidance: ``make_guidance(...)`` or None (unguided); smoother: a SmoothFn or None. The
-    smoothed sample is what a planner checks and executes.
+    guidance: ``make_guidance(...)`` or None (unguided); smoother: a SmoothFn or None;
+    solver, eta: see :func:`denoise`. The smoothed sample is what a planner checks and executes.
     """
     guide, finish = guidance if guidance is not None else (None, None)
-    x = denoise(eps_fn, sched, keys, pins, n_pins, goal, urgency, horizon, guide=guide, clip=clip, end_pin=end_pin)
+    x = denoise(eps_fn, sched, keys, pins, n_pins, goal, urgency, horizon, guide=guide, clip=clip, end_pin=end_pin,
+                solver=solver, eta=eta)
     if finish is not None:
         x = finish(x)
     if smoother is not None:
@@ -250,7 +260,7 @@ def guided_sample(eps_fn: EpsFn, sched: Schedule, keys: jax.Array, *, pins, n_pi
 
 
 __all__ = [
-    "GuidanceSettings", "GuideFn", "clip_per_waypoint", "denoise", "end_pinned_matrix", "end_pinned_smoother",
+    "SOLVERS", "GuidanceSettings", "GuideFn", "clip_per_waypoint", "denoise", "end_pinned_matrix", "end_pinned_smoother",
     "guided_sample", "make_guidance", "movable_mask", "pinned_smoother", "row_noise", "second_differences",
     "smooth_paths", "smoothing_matrices",
 ]

@@ -19,6 +19,13 @@ every function behaves exactly as before (the rolling-horizon model leaves the e
 Sampling may use fewer steps than training by *respacing* (Nichol & Dhariwal 2021): a subset
 of the training steps is kept and the betas recomputed from the kept cumulative alphas, so a
 model trained with S = 25 steps can be sampled with 10.
+
+Two reverse updates share those kept steps (:func:`reverse_step`, ``solver=``): the ancestral DDPM
+step (Ho et al. 2020) and the DDIM step (:func:`ddim_update`) (Song, Meng & Ermon 2021): x_{k-1} =
+sqrt(ab_{k-1}) x0_hat + sqrt(1 - ab_{k-1} - sigma_k^2) eps_hat + sigma_k z with
+sigma_k = eta sqrt((1 - ab_{k-1}) / (1 - ab_k)) sqrt(1 - ab_k / ab_{k-1}); eta = 0 is the
+deterministic sampler, which keeps its quality at far fewer steps. Both use the same trained
+model (no retraining): DDIM only changes how the kept steps are walked.
 """
 
 from __future__ import annotations
@@ -190,14 +197,42 @@ def reverse_step(
     mean_shift: jax.Array | float = 0.0,
     clip: float = 0.0,
     end_pin: jax.Array | None = None,
+    solver: str = "ddpm",
+    eta: float = 0.0,
 ) -> jax.Array:
-    """One ancestral step x_k -> x_{k-1}, with an optional guidance shift of the mean.
+    """One reverse step x_k -> x_{k-1}, with an optional guidance shift of the mean.
 
-    ``noise`` (like x_t) is scaled by the posterior std, and dropped at k == 0.
-    ``mean_shift`` is added to the mean before the noise (guidance: -eta * var * grad J).
-    ``end_pin`` (B, 2) normalised, or None: the value the last waypoint is pinned to
-    (fixed-time models); None leaves it free.
+    solver "ddpm": the ancestral step; ``noise`` (like x_t) is scaled by the posterior std and
+    dropped at k == 0. solver "ddim": :func:`ddim_update` with ``eta``.
+    ``mean_shift`` is added to the mean (DDIM: to the deterministic part) before the noise
+    (guidance: -eta * var * grad J). ``end_pin`` (B, 2) normalised, or None: the value the last
+    waypoint is pinned to (fixed-time models); None leaves it free.
     """
-    mean, var = posterior_mean_variance(x_t, eps, sched, k, clip)
-    std = jnp.where(k > 0, jnp.sqrt(var), 0.0)
-    return apply_end_pin(apply_pins(mean + mean_shift + std * noise, pins, n_pins), end_pin)
+    if solver == "ddim":
+        x = ddim_update(x_t, eps, sched, k, noise, clip, eta) + mean_shift
+    elif solver == "ddpm":
+        mean, var = posterior_mean_variance(x_t, eps, sched, k, clip)
+        std = jnp.where(k > 0, jnp.sqrt(var), 0.0)
+        x = mean + mean_shift + std * noise
+    else:
+        raise ValueError(f"solver must be 'ddpm' or 'ddim', got {solver!r}")
+    return apply_end_pin(apply_pins(x, pins, n_pins), end_pin)
+
+
+def ddim_update(x_t: jax.Array, eps: jax.Array, sched: Schedule, k: jax.Array, noise: jax.Array,
+                clip: float = 0.0, eta: float = 0.0) -> jax.Array:
+    """The DDIM x_{k-1} of the module docstring (no pins, no guidance shift), like x_t.
+
+    eta: 0 deterministic (``noise`` unused), 1 the DDPM variance. With ``clip`` the noise
+    estimate is recomputed from the clipped x0 so both terms stay consistent.
+    """
+    ab, ab_prev = sched.alphas_cumprod[k], sched.alphas_cumprod_prev[k]
+    x0 = predict_x0(x_t, eps, sched, k)
+    if clip > 0:
+        x0 = jnp.clip(x0, -clip, clip)
+        eps = (x_t - jnp.sqrt(ab) * x0) / jnp.sqrt(1.0 - ab)
+    sigma = eta * jnp.sqrt((1.0 - ab_prev) / (1.0 - ab)) * jnp.sqrt(jnp.maximum(1.0 - ab / ab_prev, 0.0))
+    x = jnp.sqrt(ab_prev) * x0 + jnp.sqrt(jnp.maximum(1.0 - ab_prev - sigma**2, 0.0)) * eps
+    if eta > 0:
+        x = x + jnp.where(k > 0, sigma, 0.0) * noise
+    return x

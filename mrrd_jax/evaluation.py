@@ -55,6 +55,7 @@ class EvalOptions:
     data: str | None = None  # ETH/UCY folder (None: MRRD_DATA or ../shared/data/eth_ucy)
     samples: int | None = None  # override SamplerConfig.samples
     steps: int | None = None  # override SamplerConfig.steps
+    solver: str | None = None  # override SamplerConfig.solver ("ddpm" or "ddim")
 
 
 def check_options(opt: EvalOptions, out: Path):
@@ -71,8 +72,11 @@ def check_options(opt: EvalOptions, out: Path):
             require("pyrvo", "baselines", "orca")
         except MissingExtraError as exc:
             raise EvalError(str(exc)) from exc
-    if opt.planner not in MRRD_PLANNERS and (opt.samples is not None or opt.steps is not None):
-        raise EvalError(f"--samples/--steps set the MRRD sampler; --planner {opt.planner} does not use them")
+    if opt.planner not in MRRD_PLANNERS and (opt.samples is not None or opt.steps is not None
+                                             or opt.solver is not None):
+        raise EvalError(f"--samples/--steps/--solver set the MRRD sampler; --planner {opt.planner} does not use them")
+    if opt.solver is not None and opt.solver not in ("ddpm", "ddim"):
+        raise EvalError(f"--solver {opt.solver!r}: choose ddpm or ddim")
     if opt.crowd not in CROWDS:
         raise EvalError(f"--crowd {opt.crowd!r}: unknown crowd; choose from {', '.join(CROWDS)}")
     if opt.predictor not in PREDICTORS:
@@ -107,11 +111,12 @@ PREDICTION_MARGIN_RATE = {"perfect": 0.0, "constant_velocity": 0.2}
 
 def eval_plan_config(opt: EvalOptions, base=None):
     """The PlanConfig an evaluation of ``opt`` runs by default: ``base`` (None: defaults) with the
-    predictor's prediction margin and the ``--samples`` / ``--steps`` overrides."""
+    predictor's prediction margin and the ``--samples`` / ``--steps`` / ``--solver`` overrides."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
-    changes = {k: v for k, v in (("samples", opt.samples), ("steps", opt.steps)) if v is not None}
+    changes = {k: v for k, v in (("samples", opt.samples), ("steps", opt.steps), ("solver", opt.solver))
+               if v is not None}
     margin = PREDICTION_MARGIN_RATE.get(opt.predictor, 0.0)
     sampler = dataclasses.replace(base.sampler, prediction_margin_rate=margin, **changes)
     return dataclasses.replace(base, sampler=sampler)
@@ -206,7 +211,9 @@ def _read_plan_config(path: Path):
 def _check_resume(out: Path, opt: EvalOptions, config) -> None:
     """Refuse to resume a folder written with other options or another plan configuration."""
     opts_file, cfg_file = out / "options.json", out / "plan_config.json"
-    if opts_file.exists() and json.loads(opts_file.read_text()) != dataclasses.asdict(opt):
+    # an options field added since the folder was written counts as its default (None)
+    if opts_file.exists() and {**{f.name: None for f in dataclasses.fields(EvalOptions) if f.default is None},
+                               **json.loads(opts_file.read_text())} != dataclasses.asdict(opt):
         raise EvalError(f"{out}: holds a run with other options ({opts_file}); use another --out")
     if config is not None and cfg_file.exists() and _read_plan_config(cfg_file) != config:
         raise EvalError(f"{out}: holds a run with another plan configuration ({cfg_file}); use another --out")
@@ -260,6 +267,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     first = jax.tree.map(lambda a: a[0], scenarios)
     runner.warm_up(first, keys[0])  # compile everything once (a baseline runs trial 0 once more)
     compile_s = time.perf_counter() - t0
+    resumed = len(done)
     bar = tqdm(total=opt.trials, initial=len(done), desc=f"eval {opt.map} x{opt.robots}", unit="trial", disable=not progress)
     with log.open("a") as fh:
         for i in range(opt.trials):
@@ -284,6 +292,8 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     summary.update({
         "trials": opt.trials, "robots": opt.robots, "map": opt.map, "crowd": opt.crowd, "predictor": opt.predictor,
         "planner": opt.planner, "seed": opt.seed, "compile_s": compile_s,
+        "trials_run": opt.trials - resumed,  # computed by this call (the rest were resumed from the folder)
+        "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world)} if config is not None else
                    {"world": dataclasses.asdict(world), opt.planner: _baseline_config(opt.planner)}),

@@ -19,6 +19,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from mrrd_jax.config import ModelConfig
@@ -54,6 +55,39 @@ def urgency_index(urgency: jax.Array, cfg: ModelConfig) -> jax.Array:
     return u - cfg.u_min
 
 
+class GroupNorm(nnx.GroupNorm):
+    """``nnx.GroupNorm`` over (B, ..., C) with the same parameters and outputs, computed faster.
+
+    The library layer reshapes to (B, ..., G, C/G) and reduces over the path and the group's
+    channels at once, then repeats the statistics back per channel: on CPU that is about 45 %
+    of the U-net forward. Here the per-channel sums over the path axes come first (one fused
+    reduction over x and x^2), channels are pooled into groups by a tiny one-hot matmul
+    (C, G), and the normalisation with its scale and bias is folded into one per-(row, channel)
+    multiply-add. Same statistics (mean and the clipped E[x^2] - E[x]^2 variance, epsilon
+    inside the square root), so the outputs agree with the library layer to float32 rounding
+    (tests/test_model.py); no retraining, and checkpoints load unchanged (same parameter tree).
+    Masks and cross-device statistics of the library layer are not supported.
+    """
+
+    def __call__(self, x: jax.Array, *, mask: jax.Array | None = None) -> jax.Array:
+        if mask is not None or self.axis_name is not None or self.reduction_axes is not None:
+            raise NotImplementedError("mrrd_jax.model.GroupNorm supports neither masks, axis names nor "
+                                      "custom reduction axes (use flax.nnx.GroupNorm)")
+        channels, groups = x.shape[-1], self.num_groups
+        members = np.repeat(np.eye(groups, dtype=np.float32), channels // groups, axis=0)  # (C, G) one-hot
+        path_axes = tuple(range(1, x.ndim - 1))
+        count = math.prod(x.shape[1:-1]) * (channels // groups)  # values per (row, group)
+        mean = jnp.sum(x, axis=path_axes) @ members / count  # (B, G)
+        mean_sq = jnp.sum(x * x, axis=path_axes) @ members / count  # (B, G)
+        inv_std = jax.lax.rsqrt(jnp.maximum(0.0, mean_sq - mean * mean) + self.epsilon)  # (B, G)
+        scale = self.scale[...] if self.scale is not None else 1.0
+        bias = self.bias[...] if self.bias is not None else 0.0
+        mul = (inv_std @ members.T) * scale  # (B, C)
+        add = bias - (mean @ members.T) * mul  # (B, C)
+        shape = (x.shape[0],) + (1,) * len(path_axes) + (channels,)
+        return x * mul.reshape(shape) + add.reshape(shape)
+
+
 class MLP2(nnx.Module):
     """Linear -> Mish -> Linear."""
 
@@ -71,10 +105,10 @@ class ResidualBlock(nnx.Module):
     def __init__(self, c_in: int, c_out: int, cfg: ModelConfig, *, rngs: nnx.Rngs):
         k = cfg.kernel_size
         self.conv1 = nnx.Conv(c_in, c_out, kernel_size=(k,), padding="SAME", rngs=rngs)
-        self.norm1 = nnx.GroupNorm(c_out, num_groups=cfg.groups, rngs=rngs)
+        self.norm1 = GroupNorm(c_out, num_groups=cfg.groups, rngs=rngs)
         self.film = nnx.Linear(cfg.context_dim, 2 * c_out, rngs=rngs)
         self.conv2 = nnx.Conv(c_out, c_out, kernel_size=(k,), padding="SAME", rngs=rngs)
-        self.norm2 = nnx.GroupNorm(c_out, num_groups=cfg.groups, rngs=rngs)
+        self.norm2 = GroupNorm(c_out, num_groups=cfg.groups, rngs=rngs)
         self.skip = (
             nnx.Conv(c_in, c_out, kernel_size=(1,), rngs=rngs) if c_in != c_out else None
         )

@@ -21,7 +21,8 @@ from flax import nnx, struct
 
 from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance, robot_obstacle_collision
 from mrrd_jax.config import ConfigError, ModelConfig, SamplerConfig, TrainedModelConfig, WorldConfig
-from mrrd_jax.costs import CostParams, GuidanceWeights, constraint_cost, total_cost
+from mrrd_jax.costs import (CostParams, GuidanceWeights, batched_total_cost, constraint_cost, constraint_windows,
+                            prepare_scene)
 from mrrd_jax.denoiser import GuidanceSettings, guided_sample, make_guidance, movable_mask, pinned_smoother
 from mrrd_jax.diffusion import make_schedule
 from mrrd_jax.status import at_goal as within_goal
@@ -175,6 +176,7 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
     weights, cparams = GuidanceWeights.from_config(cfg), CostParams.from_config(cfg, world)
     max_pins = min(pcfg.diffusion.pinned, 2)
     settings = GuidanceSettings.of(cfg)
+    x0_clip = pcfg.diffusion.clip_denoised if cfg.x0_clip is None else cfg.x0_clip
     movable = movable_mask(horizon, max_pins)
     smoother = (pinned_smoother(horizon, max_pins, cfg.smoothing, cfg.smoothing_start_boost, cfg.smoothing_start_decay)
                 if cfg.smoothing > 0 else None)  # the smoothed path is what gets checked, selected and executed
@@ -204,18 +206,18 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         n_pins = jnp.full((n * b,), max_pins, jnp.int32)
         goal_n = (goal_r - start_r) / mc.goal_scale
 
-        def cost_of_normalised(x, start, centres, times, cmask):
-            return total_cost(
-                start + scale * x, centres=centres, times=times, constraint_mask=cmask,
-                humans=scene.humans, human_mask=scene.human_mask, world_map=scene.world_map,
-                weights=weights, params=cparams,
-            )
+        # what the cost needs that no sample changes, computed once for every guidance step
+        prepared = prepare_scene(scene.humans, scene.human_mask, scene.world_map)
+        window = constraint_windows(times_r, cmask_r, horizon, cparams)
 
-        grad_rows = jax.vmap(jax.grad(cost_of_normalised))
-        guidance = (make_guidance(lambda x: grad_rows(x, start_r, centres_r, times_r, cmask_r), movable, scale,
-                                  sched, settings) if guided else None)
+        def cost_of_normalised(x):  # (R, H, 2) normalised -> () sum of the rows' costs (rows independent)
+            paths = start_r[:, None, :] + scale * x
+            return jnp.sum(batched_total_cost(paths, centres_r, window, prepared, weights, cparams))
+
+        guidance = make_guidance(jax.grad(cost_of_normalised), movable, scale, sched, settings) if guided else None
         x = guided_sample(model, sched, keys, pins=pins, n_pins=n_pins, goal=goal_n, urgency=urg.reshape(-1),
-                          horizon=horizon, guidance=guidance, smoother=smoother, clip=pcfg.diffusion.clip_denoised)
+                          horizon=horizon, guidance=guidance, smoother=smoother, clip=x0_clip,
+                          solver=cfg.solver, eta=cfg.ddim_eta)
         paths = (start_r[:, None, :] + scale * x).reshape(n, b, horizon, 2)
 
         flat = paths.reshape(n * b, horizon, 2)

@@ -181,7 +181,7 @@ def _programs(graphdef, planner_config, config: PlanConfig, search: SearchFactor
         query, scene = state_inputs(state, slots)
         free = query.replace(c_mask=jnp.zeros_like(query.c_mask))
         return rescue_infeasible(generate, params, jax.random.fold_in(key, 0), free, scene, batch,
-                                 config.cbs.rescue_rounds, world)
+                                 config.cbs.rescue_rounds, world, config.cbs.rescue_capacity)
 
     return _Programs(jax.jit(init), jax.jit(step), jax.jit(s.done), jax.jit(end), jax.jit(generate),
                      jax.jit(lambda state: state_inputs(state, slots)), jax.jit(from_batch), jax.jit(rescue))

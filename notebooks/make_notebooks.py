@@ -331,7 +331,7 @@ def quickstart():
             robot-human (R-H) and robot-obstacle (R-O) checked at every step and 5 sub-steps, the
             mean final goal distance GR, travel time T_T, total planning time T_P and the mean
             acceleration. With `FAST` the trial stops after 3 horizons (4.8 s), before most robots
-            can arrive, and 4 denoising steps give jerkier paths than the defaults.
+            can arrive, and 4 samples per robot leave less choice than the default 16.
             """
         ),
         code(

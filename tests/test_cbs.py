@@ -229,9 +229,11 @@ def _coin_generate(p_feasible: float):
     base = straight_generate(0.0)
 
     def generate(params, key, query, scene):
+        # rows independent, as the real sampler's: robot i's draw depends on fold_in(key, robot_id[i]) only
         batch = base(params, key, query, scene)
-        ok = jax.random.bernoulli(key, p_feasible, (query.start.shape[0],))
-        tag = jax.random.uniform(key, (query.start.shape[0], 1, 1))
+        robot_keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(query.robot_id)
+        ok = jax.vmap(lambda k: jax.random.bernoulli(k, p_feasible))(robot_keys)
+        tag = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 1)))(robot_keys)[:, None, None]
         return batch.replace(any_feasible=ok, path=batch.path + tag)
 
     return generate
@@ -246,7 +248,7 @@ def test_rescue_redraws_only_robots_without_a_feasible_sample():
     query = make_query(starts, goals)
     scene = _scene()
     gen = _coin_generate(0.5)
-    key = jax.random.PRNGKey(3)
+    key = jax.random.PRNGKey(7)  # 7 of 12 robots infeasible, 5 rescued in round 1
     first = gen(None, key, query, scene)
     assert not bool(jnp.all(first.any_feasible)), "the test needs some infeasible robots"
     same = rescue_infeasible(gen, None, key, query, scene, first, 0, WORLD)
@@ -261,8 +263,38 @@ def test_rescue_redraws_only_robots_without_a_feasible_sample():
     # more rounds never lose a feasible robot
     more = rescue_infeasible(gen, None, key, query, scene, first, 3, WORLD)
     assert np.all(np.asarray(more.any_feasible) >= np.asarray(out.any_feasible))
+    # sampling only the needy robots, a few per call, draws exactly what the all-robot call drew
+    for capacity in (1, 2, 5, None):
+        for rounds in (1, 3):
+            full = rescue_infeasible(gen, None, key, query, scene, first, rounds, WORLD)
+            small = rescue_infeasible(gen, None, key, query, scene, first, rounds, WORLD, capacity)
+            for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(small)):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_allclose(np.asarray(rescue_infeasible(gen, None, key, query, scene, first, 1, WORLD, 1).path),
+                               expect)
+
+
+def test_rescue_samples_only_the_needy_robots():
+    from mrrd_jax.cbs import rescue_infeasible
+
+    n = 12
+    starts = np.stack([np.linspace(-8, 8, n), np.full(n, -3.0)], axis=1)
+    query, scene = make_query(starts, starts + np.array([0.0, 6.0])), _scene()
+    gen = _coin_generate(0.5)
+    key = jax.random.PRNGKey(7)  # 7 of 12 robots infeasible, 5 rescued in round 1
+    first = gen(None, key, query, scene)
+    calls = []
+
+    def counting(params, key, rows, scene):
+        calls.append(rows.start.shape[0])  # traced once per distinct call site
+        return gen(params, key, rows, scene)
+
+    rescue_infeasible(counting, None, key, query, scene, first, 2, WORLD, capacity=2)
+    assert calls == [2]  # one compiled 2-robot call inside the loop, never an all-robot one
 
 
 def test_rescue_rounds_validated():
     with pytest.raises(ConfigError, match="rescue_rounds"):
         CBSConfig(rescue_rounds=-1)
+    with pytest.raises(ConfigError, match="rescue_capacity"):
+        CBSConfig(rescue_capacity=0)

@@ -255,3 +255,65 @@ def test_cost_parameters_come_from_the_sampler_and_world_configs():
     d = CostParams.from_config(SamplerConfig(), WorldConfig())
     assert (d.obstacle_margin, d.constraint_half_window) == (SamplerConfig().obstacle_margin,
                                                              SamplerConfig().constraint_half_window)
+
+
+# ------------------------------------------------------------------ the batched form of the guidance loop
+
+
+def _batched_case(n_humans: int, seed: int, world_map):
+    """R = 24 paths near humans, obstacles and constraints, with absent humans and unused slots."""
+    from mrrd_jax.costs import constraint_windows, prepare_scene
+
+    keys = jax.random.split(jax.random.PRNGKey(seed), 6)
+    r, h, c = 24, 12, 4
+    paths = 2.0 * jax.random.normal(keys[0], (r, h, 2))
+    humans = 2.0 * jax.random.normal(keys[1], (n_humans, h, 2))
+    present = jax.random.uniform(keys[2], (n_humans, h)) < 0.7
+    centres = 2.0 * jax.random.normal(keys[3], (r, c, 2))
+    times = jax.random.randint(keys[4], (r, c), -3, h + 3)
+    cmask = jax.random.uniform(keys[5], (r, c)) < 0.6
+    scene = prepare_scene(humans, present, world_map)
+    window = constraint_windows(times, cmask, h, PARAMS)
+    return paths, humans, present, centres, times, cmask, scene, window
+
+
+@pytest.mark.parametrize("n_humans", [0, 2, 7])
+@pytest.mark.parametrize("map_name", ["empty", "spheres", "boxes"])
+def test_batched_cost_equals_the_per_path_cost_and_its_gradient(n_humans, map_name):
+    from mrrd_jax.costs import batched_cost_terms, batched_total_cost
+
+    world_map = (make_map(circles=[[0.5, 0.0, 0.8]], boxes=[[-1.0, 1.0, 0.6, 0.4], [1.5, -1.5, 0.3, 0.9]])
+                 if map_name == "boxes" else get_map(map_name))
+    paths, humans, present, centres, times, cmask, scene, window = _batched_case(n_humans, n_humans + 3, world_map)
+    weights = GuidanceWeights(constraint=1.0, human=3.0, obstacle=2.0)
+
+    def reference(p, c, t, m):
+        return total_cost(p, centres=c, times=t, constraint_mask=m, humans=humans, human_mask=present,
+                          world_map=world_map, weights=weights, params=PARAMS)
+
+    want = jax.vmap(reference)(paths, centres, times, cmask)
+    got = batched_total_cost(paths, centres, window, scene, weights, PARAMS)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    terms = batched_cost_terms(paths, centres, window, scene, PARAMS)
+    ref_terms = jax.vmap(lambda p, c, t, m: cost_terms(
+        p, centres=c, times=t, constraint_mask=m, humans=humans, human_mask=present, world_map=world_map,
+        params=PARAMS))(paths, centres, times, cmask)
+    for name in CostTerms._fields:
+        np.testing.assert_allclose(getattr(terms, name), getattr(ref_terms, name), rtol=1e-5, atol=1e-5)
+    assert float(jnp.sum(want)) > 0.0  # some path is near something: the comparison is not of zeros
+    grad_want = jax.vmap(jax.grad(reference))(paths, centres, times, cmask)
+    grad_got = jax.grad(lambda p: jnp.sum(batched_total_cost(p, centres, window, scene, weights, PARAMS)))(paths)
+    np.testing.assert_allclose(grad_got, grad_want, rtol=1e-5, atol=1e-5)
+    assert float(jnp.max(jnp.abs(grad_want))) > 0.1
+
+
+def test_prepared_scene_moves_absent_humans_and_empty_slots_out_of_reach():
+    from mrrd_jax.costs import FAR, prepare_scene
+
+    humans = jnp.zeros((2, 3, 2))
+    present = jnp.array([[True, False, True], [False, False, False]])
+    scene = prepare_scene(humans, present, get_map("simple"))
+    assert np.all(np.asarray(scene.human_x)[~np.asarray(present)] == FAR)
+    assert np.all(np.asarray(scene.human_x)[np.asarray(present)] == 0.0)
+    assert int(np.sum(np.asarray(scene.circle_x) < FAR)) == 2  # the two circles of "simple"
+    assert np.all(np.asarray(scene.box_half_w) == 0.0)

@@ -52,6 +52,19 @@ def test_denoise_keeps_leading_pins_and_optional_end_pin():
     np.testing.assert_allclose(np.asarray(one[0]), np.asarray(x[1]), atol=1e-6)
 
 
+def test_denoise_ddim_keeps_pins_is_row_independent_and_refuses_unknown_solvers():
+    a = _inputs()
+    args = (zero_eps, SCHED, a["keys"], a["pins"], a["n_pins"], a["goal"], a["urgency"], H)
+    x = denoise(*args, solver="ddim")
+    np.testing.assert_array_equal(np.asarray(x[:, :2]), np.asarray(a["pins"]))
+    assert not np.allclose(np.asarray(x), np.asarray(denoise(*args)))  # another update than DDPM's
+    one = denoise(zero_eps, SCHED, a["keys"][1:2], a["pins"][1:2], a["n_pins"][1:2], a["goal"][1:2],
+                  a["urgency"][1:2], H, solver="ddim")
+    np.testing.assert_allclose(np.asarray(one[0]), np.asarray(x[1]), atol=1e-6)
+    with pytest.raises(ValueError, match="solver"):
+        denoise(*args, solver="euler")
+
+
 def test_guidance_moves_down_the_cost_and_only_movable_waypoints():
     target = jnp.asarray([0.5, -0.5])
 

@@ -310,9 +310,11 @@ def test_reverse_step_clip_bounds_predicted_x0():
     assert float(jnp.max(jnp.abs(out))) <= 1.5 + 1e-6
 
 
-def test_full_chain_with_oracle_eps_recovers_x0():
-    # a model that knows x0 exactly (eps = (x_t - sqrt(ab) x0) / sqrt(1 - ab)) denoises to x0
-    for steps in (None, 4):
+@pytest.mark.parametrize("solver,eta", [("ddpm", 0.0), ("ddim", 0.0), ("ddim", 1.0)])
+def test_full_chain_with_oracle_eps_recovers_x0(solver, eta):
+    # a model that knows x0 exactly (eps = (x_t - sqrt(ab) x0) / sqrt(1 - ab)) denoises to x0,
+    # whichever update walks the kept steps
+    for steps in (None, 4, 2):
         sched = make_schedule(DiffusionConfig(steps=20), steps)
         x0 = jax.random.normal(jax.random.PRNGKey(0), (2, H, 2)).at[:, 0].set(0.0)
         pins = x0[:, :1]
@@ -320,5 +322,32 @@ def test_full_chain_with_oracle_eps_recovers_x0():
         for k in range(sched.num_steps - 1, -1, -1):
             ab = sched.alphas_cumprod[k]
             eps = (x - jnp.sqrt(ab) * x0) / jnp.sqrt(1.0 - ab)
-            x = reverse_step(x, eps, sched, jnp.asarray(k), jax.random.normal(jax.random.PRNGKey(k + 10), x.shape), pins)
+            x = reverse_step(x, eps, sched, jnp.asarray(k), jax.random.normal(jax.random.PRNGKey(k + 10), x.shape), pins,
+                             solver=solver, eta=eta)
         np.testing.assert_allclose(np.asarray(x), np.asarray(x0), atol=1e-4)
+
+
+def test_ddim_step_is_deterministic_at_eta_zero_and_has_the_ddpm_variance_at_eta_one():
+    sched = make_schedule(DiffusionConfig(steps=10))
+    x_t, eps, noise, pins, n_pins = _reverse_inputs()
+    k = jnp.asarray(5, jnp.int32)
+    def ddim_step(x, eps, sched, k, noise, pins, n_pins, **kw):
+        return reverse_step(x, eps, sched, k, noise, pins, n_pins, solver="ddim", **kw)
+
+    a = ddim_step(x_t, eps, sched, k, noise, pins, n_pins)
+    b = ddim_step(x_t, eps, sched, k, 3.0 * noise + 1.0, pins, n_pins)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # the noise is not used
+    # eta = 1: the noise enters with the DDPM posterior standard deviation
+    z = jnp.zeros_like(noise)
+    diff = ddim_step(x_t, eps, sched, k, noise, pins, n_pins, eta=1.0) - ddim_step(x_t, eps, sched, k, z, pins, n_pins,
+                                                                                  eta=1.0)
+    free = np.asarray(diff)[:, 2:]  # the pinned waypoints stay pinned
+    np.testing.assert_allclose(free, np.sqrt(float(sched.posterior_variance[5])) * np.asarray(noise)[:, 2:], rtol=1e-4,
+                               atol=1e-6)
+    # pins and the guidance shift apply as in reverse_step
+    shifted = ddim_step(x_t, eps, sched, k, noise, pins, n_pins, mean_shift=0.25)
+    np.testing.assert_allclose(np.asarray(shifted - a)[:, 2:], 0.25, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(a)[:, 0], np.asarray(pins)[:, 0])
+    np.testing.assert_array_equal(np.asarray(a)[1:, 1], np.asarray(pins)[1:, 1])  # rows with n_pins = 2
+    with pytest.raises(ValueError, match="solver"):
+        reverse_step(x_t, eps, sched, k, noise, pins, n_pins, solver="euler")

@@ -171,3 +171,48 @@ def test_mish_matches_textbook_form_and_is_finite():
     grad = jax.vmap(jax.grad(mish))(x)
     assert bool(jnp.all(jnp.isfinite(grad)))
     np.testing.assert_allclose(float(jax.grad(mish)(0.0)), 0.6, rtol=1e-6)  # tanh(log 2) = 0.6
+
+
+def _library_group_norm(layer, x):
+    """The flax library's GroupNorm forward with ``layer``'s parameters (the reference)."""
+    return nnx.GroupNorm.__call__(layer, x)
+
+
+@pytest.mark.parametrize("channels,groups,length", [(16, 8, 32), (32, 8, 16), (64, 8, 8), (12, 4, 5)])
+def test_group_norm_rewrite_equals_the_library_layer_on_random_inputs(channels, groups, length):
+    from mrrd_jax.model import GroupNorm
+
+    layer = GroupNorm(channels, num_groups=groups, rngs=nnx.Rngs(0))
+    key_s, key_b, key_x = jax.random.split(jax.random.PRNGKey(channels), 3)
+    layer.scale[...] = 1.0 + 0.5 * jax.random.normal(key_s, (channels,))
+    layer.bias[...] = 0.5 * jax.random.normal(key_b, (channels,))
+    # offset and scaled inputs: E[x^2] - E[x]^2 must stay accurate away from zero mean
+    x = 3.0 + 2.0 * jax.random.normal(key_x, (6, length, channels))
+    got, want = layer(x), _library_group_norm(layer, x)
+    assert got.shape == want.shape
+    assert _max_diff(got, want) < 1e-5
+    # a constant row (zero variance, where both layers only amplify rounding) stays finite
+    const = jnp.full((1, length, channels), 0.7)
+    assert bool(jnp.all(jnp.isfinite(layer(const))))
+
+
+def test_group_norm_rewrite_equals_the_library_layer_on_the_bundled_weights(monkeypatch):
+    from mrrd_jax.model import GroupNorm
+    from mrrd_jax.planner import load_planner
+
+    planner = load_planner()
+    model = nnx.merge(planner.graphdef, planner.params)
+    norms = [m for _, m in nnx.iter_graph(model) if isinstance(m, GroupNorm)]
+    assert len(norms) > 10  # every residual block has two
+    for i, layer in enumerate(norms):  # each layer on random inputs of its width
+        x = jax.random.normal(jax.random.PRNGKey(i), (5, 16, layer.scale.shape[0])) * 2.0 - 1.0
+        assert _max_diff(layer(x), _library_group_norm(layer, x)) < 1e-5
+    h = planner.horizon
+    kx, kg = jax.random.split(jax.random.PRNGKey(3))
+    args = (jax.random.normal(kx, (8, h, 2)), jnp.arange(8, dtype=jnp.int32), 0.3 * jax.random.normal(kg, (8, 2)),
+            jnp.linspace(40, 150, 8).astype(jnp.int32), jnp.array([1, 2] * 4, jnp.int32))
+    fast = model(*args)
+    monkeypatch.setattr(GroupNorm, "__call__", _library_group_norm)
+    reference = model(*args)
+    assert _max_diff(fast, reference) < 1e-5
+    assert _max_diff(fast, jnp.zeros_like(fast)) > 1e-2  # the bundled model predicts real noise

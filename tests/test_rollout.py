@@ -1,10 +1,10 @@
 """Rolling-horizon rollout (mrrd_jax.rolling): continuity, arrival, batching, sharding, drivers.
 
-Every test uses the bundled model with a small search (B = 4 samples, the default S = 10
-denoising steps, at most 4 CBS expansions) and the default 11 iterations, so one compiled
-single-trial rollout, one vmapped rollout and the host driver's programs serve the whole file.
-S = 10 and not fewer: with S = 4 the bundled model's samples jump up to 0.75 m in one 0.1 s
-step (measured), which would hide a stitching bug behind a sampler artefact.
+Every test uses the bundled model with a small search (B = 4 samples, S = 10 denoising steps,
+at most 4 CBS expansions) and the default 11 iterations, so one compiled single-trial rollout,
+one vmapped rollout and the host driver's programs serve the whole file. S = 10, the default
+before it became 4: unclipped, S = 4 samples of the bundled model jumped up to 0.75 m in one
+0.1 s step (measured), and a stitching bug must not hide behind a sampler artefact.
 
 Scenarios share one shape (N = 3 robot slots, M = 8 human slots, 208 crowd steps, maps of
 fixed capacity) so nothing recompiles between tests:

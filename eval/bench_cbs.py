@@ -29,7 +29,7 @@ import numpy as np
 
 import common
 from mrrd_jax import segment
-from mrrd_jax.config import CBSConfig, PlanConfig, SamplerConfig
+from mrrd_jax.config import SOLVERS, CBSConfig, PlanConfig, SamplerConfig
 from mrrd_jax.planner import load_planner
 from mrrd_jax.segment import SegmentState, plan_segment
 from mrrd_jax.status import STATUS_NAMES
@@ -156,7 +156,7 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
     ap.add_argument("--samples", type=int, default=None, help="SamplerConfig.samples (default: its default)")
     ap.add_argument("--steps", type=int, default=None, help="SamplerConfig.steps (default: its default)")
-    ap.add_argument("--solver", default=None, choices=("ddpm", "ddim"), help="SamplerConfig.solver")
+    ap.add_argument("--solver", default=None, choices=SOLVERS, help="SamplerConfig.solver")
     ap.add_argument("--max-expansions", type=int, default=None)
     ap.add_argument("--node-capacity", type=int, default=None)
     ap.add_argument("--time-budget", type=float, default=None, help="CBSConfig.time_budget_s (s)")

@@ -28,10 +28,9 @@ import numpy as np
 
 import common
 from flax import nnx
-from mrrd_jax.config import SamplerConfig, WorldConfig
-from mrrd_jax.costs import CostParams, GuidanceWeights, batched_total_cost, constraint_windows, prepare_scene
+from mrrd_jax.config import SOLVERS, SamplerConfig, WorldConfig
 from mrrd_jax.planner import load_planner
-from mrrd_jax.sampler import RobotQuery, SceneInputs, compiled_generate
+from mrrd_jax.sampler import RobotQuery, SceneInputs, compiled_generate, guidance_gradient
 from mrrd_jax.world.scenarios import make_scenarios
 
 WORLD = WorldConfig()
@@ -119,16 +118,15 @@ def counted_flops(planner, cfg: SamplerConfig, q, scene) -> dict:
     ints = jnp.zeros((r,), jnp.int32)
     fwd = jax.jit(lambda p, x: nnx.merge(gd, p)(x, ints, jnp.zeros((r, 2)), ints + 60, ints + 2))
     f_fwd = _xla_flops(fwd.lower(planner.params, x).compile())
-    weights, cparams = GuidanceWeights.from_config(cfg), CostParams.from_config(cfg, WORLD)
     slots = q.c_mask.shape[1]
-    centres, window = jnp.zeros((r, slots, 2)), constraint_windows(jnp.zeros((r, slots), jnp.int32),
-                                                                    jnp.zeros((r, slots), bool), h, cparams)
+    start, centres = jnp.zeros((r, 2)), jnp.zeros((r, slots, 2))
+    times, cmask = jnp.zeros((r, slots), jnp.int32), jnp.zeros((r, slots), bool)
 
-    def grad(x, humans, mask, wmap):
-        prepared = prepare_scene(humans, mask, wmap)
-        return jax.grad(lambda x: jnp.sum(batched_total_cost(x, centres, window, prepared, weights, cparams)))(x)
+    def grad(x, scene):  # the sampler's own guidance gradient (its scene preparation included)
+        return guidance_gradient(scene, start, centres, times, cmask, planner.config.model.position_scale, cfg,
+                                 WORLD)(x)
 
-    f_grad = _xla_flops(jax.jit(grad).lower(x, scene.humans, scene.human_mask, scene.world_map).compile())
+    f_grad = _xla_flops(jax.jit(grad).lower(x, scene).compile())
     fn = compiled_generate(planner.graphdef, planner.config, cfg, WORLD, True)
     f_whole = _xla_flops(fn.lower(planner.params, jax.random.PRNGKey(0), q, scene).compile())
     if None in (f_fwd, f_grad, f_whole):
@@ -227,7 +225,7 @@ def main() -> None:
     print(json.dumps(result["root_default"], indent=1), flush=True)
     if not (args.quick or args.no_sweep):
         sweep = []
-        for solver in ("ddpm", "ddim"):
+        for solver in SOLVERS:
             for b in (8, 16, 32):
                 for s in (4, 6, 10, 25):
                     cfg = dataclasses.replace(default, samples=b, steps=s, solver=solver)

@@ -23,7 +23,7 @@ import mrrd_jax.evaluation as ev
 from mrrd_jax.status import STATUS_INACTIVE, STATUS_NO_FEASIBLE
 
 
-def _value(field: str, text: str, current):
+def parse_value(field: str, text: str, current):
     """``text`` parsed as the type of the field's current value (bool, int or float; an int field given a
     non-integer takes it as float)."""
     if isinstance(current, bool):
@@ -76,7 +76,7 @@ def main() -> None:
         field, sep, text = item.partition("=")
         if not sep or not hasattr(defaults, field):
             raise SystemExit(f"--set {item}: expected FIELD=VALUE with FIELD a SamplerConfig field")
-        overrides[field] = _value(field, text, getattr(defaults, field))
+        overrides[field] = parse_value(field, text, getattr(defaults, field))
     machine = common.machine_info()  # at the start: its load average is the load before
     rows = []
     for n in args.robots:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import common
 import mrrd_jax.evaluation as ev
-from tune_rescue import _value
+from tune_rescue import parse_value
 
 DEFAULT_VARIANTS = (
     "former:steps=10,x0_clip=0",
@@ -44,7 +44,7 @@ def parse_variant(text: str, defaults) -> tuple[str, dict]:
         if not eq or not hasattr(defaults, field):
             raise SystemExit(f"--variant {text}: {item!r} is not FIELD=VALUE with FIELD a SamplerConfig field")
         current = getattr(defaults, field)
-        overrides[field] = value if isinstance(current, str) else _value(field, value, 0.0 if current is None else current)
+        overrides[field] = value if isinstance(current, str) else parse_value(field, value, 0.0 if current is None else current)
     return name, overrides
 
 

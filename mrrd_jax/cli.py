@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from mrrd_jax.config import SOLVERS  # a light module: no JAX import at start-up
+
 
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train the diffusion model (DDPM) on walking data")
@@ -108,7 +110,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--data", default=None, help="ETH/UCY data folder (default: MRRD_DATA or ../shared/data/eth_ucy)")
     p.add_argument("--samples", type=int, default=None, help="override the sampler's samples per robot (B)")
     p.add_argument("--steps", type=int, default=None, help="override the sampler's denoising steps (S)")
-    p.add_argument("--solver", default=None, choices=("ddpm", "ddim"), help="override the sampler's reverse update")
+    p.add_argument("--solver", default=None, choices=SOLVERS, help="override the sampler's reverse update")
     p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
     p.add_argument("--no-progress", action="store_true")
 

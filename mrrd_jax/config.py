@@ -14,6 +14,9 @@ from typing import Any, Type, TypeVar
 T = TypeVar("T")
 
 
+SOLVERS = ("ddpm", "ddim")  # reverse updates of the sampler over its kept steps (mrrd_jax.diffusion.reverse_step)
+
+
 class ConfigError(ValueError):
     """A configuration value or file is invalid."""
 
@@ -153,8 +156,8 @@ class SamplerConfig:
     #                       DDIM measured no better than DDPM once x0 is clipped (same sweep)
     ddim_eta: float = 0.0  # DDIM only: 0 deterministic, 1 the DDPM variance
     x0_clip: float | None = 1.5  # clip of the predicted x0 to +-this (normalised units: 1.5 x position_scale = 6 m
-    #                              from the start per axis; the fastest urgency asks for ~4 m, 1.3 m/s x 3.1 s); None: the model's diffusion.clip_denoised; 0: no clip. The
-    #                              last training step has alpha_bar = 4e-6, so the unclipped x0 estimate of a
+    #                              from the start per axis; the fastest urgency asks for ~4 m, 1.3 m/s x 3.1 s);
+    #                              None: the model's diffusion.clip_denoised; 0: no clip. The last training step has alpha_bar = 4e-6, so the unclipped x0 estimate of a
     #                              respaced first step amplifies the model's error ~500x: at S = 4 unclipped, 71 %
     #                              of samples were infeasible, clipped 14 %
     guidance_step: float = 0.1  # m per inner guidance step and waypoint (after clipping)
@@ -206,8 +209,8 @@ class SamplerConfig:
             raise ConfigError(f"sampler.samples must be >= 1, got {self.samples}")
         if self.steps < 1:
             raise ConfigError(f"sampler.steps must be >= 1, got {self.steps}")
-        if self.solver not in ("ddpm", "ddim"):
-            raise ConfigError(f"sampler.solver must be 'ddpm' or 'ddim', got {self.solver!r}")
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"sampler.solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.x0_clip is not None and not self.x0_clip >= 0.0:
             raise ConfigError(f"sampler.x0_clip must be None or >= 0, got {self.x0_clip}")
         if not 0.0 <= self.ddim_eta <= 1.0:

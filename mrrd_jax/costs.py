@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mrrd_jax.world.maps import NO_OBSTACLE_DISTANCE, Map, safe_norm, sdf
+from mrrd_jax.world.maps import NO_OBSTACLE_DISTANCE, SAFE_NORM_EPS, Map, safe_norm, sdf
 
 __all__ = [
     "CostParams",
@@ -297,8 +297,8 @@ def constraint_windows(times: jax.Array, mask: jax.Array, horizon: int, params: 
 
 
 def _coordinate_norm(dx: jax.Array, dy: jax.Array) -> jax.Array:
-    """:func:`safe_norm` of the vector (dx, dy) given by coordinates."""
-    return jnp.sqrt(jnp.maximum(dx * dx + dy * dy, 1e-12))
+    """:func:`safe_norm` of the vector (dx, dy) given by coordinates (no minor axis of 2 to reduce)."""
+    return jnp.sqrt(jnp.maximum(dx * dx + dy * dy, SAFE_NORM_EPS))
 
 
 def _rank_weighted_top(penalty: jax.Array, top_m: int) -> jax.Array:

@@ -30,8 +30,6 @@ import numpy as np
 
 from mrrd_jax.diffusion import EpsFn, Schedule, apply_end_pin, apply_pins, reverse_step
 
-SOLVERS = ("ddpm", "ddim")  # reverse updates over the kept steps (mrrd_jax.diffusion)
-
 # guide(x (B,H,2) normalised, k () int32 sampling-step index) -> mean shift (B,H,2)
 GuideFn = Callable[[jax.Array, jax.Array], jax.Array]
 # grad_fn(x (B,H,2) normalised) -> dJ/dx (B,H,2), the cost's gradient in normalised units
@@ -75,11 +73,9 @@ def denoise(
     n_pins: (B,) int32 pins used per row; goal: (B, 2) normalised; urgency: (B,) int32;
     guide: optional mean shift (see :func:`make_guidance`); clip: clip of the predicted x0
     (0: none); end_pin: (B, 2) normalised value of the last waypoint, or None (free);
-    solver: "ddpm" or "ddim" (with ``eta``), see :func:`mrrd_jax.diffusion.reverse_step`. Returns (B, H, 2) normalised paths
-    (row b starts at pins[b, 0]).
+    solver: "ddpm" or "ddim" (with ``eta``), see :func:`mrrd_jax.diffusion.reverse_step`.
+    Returns (B, H, 2) normalised paths (row b starts at pins[b, 0]).
     """
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     b = keys.shape[0]
     x_init, noises = row_noise(keys, sched.num_steps, horizon)
     x = apply_end_pin(apply_pins(x_init, pins, n_pins), end_pin)
@@ -260,7 +256,7 @@ def guided_sample(eps_fn: EpsFn, sched: Schedule, keys: jax.Array, *, pins, n_pi
 
 
 __all__ = [
-    "SOLVERS", "GuidanceSettings", "GuideFn", "clip_per_waypoint", "denoise", "end_pinned_matrix", "end_pinned_smoother",
+    "GuidanceSettings", "GuideFn", "clip_per_waypoint", "denoise", "end_pinned_matrix", "end_pinned_smoother",
     "guided_sample", "make_guidance", "movable_mask", "pinned_smoother", "row_noise", "second_differences",
     "smooth_paths", "smoothing_matrices",
 ]

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mrrd_jax.config import DiffusionConfig
+from mrrd_jax.config import SOLVERS, DiffusionConfig
 
 
 @struct.dataclass
@@ -215,7 +215,7 @@ def reverse_step(
         std = jnp.where(k > 0, jnp.sqrt(var), 0.0)
         x = mean + mean_shift + std * noise
     else:
-        raise ValueError(f"solver must be 'ddpm' or 'ddim', got {solver!r}")
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     return apply_end_pin(apply_pins(x, pins, n_pins), end_pin)
 
 

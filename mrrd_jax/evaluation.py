@@ -26,6 +26,8 @@ from typing import Callable, NamedTuple
 import jax
 import numpy as np
 
+from mrrd_jax.config import SOLVERS
+
 PLANNERS = ("mrrd", "mrrd_sequential", "cobl", "orca")
 MRRD_PLANNERS = ("mrrd", "mrrd_sequential")
 CROWDS = ("ucy", "social_force")
@@ -75,8 +77,8 @@ def check_options(opt: EvalOptions, out: Path):
     if opt.planner not in MRRD_PLANNERS and (opt.samples is not None or opt.steps is not None
                                              or opt.solver is not None):
         raise EvalError(f"--samples/--steps/--solver set the MRRD sampler; --planner {opt.planner} does not use them")
-    if opt.solver is not None and opt.solver not in ("ddpm", "ddim"):
-        raise EvalError(f"--solver {opt.solver!r}: choose ddpm or ddim")
+    if opt.solver is not None and opt.solver not in SOLVERS:
+        raise EvalError(f"--solver {opt.solver!r}: choose one of {', '.join(SOLVERS)}")
     if opt.crowd not in CROWDS:
         raise EvalError(f"--crowd {opt.crowd!r}: unknown crowd; choose from {', '.join(CROWDS)}")
     if opt.predictor not in PREDICTORS:

@@ -27,7 +27,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 
 from mrrd_jax.config import PlanConfig, WorldConfig
-from mrrd_jax.rolling import _shard_map, make_rollout
+from mrrd_jax.rolling import make_rollout, shard_trials
 from mrrd_jax.segment import make_compiled_planner
 from mrrd_jax.world.scenarios import make_scenarios
 
@@ -49,7 +49,7 @@ def make_rollout_global(plan_fn, world: WorldConfig = WorldConfig(), predictor: 
     mesh = jax.sharding.Mesh(np.asarray(devices), ("trials",))
     spec = jax.sharding.PartitionSpec("trials")
     sharding = jax.sharding.NamedSharding(mesh, spec)
-    jitted = jax.jit(_shard_map(jax.vmap(make_rollout(plan_fn, world, predictor)), mesh, spec))
+    jitted = jax.jit(shard_trials(jax.vmap(make_rollout(plan_fn, world, predictor)), mesh, spec))
 
     def to_global(a):
         host = np.asarray(a)  # every process holds all T rows; each device takes its block

@@ -302,7 +302,7 @@ def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), pred
     # shard_map, not jit with in_shardings: every device runs the vmapped rollout on its own
     # trials (no communication), so XLA never has to partition the model's convolutions
     # (its SPMD partitioner rejects some batched convolutions, e.g. grouped ones)
-    jitted = jax.jit(_shard_map(batched, mesh, spec))
+    jitted = jax.jit(shard_trials(batched, mesh, spec))
 
     def run(keys, scenarios):
         t = keys.shape[0]
@@ -313,8 +313,9 @@ def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), pred
     return run
 
 
-def _shard_map(fn, mesh, spec):
-    """``jax.shard_map`` on current JAX; the experimental spelling on older releases (e.g. Colab's)."""
+def shard_trials(fn, mesh, spec):
+    """``fn(keys, scenarios)`` run per device on its block of the trial axis (``jax.shard_map`` on current
+    JAX; the experimental spelling on older releases, e.g. Colab's)."""
     if hasattr(jax, "shard_map"):
         return jax.shard_map(fn, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
     from jax.experimental.shard_map import shard_map

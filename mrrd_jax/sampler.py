@@ -167,13 +167,33 @@ def choose_samples(feasible: jax.Array, violation: jax.Array, urgency: jax.Array
     return jnp.where(any_ok, fastest, safest), any_ok
 
 
+def guidance_gradient(scene: SceneInputs, start: jax.Array, centres: jax.Array, times: jax.Array, cmask: jax.Array,
+                      scale: float, cfg: SamplerConfig, world: WorldConfig):
+    """grad_fn(x (R, H, 2) normalised) -> dJ/dx of the guidance cost of R rows (the denoiser's GradFn).
+
+    start (R, 2) m, centres (R, C, 2) m, times (R, C) int32, cmask (R, C) bool: each row's start
+    and sphere constraints; scale: m per normalised unit. What no sample changes (the prepared
+    scene, the constraint windows) is computed here, once per sampler call, not in every
+    evaluation of the guidance loop. Rows are independent, so the gradient of the rows' summed
+    cost is each row's own gradient.
+    """
+    weights, cparams = GuidanceWeights.from_config(cfg), CostParams.from_config(cfg, world)
+    prepared = prepare_scene(scene.humans, scene.human_mask, scene.world_map)
+    window = constraint_windows(times, cmask, scene.human_mask.shape[1], cparams)
+
+    def summed_cost(x):
+        paths = start[:, None, :] + scale * x
+        return jnp.sum(batched_total_cost(paths, centres, window, prepared, weights, cparams))
+
+    return jax.grad(summed_cost)
+
+
 def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world: WorldConfig, guided: bool = True):
     """Pure function generate(params, key, query, scene) -> SampleBatch (not yet jitted)."""
     mc = pcfg.model
     horizon = mc.horizon
     scale = mc.position_scale
     sched = make_schedule(pcfg.diffusion, sampling_steps(cfg, pcfg))
-    weights, cparams = GuidanceWeights.from_config(cfg), CostParams.from_config(cfg, world)
     max_pins = min(pcfg.diffusion.pinned, 2)
     settings = GuidanceSettings.of(cfg)
     x0_clip = pcfg.diffusion.clip_denoised if cfg.x0_clip is None else cfg.x0_clip
@@ -206,15 +226,8 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         n_pins = jnp.full((n * b,), max_pins, jnp.int32)
         goal_n = (goal_r - start_r) / mc.goal_scale
 
-        # what the cost needs that no sample changes, computed once for every guidance step
-        prepared = prepare_scene(scene.humans, scene.human_mask, scene.world_map)
-        window = constraint_windows(times_r, cmask_r, horizon, cparams)
-
-        def cost_of_normalised(x):  # (R, H, 2) normalised -> () sum of the rows' costs (rows independent)
-            paths = start_r[:, None, :] + scale * x
-            return jnp.sum(batched_total_cost(paths, centres_r, window, prepared, weights, cparams))
-
-        guidance = make_guidance(jax.grad(cost_of_normalised), movable, scale, sched, settings) if guided else None
+        guidance = (make_guidance(guidance_gradient(scene, start_r, centres_r, times_r, cmask_r, scale, cfg, world),
+                                  movable, scale, sched, settings) if guided else None)
         x = guided_sample(model, sched, keys, pins=pins, n_pins=n_pins, goal=goal_n, urgency=urg.reshape(-1),
                           horizon=horizon, guidance=guidance, smoother=smoother, clip=x0_clip,
                           solver=cfg.solver, eta=cfg.ddim_eta)

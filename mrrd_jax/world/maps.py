@@ -76,7 +76,10 @@ class Map:
     bounds: jax.Array  # (4,) float32: xmin, ymin, xmax, ymax in m
 
 
-def safe_norm(x: jax.Array, axis: int = -1, eps: float = 1e-12) -> jax.Array:
+SAFE_NORM_EPS = 1e-12  # m^2, squared-norm floor of safe_norm (its gradient is 0 below it)
+
+
+def safe_norm(x: jax.Array, axis: int = -1, eps: float = SAFE_NORM_EPS) -> jax.Array:
     """Euclidean norm along `axis` with a finite gradient everywhere.
 
     Computes sqrt(max(sum x^2, eps)): exact for |x| >= sqrt(eps) (1e-6 m by default), floored

@@ -12,6 +12,8 @@
 
 Each pair runs interleaved (old, new, old, new, ...) after compiling both; medians are reported
 with compile time apart, the largest output difference, and the load before and after.
+3. The forward's cost per row at several batch sizes (one 6-robot root is 96 rows; a vmapped
+   batch of 16 such trials is 1536): what batching trials can buy on this machine.
 """
 
 from __future__ import annotations
@@ -115,17 +117,41 @@ def bench_guidance(rows: int, humans: int, repeats: int) -> dict:
             "compile_s": {"reference": old_compile, "batched": new_compile}}
 
 
+def forward_per_row(planner, rows: list[int], repeats: int) -> list[dict]:
+    """Median forward time per row of the bundled U-net at several batch sizes (what batching buys)."""
+    gd, h = planner.graphdef, planner.horizon
+    out = []
+    for r in rows:
+        x = jax.random.normal(jax.random.PRNGKey(r), (r, h, 2))
+        ints = jnp.zeros((r,), jnp.int32)
+        fwd, compile_s = _compiled(lambda p, x: nnx.merge(gd, p)(x, ints + 5, jnp.zeros((r, 2)), ints + 60, ints + 2),
+                                   planner.params, x)
+        jax.block_until_ready(fwd(planner.params, x))
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fwd(planner.params, x))
+            times.append(time.perf_counter() - t0)
+        med = float(np.median(times))
+        out.append({"rows": r, "median_s": med, "us_per_row": 1e6 * med / r, "compile_s": compile_s})
+        print(out[-1], flush=True)
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rows", type=int, default=240, help="paths per call (robots x samples)")
     ap.add_argument("--humans", type=int, default=15)
     ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--batch-rows", type=int, nargs="*", default=[96, 240, 480, 960, 1536],
+                    help="row counts of the per-row forward sweep (96: one 6-robot root, 1536: 16 of them)")
     ap.add_argument("--out", default=str(common.RESULTS / "bench_kernels.json"))
     args = ap.parse_args(argv)
     machine = common.machine_info()  # at the start: its load average is the load before
     planner = load_planner()
     result = {"what": __doc__.strip().splitlines()[0], "forward": bench_forward(planner, args.rows, args.repeats),
-              "guidance_gradient": bench_guidance(args.rows, args.humans, args.repeats)}
+              "guidance_gradient": bench_guidance(args.rows, args.humans, args.repeats),
+              "forward_per_row": forward_per_row(planner, args.batch_rows, max(5, args.repeats // 5))}
     result["machine"] = common.machine_with_load(machine)
     common.write_json(args.out, result)
     print({k: result[k] for k in ("forward", "guidance_gradient")})

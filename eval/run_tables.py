@@ -1,8 +1,13 @@
 """Reproduce the structure of the paper's Tables I-IV (and Fig. 4) with `mrrd-jax eval` cells.
 
-    python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3] [--out eval/results/tables]
+    python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3]
+                              [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force] [--out eval/results/tables]
 
-Results go to <out>/<planner>/<predictor>/ (one folder per cell, RESULTS.md, machine_load.json).
+Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
+machine_load.json), variant = safety_<on|off>_k<K>_<crowd> for the MRRD planners and <crowd>
+for the baselines. (The folders directly under <out>/<planner>/<predictor>/ are the earlier runs,
+before the safety layer, --execute and the crowd capacity sized to the scene existed: 24 human
+slots, which dropped the later walkers of busy windows.)
 
 Table I/II: empty map, 6, 9, 12, 15 robots. Table III/IV: 10 robots on empty, simple,
 spheres_sparse, spheres. UCY crowds (zara1, zara2, univ; never seen in training), perfect or
@@ -67,13 +72,14 @@ def _table(title, first, names, keys, rows, summary_of, paper_safety, paper_timi
     cols = [f"{n} ours / paper" for n in names] + ["T_P (s) ours / paper", "T_T (s) ours / paper", "Acc ours / paper"]
     cols += list(extra)
     lines = [f"## {title}", "", f"| {first} | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-    field = {"arrived": "arrival", "halted": "halted"}
+    field = {"arrived": "arrival", "halted": "halted", "R-H full": "rh_full", "SR full": "sr_full", "R-H seen": "rh_seen",
+             "walkers": "walkers"}
     for r, s in present:
         ps = paper_safety[r] if paper_safety else (None,) * len(keys)
         pt = paper_timing[r] if paper_timing else (None,) * 3
         cells = [_pair(s[k], p) for k, p in zip(keys, ps)]
         cells += [_pair(s["tp"], pt[0], 1), _pair(s["tt"], pt[1], 1), _pair(s["acc"], pt[2], 3)]
-        cells += [fmt(s.get(field[e])) for e in extra]
+        cells += [fmt(s.get(field[e]), 1 if e == "walkers" else 2) for e in extra]
         lines.append(f"| {r} | " + " | ".join(cells) + " |")
     return lines + [""]
 
@@ -125,7 +131,15 @@ def machine_line(summaries: dict, loads: dict) -> str:
     return "; ".join(f"{desc} ({', '.join(names)})" for desc, names in by_machine.items())
 
 
-def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd") -> None:
+def variant_name(planner: str, safety: str | None, execute: int, crowd: str) -> str:
+    """The folder of one table set under <out>/<planner>/<predictor>/."""
+    if planner.startswith("mrrd"):
+        return f"safety_{safety or 'on'}_k{execute}_{crowd}"
+    return crowd
+
+
+def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
+                  safety: str | None = None, execute: int = 16, crowd: str = "ucy") -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -133,25 +147,40 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
 
     lines = [f"# Tables I-IV: planner `{planner}`, {predictor} prediction", "",
              "Each cell: ours / the paper's row for the same planner (\"-\": not in the paper). "
-             "All planners side by side: ../../COMPARISON_perfect.md.", ""]
-    if predictor != "perfect":
+             "All planners side by side: ../../../COMPARISON_perfect.md (earlier runs).", ""]
+    if predictor != "perfect" and planner.startswith("mrrd"):
+        table = ("PREDICTION_MARGIN_RATE_WITH_SAFETY" if (safety or "on") == "on" else "PREDICTION_MARGIN_RATE")
+        from mrrd_jax import evaluation
+
+        rate = getattr(evaluation, table).get(predictor, 0.0)
         lines += ["The paper reports perfect prediction only: its rows are shown for reference, not as a like-for-like "
-                  "comparison. The harness adds SamplerConfig.prediction_margin_rate = "
-                  "mrrd_jax.evaluation.PREDICTION_MARGIN_RATE for this predictor (MRRD planners).", ""]
+                  f"comparison. The harness sets SamplerConfig.prediction_margin_rate = {rate} m/s for this predictor "
+                  f"(mrrd_jax.evaluation.{table}).", ""]
+    crowd_text = ("UCY crowds replayed (zara1, zara2, univ; every walker of a window kept)" if crowd == "ucy" else
+                  "social-force crowds (10-20 humans" + (", reacting to the robots inside the rollout)"
+                                                        if planner.startswith("mrrd") else ", precomputed, non-reactive)"))
+    setting = (f" Safety layer {safety or 'on'}, K = {execute} steps executed per plan "
+               f"({execute * WorldConfig().dt:.1f} s)." if planner.startswith("mrrd") else "")
     lines += [
-             f"{trials} trials per cell, UCY crowds (zara1, zara2, univ), seed 0, "
+             f"{trials} trials per cell, {crowd_text}, seed 0, "
              + ("bundled model, default PlanConfig." if planner.startswith("mrrd") else
-                "the baseline's default configuration (recorded in each cell's summary.json)."),
+                "the baseline's default configuration (recorded in each cell's summary.json).") + setting,
+             "R-H and SR count robot-human collisions until the last robot arrives (the paper's window); "
+             "R-H full and SR full over the full recorded timeline (17.6 s), robots parked at their goals included. "
+             "R-H seen: only the collisions that began more than 0.2 s after the human first appeared (a replayed "
+             "walker appears where the recording first saw it, sometimes right next to a robot). "
+             "walkers: people who walk through the trial (mean per trial).",
              f"Machine: {machine_line(summaries, loads)}. Paper: AMD Threadripper 3990X + RTX 3090 Ti.", ""]
     any_s = next(iter(summaries.values()), None)
     if any_s:
         lines += [f"Collision semantics: {any_s.get('collision_semantics', '')}", ""]
     paper = paper_rows(planner)
+    extra = ("R-H full", "SR full", "R-H seen", "arrived", "halted", "walkers")
     lines += _table("Table I/II: empty map", "robots", ("R-R", "R-H", "SR", "GR (m)"), ("rr", "rh", "sr", "gr"), (6, 9, 12, 15),
-                    lambda n: summaries.get(f"t1_empty_{n}"), paper[0], paper[1], extra=("arrived", "halted"))
+                    lambda n: summaries.get(f"t1_empty_{n}"), paper[0], paper[1], extra=extra)
     lines += _table("Table III/IV: 10 robots, obstacle maps", "map", ("R-R", "R-H", "R-O", "SR", "GR (m)"),
                     ("rr", "rh", "ro", "sr", "gr"), ("empty", "simple", "spheres_sparse", "spheres"),
-                    lambda m: summaries.get(f"t3_{m}_10"), paper[2], paper[3])
+                    lambda m: summaries.get(f"t3_{m}_10"), paper[2], paper[3], extra=extra)
     human_acc = _human_acceleration([out / name / "trials.npz" for name in summaries])
     lines += ["Acc here is the mean |second difference| / dt^2 of executed positions at dt = 0.1 s up to each robot's "
               "arrival (m/s^2); the paper does not define its finite difference, and its public code differentiates at "
@@ -164,14 +193,15 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
             times = [t for rec in (out / name / "trials.jsonl").read_text().splitlines() if rec.strip()
                      for t in json.loads(rec)["planning_times"] if t is not None]
             hist[f"{name.split('_')[-1]} robots"] = np.asarray(times)
+    budget = execute * WorldConfig().dt  # s: the next plan is due after K executed steps
     if hist:
         from mrrd_jax.viz import planning_time_histogram
 
-        planning_time_histogram(hist, out / "fig4_planning_times.png", budget=1.6)
+        planning_time_histogram(hist, out / "fig4_planning_times.png", budget=budget)
         lines += ["![planning times per horizon](fig4_planning_times.png)", ""]
         for k, v in hist.items():
             lines.append(f"- {k}: per-horizon planning time median {np.median(v):.2f} s, p95 {np.percentile(v, 95):.2f} s, "
-                         f"{np.mean(v > 1.6):.1%} of horizons over the 1.6 s budget ({v.size} horizons)")
+                         f"{np.mean(v > budget):.1%} of horizons over the {budget:.1f} s budget (K x dt; {v.size} horizons)")
         lines.append("")
     if loads:
         cpus = sorted({v["cpus"] for v in loads.values() if v.get("cpus")})
@@ -179,7 +209,9 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
         lines += [f"Machine load (1-min load average before/after each cell, {cores} cores): "
                   + ", ".join(f"{k} {v['loadavg_before'][0]:.1f}/{v['loadavg_after'][0]:.1f}" for k, v in loads.items())
                   + ". T_P is wall-clock planning time and grows with load.", ""]
-    lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s`." % (trials, predictor, planner), ""]
+    flags = (f" --safety {safety or 'on'} --execute {execute}" if planner.startswith("mrrd") else "") + f" --crowd {crowd}"
+    lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
+        trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
 
 
@@ -189,10 +221,16 @@ def main() -> None:
     ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity"))
     ap.add_argument("--planner", default="mrrd")
     ap.add_argument("--tables", type=int, nargs="+", default=[1, 3])
+    ap.add_argument("--safety", default=None, choices=("on", "off"), help="MRRD planners' safety layer (default on)")
+    ap.add_argument("--execute", type=int, default=16, choices=(4, 8, 16), help="K, steps executed per plan")
+    ap.add_argument("--crowd", default="ucy", choices=("ucy", "social_force"))
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
-    out = Path(args.out) / args.planner / args.predictor
+    mrrd = args.planner.startswith("mrrd")
+    safety = (args.safety or "on") if mrrd else args.safety
+    out = Path(args.out) / args.planner / args.predictor / variant_name(args.planner, safety, args.execute, args.crowd)
+    report = dict(safety=safety, execute=args.execute, crowd=args.crowd)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -200,11 +238,12 @@ def main() -> None:
     if args.report_only:
         done = {name: json.loads((out / name / "summary.json").read_text())
                 for name, _, _ in cells(args.tables) if (out / name / "summary.json").exists()}
-        write_results(out, done, args.predictor, args.trials, args.planner)
+        write_results(out, done, args.predictor, args.trials, args.planner, **report)
         print(f"wrote {out / 'RESULTS.md'} ({len(done)} cells)")
         return
     for name, m, n in cells(args.tables):
-        opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd="ucy", predictor=args.predictor, planner=args.planner, seed=0)
+        opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
+                          planner=args.planner, seed=0, safety=safety, execute=args.execute)
         load_before = common.load_average()
         t0 = time.perf_counter()
         summaries[name] = run_eval(opt, out / name)
@@ -215,8 +254,9 @@ def main() -> None:
             loads[name] = {"loadavg_before": load_before, "loadavg_after": common.load_average(),
                            "cpus": common.machine_info()["cpu_count"], "wall_s": wall, "trials_run": ran}
         common.write_json(loads_file, loads)
-        print(name, json.dumps({k: summaries[name][k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc")}, default=float), flush=True)
-        write_results(out, summaries, args.predictor, args.trials, args.planner)
+        keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival")
+        print(name, json.dumps({k: summaries[name][k] for k in keys}, default=float), flush=True)
+        write_results(out, summaries, args.predictor, args.trials, args.planner, **report)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ _LAZY = {
     "CBSConfig": "mrrd_jax.config",
     "SamplerConfig": "mrrd_jax.config",
     "WorldConfig": "mrrd_jax.config",
+    "SafetyConfig": "mrrd_jax.config",
+    "safe_step": "mrrd_jax.safety",
     "ModelConfig": "mrrd_jax.config",
     "DiffusionConfig": "mrrd_jax.config",
     "TrainConfig": "mrrd_jax.config",

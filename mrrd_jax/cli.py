@@ -54,6 +54,7 @@ def _add_demo(sub) -> None:
     p.add_argument("--data", default=None, help="ETH/UCY data folder (default: MRRD_DATA or ../shared/data/eth_ucy)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-gif", action="store_true")
+    p.add_argument("--safety", default="on", choices=("on", "off"), help="the reactive safety layer (default on)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -64,7 +65,8 @@ def cmd_demo(args) -> int:
         raise SystemExit(f"--robots must be >= 1, got {args.robots}")
     _check_writable(args.out)
     summary = run_demo(args.out, robots=args.robots, map_name=args.map, crowd=args.crowd, data=args.data,
-                       seed=args.seed, gif=not args.no_gif, progress=not args.no_progress)
+                       seed=args.seed, gif=not args.no_gif, progress=not args.no_progress,
+                       safety=args.safety == "on")
     print(format_metrics(summary))
     print(f"wrote {Path(args.out) / 'metrics.json'}" + ("" if args.no_gif else f", {Path(args.out) / 'demo.gif'}") + f", {Path(args.out) / 'trial.png'}")
     return 0
@@ -111,6 +113,10 @@ def _add_eval(sub) -> None:
     p.add_argument("--samples", type=int, default=None, help="override the sampler's samples per robot (B)")
     p.add_argument("--steps", type=int, default=None, help="override the sampler's denoising steps (S)")
     p.add_argument("--solver", default=None, choices=SOLVERS, help="override the sampler's reverse update")
+    p.add_argument("--safety", default=None, choices=("on", "off"),
+                   help="the reactive safety layer at every executed step (MRRD planners; default on)")
+    p.add_argument("--execute", type=int, default=16, choices=(4, 8, 16),
+                   help="K, steps executed per plan before replanning (default 16 = 1.6 s)")
     p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
     p.add_argument("--no-progress", action="store_true")
 
@@ -120,10 +126,11 @@ def cmd_eval(args) -> int:
 
     opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
                       planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps,
-                      solver=args.solver)
+                      solver=args.solver, safety=args.safety, execute=args.execute)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
-    print(json.dumps({k: summary[k] for k in ("rr", "rh", "ro", "sr", "gr", "tp", "tt", "acc", "arrival", "trials")}, default=float))
+    keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")
+    print(json.dumps({k: summary[k] for k in keys}, default=float))
     return 0
 
 

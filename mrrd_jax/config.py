@@ -290,15 +290,63 @@ class CBSConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class SafetyConfig:
+    """The reactive safety layer run at every executed step (:mod:`mrrd_jax.safety`).
+
+    It keeps each robot's next step as close to its plan as the humans it OBSERVES now (no
+    prediction), the other robots and the obstacles allow. ``enabled=False`` executes the plans
+    exactly as before the layer existed (bit for bit).
+    """
+
+    enabled: bool = True  # run the layer at every executed step
+    look_ahead: float = 1.0  # s, tau: velocities that would meet a human / robot within this are avoided
+    human_margin: float = 0.1  # m, added to the robot-human collision distance (0.45 m)
+    robot_margin: float = 0.05  # m, added to the robot-robot collision distance (0.30 m)
+    obstacle_margin: float = 0.05  # m, added to the robot radius for the obstacle clearance
+    obstacle_time: float = 0.3  # s, the SDF may approach its clearance at most at (sdf - clearance) / this
+    max_acceleration: float = 8.0  # m/s^2, |v_next - v_now| / dt. Tuning seed 1000 (15 robots, UCY, constant-velocity
+    #                                prediction, 20 trials; eval/results/tune_safety.json): R-H 0.70 without the layer,
+    #                                0.40 at 5 m/s^2, 0.30 at 8; collisions with a human seen for more than 0.2 s
+    #                                (rh_seen) 0.65 -> 0.05 -> 0.00. The plans themselves reach ~4 m/s^2 at their joins
+    max_speed: float | None = None  # m/s; None: SamplerConfig.speed_limit (the same robot)
+    human_neighbours: int = 8  # nearest observed humans given a constraint
+    robot_neighbours: int = 4  # nearest other robots given a constraint
+    obstacle_neighbours: int = 2  # nearest obstacles given a constraint
+    return_speed: float = 0.5  # m/s, once every robot has arrived (nothing is planned) a robot the layer moved
+    #                            walks back to its goal at this speed
+
+    def __post_init__(self):
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"safety.enabled must be a bool, got {self.enabled!r}")
+        for name in ("look_ahead", "obstacle_time", "max_acceleration", "return_speed"):
+            if not float(getattr(self, name)) > 0.0:
+                raise ConfigError(f"safety.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("human_margin", "robot_margin", "obstacle_margin"):
+            if not float(getattr(self, name)) >= 0.0:
+                raise ConfigError(f"safety.{name} must be >= 0 m, got {getattr(self, name)!r}")
+        if self.max_speed is not None and not float(self.max_speed) > 0.0:
+            raise ConfigError(f"safety.max_speed must be None or > 0 m/s, got {self.max_speed!r}")
+        for name in ("human_neighbours", "robot_neighbours", "obstacle_neighbours"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"safety.{name} must be an int >= 1, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class PlanConfig:
-    """Everything ``plan_segment`` needs besides the model: sampler, search bounds, world conventions."""
+    """Everything ``plan_segment`` needs besides the model: sampler, search bounds, world conventions.
+
+    ``safety`` is the execution's reactive layer (used by the rollouts, not by ``plan_segment``).
+    """
 
     sampler: SamplerConfig = dataclasses.field(default_factory=SamplerConfig)
     cbs: CBSConfig = dataclasses.field(default_factory=CBSConfig)
     world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
+    safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
 
     def __post_init__(self):
-        for name, cls in (("sampler", SamplerConfig), ("cbs", CBSConfig), ("world", WorldConfig)):
+        for name, cls in (("sampler", SamplerConfig), ("cbs", CBSConfig), ("world", WorldConfig),
+                          ("safety", SafetyConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"PlanConfig.{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
 

@@ -2,7 +2,8 @@
 
 6 robots on the empty 20 m x 20 m map, a UCY crowd replayed from the data folder when one is
 found (option ``--data`` or the ``MRRD_DATA`` variable, else ``../shared/data/eth_ucy`` next to
-the repository), otherwise a social-force crowd; the bundled model; perfect prediction. The
+the repository), otherwise a social-force crowd; the bundled model; perfect prediction; the
+reactive safety layer on (``--safety off`` executes the plans as they are). The
 rolling-horizon loop runs from Python so every horizon's planning time is measured (the
 compiled programs are warmed up first and their compile time reported on its own). Writes
 ``metrics.json``, ``demo.gif`` and ``trial.png`` into ``--out``.
@@ -41,20 +42,22 @@ def run_demo(
     seed: int = 0,
     gif: bool = True,
     progress: bool = True,
+    safety: bool = True,
 ) -> dict:
     from tqdm.auto import tqdm
 
     from mrrd_jax.config import WorldConfig
     from mrrd_jax.metrics import halted_from_status, trial_metrics
-    from mrrd_jax.rolling import first_state, rollout_host
-    from mrrd_jax.config import PlanConfig
+    from mrrd_jax.config import PlanConfig, SafetyConfig
+    from mrrd_jax.rolling import first_state, resolved_safety, rollout_host
     from mrrd_jax.segment import default_planner, plan_segment, warm_up
     from mrrd_jax.world.scenarios import make_scenarios
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     world = WorldConfig()
-    config = PlanConfig(world=world)
+    config = PlanConfig(world=world, safety=SafetyConfig(enabled=safety))
+    layer = resolved_safety(config)
     t_start = time.perf_counter()
     kind, root = _pick_crowd(crowd, data)
     planner = default_planner()
@@ -67,12 +70,12 @@ def run_demo(
 
     # warm-up: compile the root sampler, the search step and the per-horizon glue once
     t0 = time.perf_counter()
-    rollout_host(scenario, plan, key, world, "perfect", max_iterations=1)
+    rollout_host(scenario, plan, key, world, "perfect", max_iterations=1, safety=layer)
     warm_up(first_state(scenario, key, world), planner, config=config)  # the search step too
     compile_s = time.perf_counter() - t0
 
     bar = tqdm(total=world.max_iterations, desc="horizons", unit="horizon", disable=not progress)
-    result, times = rollout_host(scenario, plan, key, world, "perfect", progress=lambda _: bar.update(1))
+    result, times = rollout_host(scenario, plan, key, world, "perfect", progress=lambda _: bar.update(1), safety=layer)
     bar.close()
     m = trial_metrics(
         result.positions, scenario.goals, scenario.robot_mask, result.human_positions, result.human_present,
@@ -81,9 +84,10 @@ def run_demo(
     )
     summary = {
         "robots": robots, "map": map_name, "crowd": kind, "data_root": str(root) if root else None,
-        "predictor": "perfect", "seed": seed, "model": planner.path,
+        "predictor": "perfect", "seed": seed, "model": planner.path, "safety": "on" if safety else "off",
         "compile_s": compile_s, "planning_times_s": [None if np.isnan(t) else float(t) for t in times],
         "expansions": np.asarray(result.expansions).tolist(), "metrics": m,
+        "safety_adjusted_steps": int(np.asarray(result.adjusted).sum()),
     }
     (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float))
     from mrrd_jax.viz import animate_trial, plot_trial
@@ -111,6 +115,8 @@ def format_metrics(summary: dict) -> str:
         ("planning time T_P (s)", f"{m['tp']:.2f}"),
         ("mean acceleration (m/s^2)", f"{m['acc']:.3f}"),
         ("min robot-human distance (m)", f"{m['min_human_distance']:.2f}"),
+        ("safety layer", summary.get("safety", "on") + (f" ({summary['safety_adjusted_steps']} robot-steps adjusted)"
+                                                        if "safety_adjusted_steps" in summary else "")),
         ("compile time (s, once)", f"{summary['compile_s']:.1f}"),
     ]
     width = max(len(r[0]) for r in rows)

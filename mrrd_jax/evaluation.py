@@ -58,6 +58,40 @@ class EvalOptions:
     samples: int | None = None  # override SamplerConfig.samples
     steps: int | None = None  # override SamplerConfig.steps
     solver: str | None = None  # override SamplerConfig.solver ("ddpm" or "ddim")
+    safety: str | None = None  # "on" | "off": the reactive safety layer of the MRRD planners (None: on);
+    #                            the baselines have none (None, recorded as None)
+    execute: int = 16  # K, steps executed per plan (4, 8 or 16; the time cap stays 11 x 16 steps)
+    reactive: bool | None = None  # social-force humans react to the robots inside the rollout (None: yes for
+    #                               --crowd social_force with an MRRD planner; the baselines run the
+    #                               precomputed, non-reactive crowd; a UCY replay cannot react)
+
+
+SAFETY_CHOICES = ("on", "off")
+EXECUTE_CHOICES = (4, 8, 16)
+# what a result folder written before an option existed ran with (resume compares against these)
+_LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
+                   "execute": lambda opts: 16, "reactive": lambda opts: False}
+
+
+def resolved_options(opt: EvalOptions) -> EvalOptions:
+    """``opt`` with its defaults made explicit: ``safety`` None -> "on" for the MRRD planners;
+    ``reactive`` None -> True for ``--crowd social_force`` with an MRRD planner, else False."""
+    mrrd = opt.planner in MRRD_PLANNERS
+    if opt.safety is None and mrrd:
+        opt = dataclasses.replace(opt, safety="on")
+    if opt.reactive is None:
+        opt = dataclasses.replace(opt, reactive=mrrd and opt.crowd == "social_force")
+    return opt
+
+
+def execution_world(execute: int, base=None):
+    """The WorldConfig of ``--execute K``: K steps per plan, as many horizons as keep the default
+    time cap (11 x 16 = 176 steps = 17.6 s)."""
+    from mrrd_jax.config import WorldConfig
+
+    base = WorldConfig() if base is None else base
+    total = WorldConfig.max_iterations * WorldConfig.execute
+    return dataclasses.replace(base, execute=int(execute), max_iterations=-(-total // int(execute)))
 
 
 def check_options(opt: EvalOptions, out: Path):
@@ -77,6 +111,17 @@ def check_options(opt: EvalOptions, out: Path):
     if opt.planner not in MRRD_PLANNERS and (opt.samples is not None or opt.steps is not None
                                              or opt.solver is not None):
         raise EvalError(f"--samples/--steps/--solver set the MRRD sampler; --planner {opt.planner} does not use them")
+    if opt.safety is not None and opt.safety not in SAFETY_CHOICES:
+        raise EvalError(f"--safety {opt.safety!r}: choose one of {', '.join(SAFETY_CHOICES)}")
+    if opt.planner not in MRRD_PLANNERS and opt.safety is not None:
+        raise EvalError(f"--safety sets the MRRD planners' reactive layer; --planner {opt.planner} has none")
+    if isinstance(opt.execute, bool) or opt.execute not in EXECUTE_CHOICES:
+        raise EvalError(f"--execute {opt.execute!r}: choose one of {', '.join(map(str, EXECUTE_CHOICES))}")
+    if opt.planner not in MRRD_PLANNERS and opt.execute != 16:
+        raise EvalError(f"--execute sets the MRRD replanning cadence; --planner {opt.planner} does not use it")
+    if opt.reactive and (opt.crowd != "social_force" or opt.planner not in MRRD_PLANNERS):
+        raise EvalError("a reactive crowd needs --crowd social_force and an MRRD planner (a replay cannot react; "
+                        "the baselines run the precomputed crowd)")
     if opt.solver is not None and opt.solver not in SOLVERS:
         raise EvalError(f"--solver {opt.solver!r}: choose one of {', '.join(SOLVERS)}")
     if opt.crowd not in CROWDS:
@@ -109,19 +154,29 @@ def check_options(opt: EvalOptions, out: Path):
 # (all robots arrived 0.80 -> 0.40, GR 0.22 -> 0.32 m); 0.4 gave R-H 0.63 but GR 0.60 m.
 # A predictor missing here gets no margin.
 PREDICTION_MARGIN_RATE = {"perfect": 0.0, "constant_velocity": 0.2}
+# With the reactive safety layer on, the layer keeps the clearance the margin bought, and the margin
+# only costs goal reaching: on the same tuning seed (15 robots, 20 trials, eval/results/tune_safety.json)
+# margin 0.2 / 0.1 / 0.0 gave all robots arrived 0.10 / 0.65 / 0.75, GR 0.35 / 0.19 / 0.14 m, at
+# R-H 0.30 / 0.30 / 0.30 (collisions with humans seen for more than 0.2 s: 0.00 / 0.05 / 0.00).
+PREDICTION_MARGIN_RATE_WITH_SAFETY = {"perfect": 0.0, "constant_velocity": 0.0}
 
 
 def eval_plan_config(opt: EvalOptions, base=None):
     """The PlanConfig an evaluation of ``opt`` runs by default: ``base`` (None: defaults) with the
-    predictor's prediction margin and the ``--samples`` / ``--steps`` / ``--solver`` overrides."""
+    predictor's prediction margin (PREDICTION_MARGIN_RATE, or PREDICTION_MARGIN_RATE_WITH_SAFETY
+    with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
+    on unless ``--safety off``, and ``--execute K`` (:func:`execution_world`)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
     changes = {k: v for k, v in (("samples", opt.samples), ("steps", opt.steps), ("solver", opt.solver))
                if v is not None}
-    margin = PREDICTION_MARGIN_RATE.get(opt.predictor, 0.0)
+    safety = dataclasses.replace(base.safety, enabled=opt.safety != "off")
+    margins = PREDICTION_MARGIN_RATE_WITH_SAFETY if safety.enabled else PREDICTION_MARGIN_RATE
+    margin = margins.get(opt.predictor, 0.0)
     sampler = dataclasses.replace(base.sampler, prediction_margin_rate=margin, **changes)
-    return dataclasses.replace(base, sampler=sampler)
+    world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
+    return dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
 
 
 def _baseline_config(name: str) -> dict:
@@ -159,11 +214,13 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
     Planner (None: the bundled model); data_root: ETH/UCY folder for ``--crowd ucy``.
     """
     from mrrd_jax.config import PlanConfig, WorldConfig
-    from mrrd_jax.rolling import first_state, rollout_host
+    from mrrd_jax.rolling import first_state, resolved_safety, rollout_host
     from mrrd_jax.segment import default_planner, plan_segment, warm_up
     from mrrd_jax.world.scenarios import make_scenarios
 
-    scenarios = make_scenarios(opt.seed, opt.trials, opt.robots, opt.map, opt.crowd, data_root=data_root)
+    opt = resolved_options(opt)
+    scenarios = make_scenarios(opt.seed, opt.trials, opt.robots, opt.map, opt.crowd, data_root=data_root,
+                               reactive=bool(opt.reactive))
     keys = jax.random.split(jax.random.PRNGKey(opt.seed), opt.trials)
     if opt.planner in MRRD_PLANNERS:
         config = eval_plan_config(opt) if config is None else config
@@ -175,8 +232,11 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
         def plan(key, state):
             return plan_segment(state, planner, key=key, config=config, sequential_root=sequential)
 
+        safety = resolved_safety(config)
+
         def run(scenario, key, max_iterations=None):
-            return rollout_host(scenario, plan, key, config.world, opt.predictor, max_iterations=max_iterations)
+            return rollout_host(scenario, plan, key, config.world, opt.predictor, max_iterations=max_iterations,
+                                safety=safety)
 
         def warm(scenario, key):  # one horizon compiles the glue; warm_up also the search step
             run(scenario, key, max_iterations=1)
@@ -210,14 +270,33 @@ def _read_plan_config(path: Path):
         raise EvalError(f"{path}: unreadable plan configuration ({exc}); use another --out") from exc
 
 
+def _saved_plan_config(path: Path):
+    """The PlanConfig recorded in ``path``; one written before the safety layer existed ran without it."""
+    config = _read_plan_config(path)
+    if "safety" not in json.loads(path.read_text()):
+        config = dataclasses.replace(config, safety=dataclasses.replace(config.safety, enabled=False))
+    return config
+
+
+def _comparable(config):
+    """``config`` with the settings of a disabled safety layer dropped (they change nothing)."""
+    if config.safety.enabled:
+        return config
+    return dataclasses.replace(config, safety=type(config.safety)(enabled=False))
+
+
 def _check_resume(out: Path, opt: EvalOptions, config) -> None:
     """Refuse to resume a folder written with other options or another plan configuration."""
     opts_file, cfg_file = out / "options.json", out / "plan_config.json"
-    # an options field added since the folder was written counts as its default (None)
-    if opts_file.exists() and {**{f.name: None for f in dataclasses.fields(EvalOptions) if f.default is None},
-                               **json.loads(opts_file.read_text())} != dataclasses.asdict(opt):
-        raise EvalError(f"{out}: holds a run with other options ({opts_file}); use another --out")
-    if config is not None and cfg_file.exists() and _read_plan_config(cfg_file) != config:
+    if opts_file.exists():
+        saved = json.loads(opts_file.read_text())
+        # an options field added since the folder was written counts as what that run did
+        # (_LEGACY_OPTIONS), or else as its default (None)
+        legacy = {name: rule(saved) for name, rule in _LEGACY_OPTIONS.items()}
+        defaults = {f.name: None for f in dataclasses.fields(EvalOptions) if f.default is None}
+        if {**defaults, **legacy, **saved} != dataclasses.asdict(opt):
+            raise EvalError(f"{out}: holds a run with other options ({opts_file}); use another --out")
+    if config is not None and cfg_file.exists() and _comparable(_saved_plan_config(cfg_file)) != _comparable(config):
         raise EvalError(f"{out}: holds a run with another plan configuration ({cfg_file}); use another --out")
 
 
@@ -232,6 +311,9 @@ def trial_arrays(scenario, result, times) -> dict:
         arrival_step=np.asarray(result.arrival_step), status=np.asarray(result.status),
         planned_flag=np.asarray(result.planned_flag), expansions=np.asarray(result.expansions),
         planning_times=np.asarray(times, np.float64),
+        walkers=np.asarray(np.sum(np.any(np.asarray(result.human_present), axis=1)), np.int32),
+        safety_adjusted=(np.zeros(np.asarray(result.positions).shape[:1] + (np.asarray(result.positions).shape[1] - 1,), bool)
+                         if result.adjusted is None else np.asarray(result.adjusted)),
     )
 
 
@@ -249,6 +331,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
 
     out = Path(out)
     root, _ = check_options(opt, out)
+    opt = resolved_options(opt)
     runner = trial_runner(opt, config=config, planner=planner, data_root=root)  # fails before any file is written
     config, world, scenarios, keys = runner.config, runner.world, runner.scenarios, runner.keys
     _check_resume(out, opt, config)
@@ -296,8 +379,10 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "planner": opt.planner, "seed": opt.seed, "compile_s": compile_s,
         "trials_run": opt.trials - resumed,  # computed by this call (the rest were resumed from the folder)
         "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
+        "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
-                    "world": dataclasses.asdict(world)} if config is not None else
+                    "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
+                   if config is not None else
                    {"world": dataclasses.asdict(world), opt.planner: _baseline_config(opt.planner)}),
         "model": runner.model_path,
         "machine": machine_info(),
@@ -310,7 +395,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
 
 def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str | Path, crowd: str = "ucy",  # noqa: A002
              predictor: str = "perfect", planner: str = "mrrd", seed: int = 0, data: str | None = None,
-             config=None, model=None, progress: bool = True) -> dict:
+             config=None, model=None, progress: bool = True, safety: str | None = None, execute: int = 16) -> dict:
     """The function behind ``mrrd-jax eval``: run (or resume) one evaluation, return its summary.
 
     map: a built-in map name or a JSON map file; robots, trials: per cell; out: result folder
@@ -318,10 +403,12 @@ def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str 
     "social_force"; predictor: "perfect" | "constant_velocity"; planner: "mrrd" |
     "mrrd_sequential" | "cobl" | "orca"; seed: 0 is the evaluation seed (tune on others);
     data: ETH/UCY folder; config: PlanConfig of the MRRD planners (None: the defaults plus the
-    predictor's margin, :func:`eval_plan_config`); model: a Planner (None: the bundled model).
+    predictor's margin, :func:`eval_plan_config`); model: a Planner (None: the bundled model);
+    safety: "on" | "off" (None: on for MRRD; the reactive layer, :mod:`mrrd_jax.safety`); execute:
+    K steps executed per plan (4, 8, 16).
     """
     opt = EvalOptions(map=str(map), robots=robots, trials=trials, crowd=crowd, predictor=predictor, planner=planner,
-                      seed=seed, data=data)
+                      seed=seed, data=data, safety=safety, execute=execute)
     return run_eval(opt, out, config=config, progress=progress, planner=model)
 
 

@@ -60,6 +60,7 @@ __all__ = [
 ]
 
 PERSONAL_SPACE = 1.2  # m, outer edge of the personal-space band [collision distance, this)
+SEEN_STEPS = 2  # steps (0.2 s): a collision that begins within this long of the human's first appearance is "sudden"
 
 
 class TrialArrays(NamedTuple):
@@ -82,6 +83,12 @@ class TrialArrays(NamedTuple):
     personal_space_s: jax.Array  # s, mean over robots of time with nearest human in [r_rh, personal_space)
     max_speed: jax.Array  # m/s, largest step speed |x_{t+1} - x_t| / dt of any real robot
     arrival_speed: jax.Array  # m/s, mean speed over the last step before arrival (arrived robots; NaN if none)
+    rh_full: jax.Array  # bool, rh over the FULL recorded timeline (humans counted after the last arrival too)
+    min_human_distance_full: jax.Array  # m, min_human_distance over the full timeline; +inf without humans
+    walkers: jax.Array  # int32, human slots present at some step of the timeline (people who walked through)
+    rh_seen: jax.Array  # bool, rh counting only collisions that began more than SEEN_STEPS steps after the
+    #                     human first appeared (a replayed walker can appear right next to a robot; no
+    #                     reactive robot could avoid that one)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -134,6 +141,18 @@ def _smoothness(positions, robot_mask, arrived, arrival_step, dt):
     return per_robot_then_mean(_norm(accel), acc_mask), per_robot_then_mean(_norm(jerk), jerk_mask)
 
 
+def _seen_collision(positions, human_positions, human_present, robot_mask, distance, substeps):
+    """() bool: some robot-human contact (dense) that began more than SEEN_STEPS steps after that
+    human's first present step."""
+    robots = densify(positions, substeps)  # (N, Kd, 2)
+    people = densify(human_positions, substeps)  # (M, Kd, 2)
+    present = densify_mask(human_present, substeps)  # (M, Kd)
+    contact = (_norm(robots[:, None] - people[None]) < distance) & present[None] & robot_mask[:, None, None]
+    onset = jnp.argmax(contact, axis=-1)  # (N, M) first dense index of contact
+    first_seen = jnp.argmax(present, axis=-1)  # (M,)
+    return jnp.any(jnp.any(contact, axis=-1) & (onset - first_seen[None] > SEEN_STEPS * substeps))
+
+
 def _human_distances(positions, human_positions, human_present, substeps):
     """(N, Kd) dense distance to the nearest present human, and (N, T) the same at waypoints."""
     robots = densify(positions, substeps)  # (N, Kd, 2)
@@ -173,7 +192,12 @@ def trial_metrics_arrays(
     Definitions (A = a robot's arrival index; T - 1 when it never arrives):
       * the episode ends at max_i A_i when every robot arrived (Alg. 1 stops there), else at
         T - 1; humans count as absent after the episode end (robot-human metrics only; robots
-        are parked at goals at least 1 m apart then).
+        are parked at goals at least 1 m apart then). ``rh_full`` / ``min_human_distance_full``
+        count them over the whole recorded timeline instead (robots stay in the world after
+        they arrive, and a human may walk into a parked robot).
+      * walkers: human slots present at some step of the timeline.
+      * rh_seen: rh counting only the collisions (a robot-human pair's first dense contact in the
+        paper's window) that began more than SEEN_STEPS steps after that human first appeared.
       * gr: |x_{T-1} - g| averaged over real robots.
       * tt: max_i A_i * dt if every real robot arrived, else (T - 1) * dt (the cap).
       * acc / jerk: see `_smoothness`: per robot the mean of |a_t| for t = 1 .. A - 1 (second
@@ -200,6 +224,9 @@ def trial_metrics_arrays(
     arrival_step = arrival_steps(positions, goals, robot_mask, arrival_step, world.goal_tolerance)
     all_in = jnp.all(~robot_mask | (arrival_step >= 0))
     episode_end = jnp.where(all_in, jnp.max(jnp.where(robot_mask, arrival_step, 0), initial=0), t_len - 1)
+    walkers = jnp.sum(jnp.any(human_present, axis=1), dtype=jnp.int32)
+    near_full, _ = _human_distances(positions, human_positions, human_present, substeps)
+    min_human_full = jnp.min(jnp.where(robot_mask[:, None], near_full, jnp.inf), initial=jnp.inf)
     human_present = human_present & (jnp.arange(t_len)[None, :] <= episode_end)
 
     # collisions (dense)
@@ -248,6 +275,11 @@ def trial_metrics_arrays(
         personal_space_s=_masked_mean(personal, real),
         max_speed=jnp.max(jnp.where(real[:, None], step_len, 0.0), initial=0.0) / dt,
         arrival_speed=arrival_speed,
+        rh_full=min_human_full < world.robot_human_distance,
+        rh_seen=_seen_collision(positions, human_positions, human_present, robot_mask, world.robot_human_distance,
+                                substeps),
+        min_human_distance_full=min_human_full,
+        walkers=walkers,
     )
 
 
@@ -353,6 +385,7 @@ def _to_python(arrays: TrialArrays) -> dict:
     if out["min_obstacle_sdf"] >= NO_OBSTACLE_DISTANCE:
         out["min_obstacle_sdf"] = math.inf  # no obstacle on the map
     out["collision"] = out["rr"] or out["rh"] or out["ro"]
+    out["collision_full"] = out["rr"] or out["rh_full"] or out["ro"]
     return out
 
 
@@ -435,7 +468,7 @@ def batch_rollout_metrics(rollouts, scenarios, planning_times=None, *, world: Wo
 # ----------------------------------------------------------------------------------------------
 
 _REQUIRED = ("rr", "rh", "ro", "gr", "tt", "acc", "arrival")
-_MEAN_EXTRAS = ("jerk", "path_length", "arrival_rate", "personal_space_s", "max_speed", "arrival_speed")
+_MEAN_EXTRAS = ("jerk", "path_length", "arrival_rate", "personal_space_s", "max_speed", "arrival_speed", "walkers")
 
 
 def _nanmean(values) -> float:
@@ -448,6 +481,9 @@ def summarize(trials: Sequence[dict], world: WorldConfig = WorldConfig(), budget
     """Aggregate trial dicts (from `trial_metrics`) over ALL trials, failed ones included.
 
     Returns rr / rh / ro (fraction of trials with that collision), sr (fraction with none),
+    rh_full / sr_full (the same with robot-human collisions counted over the full recorded
+    timeline, not only until the last robot arrives), rh_seen (robot-human collisions with a
+    human who had been in the scene for more than SEEN_STEPS steps),
     gr / tt / acc / tp (means; NaN entries such as an untimed tp are skipped), arrival and
     halted (fractions; halted over trials that report it, NaN if none), means of the extras
     (jerk, path_length, arrival_rate, personal_space_s, max_speed, arrival_speed,
@@ -471,6 +507,11 @@ def summarize(trials: Sequence[dict], world: WorldConfig = WorldConfig(), budget
         "rh": frac("rh"),
         "ro": frac("ro"),
         "sr": float(np.mean([not (t["rr"] or t["rh"] or t["ro"]) for t in trials])),
+        # over the full recorded timeline (NaN for trial dicts written before it was recorded)
+        "rh_full": _nanmean(None if t.get("rh_full") is None else float(t["rh_full"]) for t in trials),
+        "sr_full": _nanmean(None if t.get("rh_full") is None else float(not (t["rr"] or t["rh_full"] or t["ro"]))
+                            for t in trials),
+        "rh_seen": _nanmean(None if t.get("rh_seen") is None else float(t["rh_seen"]) for t in trials),
         "gr": _nanmean(t["gr"] for t in trials),
         "tp": _nanmean(t.get("tp") for t in trials),
         "tt": _nanmean(t["tt"] for t in trials),
@@ -503,6 +544,10 @@ _COLUMNS = (  # key, header, format
     ("acc", "Acc (m/s^2)", "{:.3f}"),
     ("arrival", "arrived", "{:.2f}"),
     ("halted", "halted", "{:.2f}"),
+    ("rh_full", "R-H full", "{:.2f}"),
+    ("sr_full", "SR full", "{:.2f}"),
+    ("rh_seen", "R-H seen", "{:.2f}"),
+    ("walkers", "walkers", "{:.1f}"),
     ("count", "trials", "{:d}"),
 )
 

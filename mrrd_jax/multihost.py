@@ -27,7 +27,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 
 from mrrd_jax.config import PlanConfig, WorldConfig
-from mrrd_jax.rolling import make_rollout, shard_trials
+from mrrd_jax.rolling import make_rollout, resolved_safety, shard_trials
 from mrrd_jax.segment import make_compiled_planner
 from mrrd_jax.world.scenarios import make_scenarios
 
@@ -39,17 +39,18 @@ def initialize(coordinator: str, processes: int, process_id: int) -> None:
     jax.distributed.initialize(coordinator_address=coordinator, num_processes=processes, process_id=process_id)
 
 
-def make_rollout_global(plan_fn, world: WorldConfig = WorldConfig(), predictor: str = "perfect"):
+def make_rollout_global(plan_fn, world: WorldConfig = WorldConfig(), predictor: str = "perfect", safety=None):
     """run(keys (T,), scenarios (leading T)) -> Rollout of numpy arrays, T trials over every process's devices.
 
-    Call it with the SAME keys and scenarios in every process. ``plan_fn`` as for
-    :func:`mrrd_jax.rolling.make_rollout` (e.g. :func:`mrrd_jax.segment.make_compiled_planner`).
+    Call it with the SAME keys and scenarios in every process. ``plan_fn``, ``safety`` as for
+    :func:`mrrd_jax.rolling.make_rollout` (e.g. :func:`mrrd_jax.segment.make_compiled_planner`,
+    :func:`mrrd_jax.rolling.resolved_safety`).
     """
     devices = jax.devices()  # all processes' devices, in a global order every process agrees on
     mesh = jax.sharding.Mesh(np.asarray(devices), ("trials",))
     spec = jax.sharding.PartitionSpec("trials")
     sharding = jax.sharding.NamedSharding(mesh, spec)
-    jitted = jax.jit(shard_trials(jax.vmap(make_rollout(plan_fn, world, predictor)), mesh, spec))
+    jitted = jax.jit(shard_trials(jax.vmap(make_rollout(plan_fn, world, predictor, safety)), mesh, spec))
 
     def to_global(a):
         host = np.asarray(a)  # every process holds all T rows; each device takes its block
@@ -82,7 +83,7 @@ def main(argv=None) -> dict:
     config = PlanConfig(world=world)
     scen = make_scenarios(args.seed, args.trials, args.robots, "empty", "social_force")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.trials)
-    out = make_rollout_global(make_compiled_planner(None, config), world)(keys, scen)
+    out = make_rollout_global(make_compiled_planner(None, config), world, safety=resolved_safety(config))(keys, scen)
     summary = {"processes": jax.process_count(), "devices": jax.device_count(), "trials": int(out.arrived.shape[0]),
                "all_arrived": int(np.all(out.arrived[:, : args.robots], axis=1).sum())}
     if jax.process_index() == 0:

@@ -31,13 +31,15 @@ import numpy as np
 from flax import struct
 
 from mrrd_jax.collisions import pairwise_min_distance, robot_human_collision
-from mrrd_jax.config import PlanConfig, WorldConfig
+from mrrd_jax.config import PlanConfig, SafetyConfig, WorldConfig
+from mrrd_jax.safety import Observation, observe_crowd, safe_step
 from mrrd_jax.segment import SegmentState, check_plan_config, default_planner, make_compiled_planner, plan_segment
 from mrrd_jax.status import STATUS_AT_GOAL
 from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.world.crowds import Crowd
 from mrrd_jax.world.predictors import get_predictor
 from mrrd_jax.world.scenarios import Scenario
+from mrrd_jax.world.social_force import forecast_social_force, social_force_step
 
 
 @struct.dataclass
@@ -49,6 +51,8 @@ class Carry:
     arrived: jax.Array  # (N,) bool, within goal tolerance (robot stopped)
     arrival_step: jax.Array  # (N,) int32, first step index within tolerance; -1 if not yet
     key: jax.Array  # PRNG key for the next horizon
+    crowd_state: object = None  # SocialForceState of a reactive crowd (Scenario.reactive), else None
+    crowd_track: object = None  # Crowd (M, S) of a reactive crowd: its positions so far (later steps hold the last)
 
 
 @struct.dataclass
@@ -61,6 +65,7 @@ class HorizonRecord:
     expansions: jax.Array  # () int32, search expansions
     solved: jax.Array  # () bool, collision-free among robots
     planned_flag: jax.Array  # () bool, the planner ran (False once every robot had arrived)
+    adjusted: jax.Array  # (K, N) bool, the safety layer changed that step (all False without it)
 
 
 @struct.dataclass
@@ -77,6 +82,7 @@ class Rollout:
     planned_flag: jax.Array  # (I,) bool
     human_positions: jax.Array  # (M, I*K + 1, 2) m, humans over the executed steps
     human_present: jax.Array  # (M, I*K + 1) bool
+    adjusted: jax.Array | None = None  # (N, I*K) bool, the safety layer changed step t -> t+1 (None: not recorded)
 
 
 PlanFn = Callable[[jax.Array, object], object]
@@ -84,19 +90,44 @@ PlanFn = Callable[[jax.Array, object], object]
 
 def initial_carry(scenario: Scenario, key: jax.Array, world: WorldConfig) -> Carry:
     at_goal = within_goal(scenario.starts, scenario.goals, world.goal_tolerance) & scenario.robot_mask
+    state = track = None
+    if scenario.reactive is not None:
+        state = scenario.reactive.state
+        m, steps = scenario.crowd.capacity, scenario.crowd.steps
+        track = Crowd(positions=jnp.broadcast_to(state.pos[:, None], (m, steps, 2)),
+                      present=jnp.broadcast_to(state.present[:, None], (m, steps)))
     return Carry(
         position=scenario.starts,
         velocity=jnp.zeros_like(scenario.starts),
         arrived=at_goal | ~scenario.robot_mask,
         arrival_step=jnp.where(at_goal, 0, -1).astype(jnp.int32),
         key=key,
+        crowd_state=state,
+        crowd_track=track,
     )
+
+
+def predict_humans(carry: Carry, scenario: Scenario, t0, world: WorldConfig, predictor: str):
+    """The humans' next H positions (M, H, 2) and presence (M, H) from step ``t0``.
+
+    A replayed or precomputed crowd: the predictor on the scenario's timeline. A reactive crowd
+    (``Scenario.reactive``): "perfect" simulates it forward from its current state with the robots
+    held where they are (:func:`mrrd_jax.world.social_force.forecast_social_force`: the crowd's
+    model is known exactly, the robots' future is what is being planned); any other predictor
+    runs on the positions recorded so far.
+    """
+    if scenario.reactive is None:
+        return get_predictor(predictor)(scenario.crowd, t0, world.horizon)
+    if predictor == "perfect":
+        return forecast_social_force(carry.crowd_state, scenario.reactive.params, scenario.map, carry.position,
+                                     scenario.robot_mask, world.horizon)
+    return get_predictor(predictor)(carry.crowd_track, t0, world.horizon)
 
 
 def segment_inputs(carry: Carry, scenario: Scenario, iteration, world: WorldConfig, predictor: str):
     """SegmentState for horizon ``iteration`` (humans predicted from step iteration * K)."""
     t0 = iteration * world.execute
-    humans, present = get_predictor(predictor)(scenario.crowd, t0, world.horizon)
+    humans, present = predict_humans(carry, scenario, t0, world, predictor)
     return SegmentState(
         positions=carry.position,
         velocities=carry.velocity,
@@ -110,8 +141,18 @@ def segment_inputs(carry: Carry, scenario: Scenario, iteration, world: WorldConf
 
 def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: WorldConfig,
             humans: jax.Array | None = None, human_mask: jax.Array | None = None,
-            robot_mask: jax.Array | None = None) -> tuple[Carry, jax.Array]:
+            robot_mask: jax.Array | None = None, *, safety: SafetyConfig | None = None,
+            scene=None) -> tuple[Carry, jax.Array, jax.Array]:
     """Execute the first K steps of ``paths`` (N, H, 2); robots stop once within tolerance.
+
+    Returns (carry, executed (K, N, 2) m, adjusted (K, N) bool). ``scene`` = (crowd, map, reactive)
+    of the trial (``Scenario.crowd``, ``.map``, ``.reactive``). With ``safety`` (a
+    :class:`SafetyConfig` with ``max_speed`` resolved, see :func:`resolved_safety`), every step
+    goes through :func:`mrrd_jax.safety.safe_step` with the humans observed at that step, and the
+    carry holds where the robots actually are, with the velocity they actually had; ``adjusted``
+    marks the steps the layer changed. Without it the nominal steps are executed as they are
+    (adjusted all False). A reactive crowd (``reactive`` set, ``carry.crowd_state`` its state) is
+    advanced one step per executed step, the humans pushed by the robots' positions at that step.
 
     With the predicted ``humans`` (M, H, 2) / ``human_mask`` (M, H), a robot only stops early at
     its goal when holding there is predicted collision-free over the whole horizon H (or its
@@ -158,6 +199,12 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     # them aside from a human who would walk into them (see the sampler's at_goal rule)
     already = carry.arrived[None, :, None]
     executed = jnp.where(already, steps, held)  # (K, N, 2)
+    reactive = None if scene is None or len(scene) < 3 else scene[2]
+    if safety is not None:
+        return _execute_safely(carry, executed, goals, iteration, world, real, safety, scene)
+    if reactive is not None:
+        carry = _advance_crowd(carry, jnp.concatenate([carry.position[None], executed[:-1]]), iteration, world, real,
+                               scene[1], reactive)
     newly = ~carry.arrived & reached[-1]
     step_index = iteration * k + 1 + first
     arrival_step = jnp.where(newly, step_index, carry.arrival_step).astype(jnp.int32)
@@ -169,8 +216,79 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
         arrived=carry.arrived | reached[-1],
         arrival_step=arrival_step,
         key=carry.key,
+        crowd_state=carry.crowd_state,
+        crowd_track=carry.crowd_track,
     )
-    return new, executed
+    return new, executed, jnp.zeros(executed.shape[:2], bool)
+
+
+def _record_crowd(track, positions: jax.Array, iteration, k: int):
+    """``track`` (Crowd (M, S)) with positions (K, M, 2) written at steps iteration * K + 1 .. + K;
+    every later step holds the last of them (so a predictor reading the track never sees stale
+    starting positions)."""
+    steps = track.positions.shape[1]
+    first = iteration * k + 1
+    index = jnp.arange(steps)
+    offset = jnp.clip(index - first, 0, k - 1)
+    later = index >= first
+    values = jnp.swapaxes(positions, 0, 1)[:, offset]  # (M, S, 2)
+    return track.replace(positions=jnp.where(later[None, :, None], values, track.positions))
+
+
+def _advance_crowd(carry: Carry, robots: jax.Array, iteration, world: WorldConfig, robot_mask, world_map, reactive):
+    """Step a reactive crowd K times, pushed by the robots at robots (K, N, 2) (their position at the
+    start of each step); returns the carry with the new crowd state and track."""
+    def step(state, here):
+        nxt = social_force_step(state, reactive.params, world_map, here, robot_mask)
+        return nxt, nxt.pos
+
+    state, positions = jax.lax.scan(step, carry.crowd_state, robots)
+    return carry.replace(crowd_state=state, crowd_track=_record_crowd(carry.crowd_track, positions, iteration,
+                                                                       world.execute))
+
+
+def _execute_safely(carry: Carry, nominal: jax.Array, goals: jax.Array, iteration, world: WorldConfig,
+                    robot_mask: jax.Array, safety: SafetyConfig, scene):
+    """Run the nominal steps (K, N, 2) through the safety layer, one observed step at a time."""
+    crowd, world_map = scene[0], scene[1]
+    reactive = scene[2] if len(scene) > 2 else None
+    k, dt = world.execute, world.dt
+
+    def step(state, inputs):
+        position, velocity, humans = state
+        target, t = inputs
+        if reactive is None:
+            seen = observe_crowd(crowd.positions, crowd.present, iteration * k + t, dt)
+        else:  # what the simulated humans are doing now
+            seen = Observation(positions=humans.pos, velocities=humans.vel, present=humans.present)
+        nxt, _ = safe_step(position, velocity, target, robot_mask, seen, world_map, safety, world, safety.max_speed)
+        if reactive is not None:  # the humans take the same step, pushed by the robots where they are now
+            humans = social_force_step(humans, reactive.params, world_map, position, robot_mask)
+        walked = None if reactive is None else humans.pos
+        return (nxt, (nxt - position) / dt, humans), (nxt, jnp.any(nxt != target, axis=-1), walked)
+
+    (position, velocity, humans), (executed, adjusted, walked) = jax.lax.scan(
+        step, (carry.position, carry.velocity, carry.crowd_state), (nominal, jnp.arange(k)))
+    if reactive is not None:
+        carry = carry.replace(crowd_state=humans, crowd_track=_record_crowd(carry.crowd_track, walked, iteration, k))
+    close = within_goal(executed, goals[None], world.goal_tolerance)  # (K, N), where the robots really are
+    reached = jnp.any(close, axis=0)
+    newly = ~carry.arrived & reached
+    arrival_step = jnp.where(newly, iteration * k + 1 + jnp.argmax(close, axis=0), carry.arrival_step)
+    new = carry.replace(position=position, velocity=velocity, arrived=carry.arrived | reached,
+                        arrival_step=arrival_step.astype(jnp.int32))
+    return new, executed, adjusted & robot_mask[None]
+
+
+def resolved_safety(config: PlanConfig) -> SafetyConfig | None:
+    """The safety layer an execution under ``config`` runs: None when disabled, else its
+    :class:`SafetyConfig` with ``max_speed`` resolved (None: ``config.sampler.speed_limit``)."""
+    safety = config.safety
+    if not safety.enabled:
+        return None
+    if safety.max_speed is None:
+        safety = dataclasses.replace(safety, max_speed=float(config.sampler.speed_limit))
+    return safety
 
 
 def _human_track(crowd: Crowd, length: int) -> tuple[jax.Array, jax.Array]:
@@ -187,7 +305,7 @@ def _assemble(scenario: Scenario, carry: Carry, records: HorizonRecord, world: W
     iters, k = records.executed.shape[0], world.execute
     executed = records.executed.reshape((iters * k,) + records.executed.shape[2:])  # (I*K, N, 2)
     positions = jnp.concatenate([scenario.starts[None], executed], axis=0)
-    hpos, hpres = _human_track(scenario.crowd, iters * k + 1)
+    hpos, hpres = _human_track(scenario.crowd if carry.crowd_track is None else carry.crowd_track, iters * k + 1)
     return Rollout(
         positions=jnp.swapaxes(positions, 0, 1),
         arrived=carry.arrived & scenario.robot_mask,
@@ -199,6 +317,7 @@ def _assemble(scenario: Scenario, carry: Carry, records: HorizonRecord, world: W
         planned_flag=records.planned_flag,
         human_positions=hpos,
         human_present=hpres,
+        adjusted=jnp.swapaxes(records.adjusted.reshape((iters * k,) + records.adjusted.shape[2:]), 0, 1),
     )
 
 
@@ -211,6 +330,17 @@ def held_plan(state, horizon: int):
     n = state.positions.shape[0]
     return (jnp.broadcast_to(state.positions[:, None], (n, horizon, 2)), jnp.full((n,), STATUS_AT_GOAL, jnp.int32),
             jnp.zeros((), jnp.int32), jnp.ones((), bool))
+
+
+def returning_plan(state, horizon: int, world: WorldConfig, speed: float):
+    """:func:`held_plan` under the safety layer: every robot walks back to its goal at ``speed`` m/s
+    (a robot the layer stepped aside for a human comes back; one at its goal stays there)."""
+    paths, status, expansions, solved = held_plan(state, horizon)
+    offset = state.goals - state.positions  # (N, 2)
+    dist = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
+    travel = jnp.minimum(speed * world.dt * jnp.arange(horizon, dtype=paths.dtype)[None, :], dist[:, None])  # (N, H)
+    unit = offset / jnp.maximum(dist, 1e-9)[:, None]
+    return paths + travel[..., None] * unit[:, None, :], status, expansions, solved
 
 
 def plan_outputs(plan, dtype):
@@ -232,20 +362,32 @@ def begin_horizon(carry: Carry, scenario: Scenario, iteration, world: WorldConfi
     return carry, sub, state, jnp.all(carry.arrived)
 
 
-def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran, world: WorldConfig):
+def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran, world: WorldConfig,
+                safety: SafetyConfig | None = None):
     """Execute the plan ``outputs`` = (paths, status, expansions, solved): ``(carry, HorizonRecord)`` (pure).
 
-    ran: () bool, the planner ran this horizon (False: ``outputs`` is :func:`held_plan`).
+    ran: () bool, the planner ran this horizon (False: ``outputs`` is :func:`held_plan`, or
+    :func:`returning_plan` under the safety layer); safety: see :func:`execute`.
     """
     paths, status, expansions, solved = outputs
-    new, executed = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask,
-                            scenario.robot_mask)
+    new, executed, adjusted = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask,
+                                      scenario.robot_mask, safety=safety,
+                                      scene=(scenario.crowd, scenario.map, scenario.reactive))
     rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions, solved=solved,
-                        planned_flag=jnp.asarray(ran, bool))
+                        planned_flag=jnp.asarray(ran, bool), adjusted=adjusted)
     return new, rec
 
 
-def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, horizon: int):
+def idle_plan(state, world: WorldConfig, safety: SafetyConfig | None):
+    """What a horizon executes when nothing is planned: :func:`held_plan`, or :func:`returning_plan`
+    under the safety layer."""
+    if safety is None:
+        return held_plan(state, world.horizon)
+    return returning_plan(state, world.horizon, world, safety.return_speed)
+
+
+def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, world: WorldConfig,
+                      safety: SafetyConfig | None = None):
     """:func:`plan_outputs` of ``plan_fn``, or :func:`held_plan` when ``done``.
 
     The planner runs in a ``lax.while_loop`` of at most one iteration rather than a ``lax.cond``:
@@ -256,7 +398,7 @@ def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, h
     its carry and leaves closed-over constants unbatched; unbatched, it still skips the
     planner once every robot has arrived.
     """
-    held = held_plan(state, horizon)
+    held = idle_plan(state, world, safety)
 
     def body(carry):
         return (jnp.ones((), bool), plan_outputs(plan_fn(key, state), held[0].dtype))
@@ -265,15 +407,19 @@ def _plan_unless_done(plan_fn: PlanFn, key: jax.Array, state, done: jax.Array, h
     return out
 
 
-def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor: str = "perfect"):
-    """rollout(key, scenario) -> Rollout, pure and jittable; ``plan_fn(key, state) -> SegmentPlan``."""
+def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor: str = "perfect",
+                 safety: SafetyConfig | None = None):
+    """rollout(key, scenario) -> Rollout, pure and jittable; ``plan_fn(key, state) -> SegmentPlan``.
+
+    safety: the reactive layer at every executed step (:func:`resolved_safety`; None: off).
+    """
     get_predictor(predictor)  # validate the name now, not inside jit
 
     def rollout(key: jax.Array, scenario: Scenario) -> Rollout:
         def horizon(carry: Carry, iteration):
             carry, sub, state, all_done = begin_horizon(carry, scenario, iteration, world, predictor)
-            outputs = _plan_unless_done(plan_fn, sub, state, all_done, world.horizon)
-            return end_horizon(carry, scenario, state, iteration, outputs, ~all_done, world)
+            outputs = _plan_unless_done(plan_fn, sub, state, all_done, world, safety)
+            return end_horizon(carry, scenario, state, iteration, outputs, ~all_done, world, safety)
 
         carry = initial_carry(scenario, key, world)
         carry, records = jax.lax.scan(horizon, carry, jnp.arange(world.max_iterations))
@@ -282,7 +428,8 @@ def make_rollout(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor:
     return rollout
 
 
-def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor: str = "perfect", *, shard: bool = True):
+def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), predictor: str = "perfect", *,
+                       shard: bool = True, safety: SafetyConfig | None = None):
     """rollout_batch(keys (T,), scenarios (leading T)) -> Rollout with leading T, jitted.
 
     With ``shard`` and more than one local device the trial axis is split over all devices
@@ -293,7 +440,7 @@ def make_rollout_batch(plan_fn: PlanFn, world: WorldConfig = WorldConfig(), pred
     ``jax.devices()`` instead of ``jax.local_devices()`` shards trials across hosts (each
     host feeds its slice, e.g. with ``jax.make_array_from_process_local_data``).
     """
-    batched = jax.vmap(make_rollout(plan_fn, world, predictor))
+    batched = jax.vmap(make_rollout(plan_fn, world, predictor, safety))
     devices = jax.local_devices()
     if not shard or len(devices) == 1:
         return jax.jit(batched)
@@ -335,12 +482,13 @@ def pad_trials(keys: jax.Array, scenarios: Scenario, multiple: int):
 
 def first_state(scenario: Scenario, key: jax.Array, world: WorldConfig = WorldConfig(), predictor: str = "perfect"):
     """The SegmentState the first horizon of a trial plans (e.g. to warm up a planner for its shapes)."""
-    begin, _ = _host_fns(world, predictor)
+    begin, _, _ = _host_fns(world, predictor, None)
     return begin(initial_carry(scenario, key, world), scenario, 0)[2]
 
 
 def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: WorldConfig = WorldConfig(),
-                 predictor: str = "perfect", progress=None, max_iterations: int | None = None):
+                 predictor: str = "perfect", progress=None, max_iterations: int | None = None,
+                 safety: SafetyConfig | None = None):
     """Python-loop rollout with any planner ``plan(key, state) -> SegmentPlan``, timing each call.
 
     Runs the same :func:`begin_horizon` / :func:`end_horizon` as :func:`make_rollout` (each
@@ -350,7 +498,7 @@ def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: Worl
     ``progress(iteration)`` is called after every horizon.
     """
     get_predictor(predictor)
-    begin, end = _host_fns(world, predictor)
+    begin, end, idle = _host_fns(world, predictor, safety)
     carry = initial_carry(scenario, key, world)
     iters = world.max_iterations if max_iterations is None else min(max_iterations, world.max_iterations)
     times = np.full(iters, np.nan)
@@ -365,7 +513,7 @@ def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: Worl
             times[it] = time.perf_counter() - t0
             outputs = plan_outputs(p, state.positions.dtype)
         else:
-            outputs = held_plan(state, world.horizon)
+            outputs = idle(state)
         carry, rec = end(carry, scenario, state, it, outputs, ran)
         recs.append(rec)
         if progress is not None:
@@ -377,14 +525,16 @@ def rollout_host(scenario: Scenario, plan: Callable, key: jax.Array, world: Worl
 _HOST_CACHE: dict = {}
 
 
-def _host_fns(world: WorldConfig, predictor: str):
-    """(begin, end) of one horizon, jitted once per (world, predictor); the horizon count does not matter."""
+def _host_fns(world: WorldConfig, predictor: str, safety: SafetyConfig | None):
+    """(begin, end, idle) of one horizon, jitted once per (world, predictor, safety); the horizon count
+    does not matter."""
     world = dataclasses.replace(world, max_iterations=WorldConfig.max_iterations)
-    key = (world, predictor)
+    key = (world, predictor, safety)
     if key not in _HOST_CACHE:
         begin = jax.jit(lambda c, s, i: begin_horizon(c, s, i, world, predictor))
-        end = jax.jit(lambda c, s, st, i, out, ran: end_horizon(c, s, st, i, out, ran, world))
-        _HOST_CACHE[key] = (begin, end)
+        end = jax.jit(lambda c, s, st, i, out, ran: end_horizon(c, s, st, i, out, ran, world, safety))
+        idle = jax.jit(lambda st: idle_plan(st, world, safety))
+        _HOST_CACHE[key] = (begin, end, idle)
     return _HOST_CACHE[key]
 
 
@@ -408,7 +558,7 @@ def rollout(scenario: Scenario, planner=None, *, key: jax.Array, config: PlanCon
     planner = default_planner() if planner is None else planner
     if timed:
         return rollout_host(scenario, lambda k, state: plan_segment(state, planner, key=k, config=config), key,
-                            config.world, predictor)
+                            config.world, predictor, safety=resolved_safety(config))
     return _compiled_rollout(planner, config, predictor, False)(key, scenario)
 
 
@@ -440,8 +590,9 @@ def _compiled_rollout(planner, config: PlanConfig, predictor: str, batched: bool
         _ROLLOUT_CACHE.move_to_end(key)
     else:
         plan_fn = make_compiled_planner(planner, config)
-        fn = (make_rollout_batch(plan_fn, config.world, predictor, shard=shard) if batched
-              else jax.jit(make_rollout(plan_fn, config.world, predictor)))
+        safety = resolved_safety(config)
+        fn = (make_rollout_batch(plan_fn, config.world, predictor, shard=shard, safety=safety) if batched
+              else jax.jit(make_rollout(plan_fn, config.world, predictor, safety)))
         _ROLLOUT_CACHE[key] = (planner, fn)  # the planner is kept so its id stays unique while cached
         while len(_ROLLOUT_CACHE) > _ROLLOUT_CACHE_SIZE:
             _ROLLOUT_CACHE.popitem(last=False)

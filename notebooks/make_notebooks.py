@@ -281,6 +281,12 @@ def quickstart():
             `timed=True`, `rollout` runs the same trial as one compiled program, which cannot read
             a clock: notebook 02.) The number of horizons comes from `config.world`.
 
+            Every executed 0.1 s step passes through the reactive safety layer (`config.safety`,
+            on by default): it keeps each robot's next step as close to its plan as the humans it
+            observes at that step, the other robots and the obstacles allow, so a walker the
+            plan did not foresee is still avoided. `PlanConfig(safety=SafetyConfig(enabled=False))`
+            executes the plans exactly as they are.
+
             The first call compiles the planner's programs (cached per array shape and per
             `PlanConfig`; the number of horizons does not matter). The search step is compiled
             only when some segment first needs an expansion, so the trial simply runs twice with

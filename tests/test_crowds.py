@@ -17,6 +17,7 @@ from mrrd_jax.world.crowds import (
     CrowdError,
     build_timelines,
     empty_crowd,
+    CAPACITY_BUCKET,
     ucy_catalogue,
     ucy_windows,
 )
@@ -108,7 +109,11 @@ def spheres_catalogue():
 @needs_data
 def test_catalogue_shapes_counts_and_masks(spheres_catalogue):
     c = spheres_catalogue
-    assert c.positions.shape == (12, 24, 208, 2) and c.present.shape == (12, 24, 208)
+    slots = c.positions.shape[1]
+    assert c.positions.shape == (12, slots, 208, 2) and c.present.shape == (12, slots, 208)
+    assert slots % CAPACITY_BUCKET == 0
+    walkers = np.asarray(c.present.any(axis=2).sum(axis=1))
+    assert walkers.max() > slots - CAPACITY_BUCKET  # the smallest bucket that holds the busiest window
     assert bool(jnp.all(jnp.isfinite(c.positions)))
     n0 = np.asarray(c.present[:, :, 0].sum(axis=1))
     assert np.all((n0 >= 10) & (n0 <= 20)), n0
@@ -178,6 +183,20 @@ def test_catalogue_rejects_bad_arguments():
         ucy_catalogue(None, 0)
     with pytest.raises(CrowdError, match="exceeds capacity"):
         ucy_catalogue(None, 2, max_humans=30, capacity=24)
+
+
+@needs_data
+def test_catalogue_keeps_every_walker_or_refuses(spheres_catalogue):
+    """Every person who walks through a picked window has a slot (the former fixed 24 slots dropped
+    the later entrants silently); a capacity too small for them is an error naming the window."""
+    root = _data_root()
+    _, windows = ucy_windows(root, m=get_map("spheres"))
+    most = max(w.humans.size for w in windows)
+    assert most > 24 and all(w.truncated == 0 for w in windows)
+    walkers = np.asarray(spheres_catalogue.present.any(axis=2).sum(axis=1))
+    assert walkers.max() > 24
+    with pytest.raises(CrowdError, match="people walk through the window"):
+        ucy_catalogue(root, 12, m=get_map("spheres"), seed=3, capacity=24)
 
 
 # ---------------------------------------------------------------------------------------

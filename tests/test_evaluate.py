@@ -28,6 +28,13 @@ def test_result_files_and_summary_keys(small_run):
     d = np.load(out / "trials.npz")
     assert d["positions"].shape[:2] == (2, 2) and np.isfinite(d["positions"]).all()
     assert "R-R" in (out / "table.md").read_text()
+    # the defaults made explicit: the layer on, the social-force crowd reacting to the robots
+    assert on_disk["safety"] == "on" and on_disk["execute"] == 16 and on_disk["reactive_crowd"] is True
+    assert on_disk["config"]["safety"]["enabled"] is True
+    for key in ("rh_full", "sr_full", "rh_seen", "walkers"):
+        assert key in on_disk, key
+    assert d["safety_adjusted"].shape == d["positions"].shape[:2] + (d["positions"].shape[2] - 1,)
+    assert d["walkers"].shape == (2,) and (d["walkers"] > 0).all()
 
 
 def test_metrics_recomputed_from_file_equal_summary(small_run):
@@ -59,6 +66,11 @@ def test_other_options_in_same_folder_are_refused(small_run):
         (EvalOptions(crowd="zombies"), "--crowd"),
         (EvalOptions(predictor="oracle"), "--predictor"),
         (EvalOptions(robots=0), "--robots"),
+        (EvalOptions(safety="maybe"), "--safety"),
+        (EvalOptions(execute=5), "--execute"),
+        (EvalOptions(planner="orca", crowd="social_force", safety="on"), "--safety"),
+        (EvalOptions(planner="cobl", crowd="social_force", execute=4), "--execute"),
+        (EvalOptions(crowd="ucy", reactive=True), "reactive crowd"),
     ],
 )
 def test_bad_options_fail_before_work(opt, match, tmp_path):
@@ -106,3 +118,34 @@ def test_orca_baseline_through_the_harness(tmp_path):
         assert (a is None and b is None) or np.isclose(a, b, equal_nan=True), (key, a, b)
     assert summary["tp"] >= 0.0 and np.isfinite(summary["tp"])
     assert "orca" in (tmp_path / "orca" / "table.md").read_text()
+
+
+def test_a_folder_from_before_the_safety_layer_resumes_only_as_it_ran(tmp_path):
+    """options.json / plan_config.json written before --safety, --execute and the reactive crowd
+    existed: they ran without the layer, every 16 steps, a precomputed crowd."""
+    from dataclasses import asdict, replace
+
+    from mrrd_jax.evaluation import _check_resume, eval_plan_config, resolved_options
+
+    old = EvalOptions(map="empty", robots=2, trials=2, crowd="social_force", seed=3)
+    saved = {k: v for k, v in asdict(old).items() if k not in ("safety", "execute", "reactive")}
+    (tmp_path / "options.json").write_text(json.dumps(saved))
+    legacy_config = eval_plan_config(replace(old, safety="off")).to_dict()
+    del legacy_config["safety"]
+    (tmp_path / "plan_config.json").write_text(json.dumps(legacy_config))
+    as_it_ran = replace(old, safety="off", reactive=False)
+    _check_resume(tmp_path, as_it_ran, eval_plan_config(as_it_ran))  # accepted
+    for now in (resolved_options(old), replace(as_it_ran, execute=8)):
+        with pytest.raises(EvalError, match="other options"):
+            _check_resume(tmp_path, now, eval_plan_config(now))
+    with pytest.raises(EvalError, match="another plan configuration"):
+        _check_resume(tmp_path, as_it_ran, eval_plan_config(replace(as_it_ran, safety="on")))
+
+
+def test_execute_keeps_the_time_cap():
+    from mrrd_jax.evaluation import eval_plan_config, execution_world
+
+    for k, iterations in ((4, 44), (8, 22), (16, 11)):
+        world = execution_world(k)
+        assert world.execute == k and world.max_iterations == iterations
+        assert eval_plan_config(EvalOptions(execute=k)).world == world

@@ -102,6 +102,34 @@ def test_planted_robot_human_collision_and_absent_humans_ignored():
     assert not m["rh"] and m["min_human_distance"] > 1.0
 
 
+def test_full_timeline_counts_a_parked_robot_walked_into_after_the_last_arrival():
+    """Every robot is at its goal from step 0 (the paper's window ends there); a human walks into
+    robot 0 at step 15: not an R-H in the window, an R-H over the full timeline."""
+    trial = _quiet_trial()
+    trial["goals"] = np.array([[-5.0, -5.0], [5.0, -5.0], [0.0, 0.0]], np.float32)
+    trial["human_positions"][0] = _line((-5.0, -6.5), (0.0, 1.0))  # at (-5, -5) at step 15
+    m = _metrics(trial)
+    assert not m["rh"] and m["rh_full"] and not m["collision"] and m["collision_full"]
+    assert m["min_human_distance_full"] == pytest.approx(0.0, abs=1e-5)
+    s = summarize([m, _metrics(_quiet_trial())])
+    assert s["rh"] == 0.0 and s["rh_full"] == 0.5 and s["sr_full"] == 0.5 and s["sr"] == 1.0
+
+
+def test_rh_seen_leaves_out_a_walker_who_appears_on_the_robot():
+    """A human present from step 12 only, already 0.3 m from robot 0: an R-H, but not a "seen" one;
+    the same human present all along (walking in): seen."""
+    trial = _quiet_trial()
+    trial["human_positions"][0] = _hold((-5.0, -4.7))
+    trial["human_present"][0] = np.arange(T) >= 12
+    m = _metrics(trial)
+    assert m["rh"] and not m["rh_seen"]
+    trial["human_positions"][0] = _line((-5.0, -6.5), (0.0, 1.0))  # reaches the robot at step ~10
+    trial["human_present"][0] = True
+    m = _metrics(trial)
+    assert m["rh"] and m["rh_seen"]
+    assert m["walkers"] == 2
+
+
 def test_human_present_at_a_single_step_counts():
     trial = _quiet_trial()
     trial["human_positions"][0] = _hold((-5.0, -4.6))

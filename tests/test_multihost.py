@@ -2,8 +2,10 @@
 
 Two processes on localhost form a ``jax.distributed`` job (one CPU device each, gloo
 collectives); each runs its half of 2 trials and gathers both. Process 0 then runs the same
-trials vmapped in one process and compares. A small search (B = 4, S = 4, 2 horizons) keeps
-the two compilations short.
+trials vmapped in one process and compares. The planner is a stand-in (every robot walks
+straight to its goal): what is tested is the distribution of trials over processes, and the
+two processes compiling the model's search side by side on 2 cores took over a minute. The
+model's weights under ``shard_map`` are covered by ``tests/test_rollout.py``'s sharded test.
 """
 
 from __future__ import annotations
@@ -15,9 +17,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
-
-from mrrd_jax.planner import BUNDLED_MODEL
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,15 +26,27 @@ SCRIPT = textwrap.dedent(
     import jax, numpy as np
     from mrrd_jax.multihost import initialize, make_rollout_global
     initialize(sys.argv[1], 2, int(sys.argv[2]))
-    from mrrd_jax.config import CBSConfig, PlanConfig, SamplerConfig, WorldConfig
+    import jax.numpy as jnp
+    from mrrd_jax.config import WorldConfig
     from mrrd_jax.rolling import make_rollout_batch
-    from mrrd_jax.segment import make_compiled_planner
+    from mrrd_jax.segment import STATUS_OK, SegmentPlan
     from mrrd_jax.world.scenarios import make_scenarios
     assert jax.process_count() == 2 and jax.device_count() == 2 and jax.local_device_count() == 1
     world = WorldConfig(max_iterations=2)
-    config = PlanConfig(sampler=SamplerConfig(samples=4, steps=4), cbs=CBSConfig(max_expansions=2, node_capacity=8),
-                        world=world)
-    plan_fn = make_compiled_planner(None, config)
+
+    def plan_fn(key, state):  # straight to the goal at 1 m/s, plus a key-dependent wobble
+        n, h = state.positions.shape[0], state.humans.shape[1]
+        offset = state.goals - state.positions
+        dist = jnp.linalg.norm(offset, axis=-1, keepdims=True)
+        travelled = jnp.minimum(0.1 * jnp.arange(h, dtype=jnp.float32)[None], dist)
+        wobble = 0.01 * jax.random.normal(key, (n, 1, 2))
+        paths = state.positions[:, None] + travelled[..., None] * (offset / jnp.maximum(dist, 1e-9))[:, None] + wobble
+        paths = paths.at[:, 0].set(state.positions)
+        zero = jnp.zeros((), jnp.int32)
+        return SegmentPlan(paths=paths, urgency=jnp.zeros((n,), jnp.int32), status=jnp.full((n,), STATUS_OK, jnp.int32),
+                           expansions=zero, solved=jnp.ones((), bool), remaining_conflicts=zero,
+                           search_conflicts=zero, best_node=zero)
+
     scen = make_scenarios(4, 2, 2, "simple", "social_force", n_humans=(3, 5), steps=96, capacity=6)
     keys = jax.random.split(jax.random.PRNGKey(2), 2)
     run = make_rollout_global(plan_fn, world)
@@ -69,8 +80,6 @@ def _free_port() -> int:
 
 
 def test_two_processes_shard_trials_and_match_the_single_process_run():
-    if not (BUNDLED_MODEL / "config.json").exists():
-        pytest.skip(f"the bundled model is not exported ({BUNDLED_MODEL} has no config.json)")
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)  # one device per process
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))

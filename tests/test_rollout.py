@@ -184,7 +184,7 @@ def test_execute_stops_at_the_goal_unless_a_robot_behind_would_run_into_it(follo
     carry = Carry(position=jnp.asarray(start), velocity=jnp.asarray([[1.0, 0.0], [1.0, 0.0]]),
                   arrived=jnp.zeros(2, bool), arrival_step=jnp.full(2, -1, jnp.int32), key=KEY)
     goals = jnp.asarray([[4.95, 0.0], [9.0, follower_y]])
-    new, executed = execute(carry, paths, goals, 0, WORLD)
+    new, executed, _ = execute(carry, paths, goals, 0, WORLD)
     assert bool(new.arrived[0]) and int(new.arrival_step[0]) == 8
     end = np.asarray(executed)[:, 0]  # (K, 2) robot 0
     if stops:
@@ -369,7 +369,7 @@ def test_execute_does_not_stop_where_a_human_arrives_after_the_executed_steps(hu
     carry = Carry(position=jnp.zeros((1, 2)), velocity=jnp.asarray([[1.0, 0.0]]), arrived=jnp.zeros(1, bool),
                   arrival_step=jnp.full(1, -1, jnp.int32), key=KEY)
     humans = jnp.asarray(np.stack([np.full_like(t, 0.55), human_start_y + t], axis=-1)[None])  # (1, H, 2)
-    new, executed = execute(carry, paths, jnp.asarray([[0.55, 0.0]]), 0, WORLD, humans, jnp.ones((1, h), bool))
+    new, executed, _ = execute(carry, paths, jnp.asarray([[0.55, 0.0]]), 0, WORLD, humans, jnp.ones((1, h), bool))
     assert bool(new.arrived[0]) and int(new.arrival_step[0]) == 4
     end = np.asarray(executed)[:, 0]
     if stops:

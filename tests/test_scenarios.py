@@ -112,7 +112,9 @@ def test_make_scenarios_social_force_shapes_constraints_and_determinism():
 @pytest.mark.skipif(_data_root() is None, reason="ETH/UCY data folder not available")
 def test_make_scenarios_ucy():
     sc = make_scenarios(7, 3, 5, "spheres_sparse", "ucy", data_root=_data_root())
-    assert sc.starts.shape == (3, 5, 2) and sc.crowd.positions.shape == (3, 24, 208, 2)
+    slots = sc.crowd.positions.shape[1]  # sized to every walker of the picked windows (a multiple of 16)
+    assert sc.starts.shape == (3, 5, 2) and sc.crowd.positions.shape == (3, slots, 208, 2) and slots % 16 == 0
+    assert sc.reactive is None
     counts = np.asarray(sc.crowd.present[:, :, 0].sum(axis=1))
     assert np.all((counts >= 10) & (counts <= 20))
     m = get_map("spheres_sparse")
@@ -133,6 +135,6 @@ def test_make_scenarios_errors(tmp_path):
     with pytest.raises(ScenarioError, match="robot_capacity"):
         make_scenarios(0, 1, 3, "empty", "social_force", robot_capacity=2)
     with pytest.raises(ScenarioError, match="exceeds the human capacity"):
-        make_scenarios(0, 1, 2, "empty", "social_force", n_humans=(10, 30))
+        make_scenarios(0, 1, 2, "empty", "social_force", n_humans=(10, 30), capacity=24)
     with pytest.raises(ScenarioError, match=r"trial 0: 40 robots .* could only place"):
         make_scenarios(0, 1, 40, "spheres", "social_force", steps=5, capacity=4, n_humans=(2, 2), robot_spacing=4.0)

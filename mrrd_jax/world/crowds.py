@@ -184,7 +184,7 @@ def _scan_windows(
     unsafe: np.ndarray,
     steps: int,
     stride: int,
-    capacity: int,
+    capacity: int | None,
     min_humans: int,
     max_humans: int,
 ) -> list[WindowInfo]:
@@ -205,9 +205,9 @@ def _scan_windows(
             WindowInfo(
                 scene=tl.scene,
                 start_step=tl.first_step + k,
-                humans=rows[:capacity],
+                humans=rows if capacity is None else rows[:capacity],
                 n_initial=n_initial,
-                truncated=max(0, rows.size - capacity),
+                truncated=0 if capacity is None else max(0, rows.size - capacity),
             )
         )
     return windows
@@ -245,12 +245,20 @@ def _load_timelines(data_root, scenes: Sequence[str], dt: float) -> list[SceneTi
     return timelines
 
 
+CAPACITY_BUCKET = 16  # human slots: a replay's capacity is rounded up to a multiple of this (few shapes to compile)
+
+
+def capacity_bucket(count: int) -> int:
+    """The smallest multiple of CAPACITY_BUCKET that holds ``count`` humans (at least one bucket)."""
+    return max(1, -(-int(count) // CAPACITY_BUCKET)) * CAPACITY_BUCKET
+
+
 def ucy_windows(
     data_root: str | Path | None,
     *,
     steps: int = 208,
     stride: int = 10,
-    capacity: int = 24,
+    capacity: int | None = None,
     min_humans: int = 10,
     max_humans: int = 20,
     scenes: Sequence[str] = EVAL_SCENES,
@@ -271,12 +279,13 @@ def ucy_windows(
 
 
 def _check_window_args(steps, stride, capacity, min_humans, max_humans) -> None:
-    for name, value in (("steps", steps), ("stride", stride), ("capacity", capacity)):
+    named = (("steps", steps), ("stride", stride)) + ((("capacity", capacity),) if capacity is not None else ())
+    for name, value in named:
         if not isinstance(value, (int, np.integer)) or value < 1:
             raise CrowdError(f"UCY replay: {name} must be a positive int, got {value!r}")
     if not 0 <= min_humans <= max_humans:
         raise CrowdError(f"UCY replay: need 0 <= min_humans <= max_humans, got {min_humans}, {max_humans}")
-    if max_humans > capacity:
+    if capacity is not None and max_humans > capacity:
         raise CrowdError(f"UCY replay: max_humans={max_humans} exceeds capacity={capacity}")
 
 
@@ -285,7 +294,7 @@ def ucy_catalogue(
     n_windows: int,
     *,
     steps: int = 208,
-    capacity: int = 24,
+    capacity: int | None = None,
     min_humans: int = 10,
     max_humans: int = 20,
     scenes: Sequence[str] = EVAL_SCENES,
@@ -305,8 +314,11 @@ def ucy_catalogue(
     dropped (no filter when m is None); the window is a candidate when the number of the
     remaining humans present at its first step lies in [min_humans, max_humans]. Humans
     may enter and leave during the window. Slots are ordered by entry step, then by id, so
-    everyone present at the first step comes first; when more than `capacity` humans pass
-    through a window, the latest entrants beyond `capacity` are left out.
+    everyone present at the first step comes first. Every human who walks through a window is
+    kept: with ``capacity=None`` (default) the slot count is the largest number of walkers of the
+    picked windows, rounded up to a multiple of CAPACITY_BUCKET (16); an explicit ``capacity``
+    that some picked window does not fit raises CrowdError (nobody is dropped silently; the
+    former fixed 24 slots dropped about 30 walkers per univ window).
 
     `n_windows` windows are taken, in order, from a permutation of all candidates drawn
     with numpy's default_rng(seed). When there are fewer candidates, raise CrowdError
@@ -318,18 +330,19 @@ def ucy_catalogue(
       steps: T, window length (default 11 horizons x 16 + 32 = 208).
 
     Returns:
-      Crowd with positions (W, capacity, steps, 2) m and present (W, capacity, steps).
+      Crowd with positions (W, M, steps, 2) m and present (W, M, steps), M the capacity.
 
     Raises:
       CrowdError: missing or malformed data folder, bad arguments, too few candidates.
     """
     if not isinstance(n_windows, (int, np.integer)) or n_windows < 1:
         raise CrowdError(f"UCY replay: n_windows must be a positive int, got {n_windows!r}")
+    _check_window_args(steps, stride, capacity, min_humans, max_humans)
     timelines, windows = ucy_windows(
         data_root,
         steps=steps,
         stride=stride,
-        capacity=capacity,
+        capacity=None,  # every walker; the capacity is checked against the picked windows below
         min_humans=min_humans,
         max_humans=max_humans,
         scenes=scenes,
@@ -348,6 +361,15 @@ def ucy_catalogue(
         )
     order = np.random.default_rng(seed).permutation(len(windows))
     picks = [windows[order[i % len(windows)]] for i in range(n_windows)]
+    needed = max(win.humans.size for win in picks)
+    if capacity is None:
+        capacity = capacity_bucket(needed)
+    elif needed > capacity:
+        worst = max(picks, key=lambda win: win.humans.size)
+        raise CrowdError(
+            f"UCY replay: capacity={capacity} human slots, but {needed} people walk through the window of "
+            f"{worst.scene} starting at step {worst.start_step}; pass capacity=None (sized from the windows) "
+            f"or at least {needed}")
     by_scene = {tl.scene: tl for tl in timelines}
     pos = np.zeros((n_windows, capacity, steps, 2), np.float32)
     present = np.zeros((n_windows, capacity, steps), bool)

@@ -21,9 +21,11 @@ import numpy as np
 
 from mrrd_jax.world.crowds import Crowd, ucy_catalogue
 from mrrd_jax.world.maps import Map, get_map, sdf
-from mrrd_jax.world.social_force import SocialForceParams, simulate_social_force
+from mrrd_jax.world.social_force import (ReactiveCrowd, SocialForceParams, init_social_force, reactive_params,
+                                        simulate_social_force)
 
 CROWD_KINDS = ("ucy", "social_force")
+SOCIAL_FORCE_CAPACITY = 24  # human slots of a simulated crowd when none is asked for
 
 
 class ScenarioError(ValueError):
@@ -42,6 +44,8 @@ class Scenario:
     robot_mask: jax.Array  # (N,) bool, slot holds a real robot
     map: Map  # static obstacles (batched: every field gets the leading T axis)
     crowd: Crowd  # humans of this trial: positions (M, S, 2), present (M, S)
+    reactive: ReactiveCrowd | None = None  # set: the crowd is simulated inside the rollout, reacting to the
+    #                                        robots (``crowd`` is then its robot-free timeline, same first step)
 
     @property
     def num_robots(self) -> jax.Array:
@@ -210,7 +214,7 @@ def make_scenarios(
     n_humans: Sequence[int] = (10, 20),
     *,
     steps: int = 208,
-    capacity: int = 24,
+    capacity: int | None = None,
     robot_capacity: int | None = None,
     social_force_params: SocialForceParams | None = None,
     min_dist: float = 7.0,
@@ -220,6 +224,7 @@ def make_scenarios(
     robot_spacing: float = 1.0,
     bounds_margin: float = 0.5,
     max_tries: int = 2000,
+    reactive: bool = False,
 ) -> Scenario:
     """A batch of `n_trials` trials, deterministic in `seed`.
 
@@ -239,7 +244,13 @@ def make_scenarios(
       data_root: ETH/UCY folder for "ucy" (None: the default locations).
       n_humans: (min, max) humans per trial.
       steps: S, crowd timeline length (default 11 x 16 + 32 = 208).
-      capacity: M, human slots.
+      reactive: "social_force" only: the rollouts simulate the crowd step by step, the humans
+        pushed by the robots' actual positions (``Scenario.reactive``; robot repulsion
+        REACTIVE_ROBOT_STRENGTH unless ``social_force_params`` sets one). The same humans start
+        in the same places as the non-reactive crowd of the same seed.
+      capacity: M, human slots. None: for "ucy", sized to hold every walker of the picked windows
+        (a multiple of 16, see `ucy_catalogue`; an explicit value too small for them raises);
+        for "social_force", SOCIAL_FORCE_CAPACITY (24) or n_humans max if larger.
 
     Returns:
       Scenario with starts/goals (T, N, 2), robot_mask (T, N), map fields with a leading T
@@ -251,6 +262,8 @@ def make_scenarios(
     """
     if crowd_kind not in CROWD_KINDS:
         raise ScenarioError(f"unknown crowd_kind {crowd_kind!r}; choose one of {list(CROWD_KINDS)}")
+    if reactive and crowd_kind != "social_force":
+        raise ScenarioError(f"reactive=True needs crowd_kind 'social_force' (a replay cannot react), got {crowd_kind!r}")
     if not isinstance(n_trials, (int, np.integer)) or n_trials < 1:
         raise ScenarioError(f"n_trials must be a positive int, got {n_trials!r}")
     if not isinstance(n_robots, (int, np.integer)) or n_robots < 1:
@@ -259,7 +272,9 @@ def make_scenarios(
     if not isinstance(slots, (int, np.integer)) or slots < n_robots:
         raise ScenarioError(f"robot_capacity={robot_capacity!r} must be an int >= n_robots={n_robots}")
     lo_h, hi_h = _check_n_humans(n_humans)
-    if hi_h > capacity:
+    if capacity is None and crowd_kind == "social_force":
+        capacity = max(SOCIAL_FORCE_CAPACITY, hi_h)
+    if capacity is not None and hi_h > capacity:
         raise ScenarioError(f"n_humans max {hi_h} exceeds the human capacity {capacity}")
     m = get_map(map_name)
     label = "custom map" if isinstance(map_name, Map) else str(map_name)
@@ -280,6 +295,11 @@ def make_scenarios(
         params = SocialForceParams() if social_force_params is None else social_force_params
         counts = rng.integers(lo_h, hi_h + 1, size=n_trials)
         crowd = social_force_crowds(jax.random.PRNGKey(seed), jnp.asarray(counts, jnp.int32), steps, m, params, capacity)
+        if reactive:  # the same initial humans (same keys as social_force_crowds), simulated in the rollout
+            keys = jax.random.split(jax.random.PRNGKey(seed), n_trials)
+            state = jax.vmap(lambda k, n: init_social_force(k, n, capacity, m, params))(keys, jnp.asarray(counts, jnp.int32))
+            live = reactive_params(params)
+            reactive_crowd = ReactiveCrowd(state=state, params=jax.tree.map(lambda x: jnp.broadcast_to(x, (n_trials,) + jnp.shape(x)), live))
 
     first_pos = np.asarray(crowd.positions[:, :, 0])  # (T, M, 2)
     first_present = np.asarray(crowd.present[:, :, 0])  # (T, M)
@@ -314,4 +334,5 @@ def make_scenarios(
         robot_mask=jnp.asarray(mask),
         map=_tile(m, n_trials),
         crowd=crowd,
+        reactive=reactive_crowd if reactive else None,
     )

@@ -285,3 +285,37 @@ def simulate_social_force(
     positions = jnp.concatenate([state.pos[None], later], axis=0)  # (T, M, 2)
     present = jnp.broadcast_to(state.present[:, None], (capacity, steps))
     return Crowd(positions=jnp.swapaxes(positions, 0, 1), present=present)
+
+
+# robots push reactive humans as hard as humans push each other
+REACTIVE_ROBOT_STRENGTH = SocialForceParams.human_strength  # m/s^2
+
+
+@flax.struct.dataclass
+class ReactiveCrowd:
+    """A social-force crowd simulated inside the rollout: the humans react to where the robots
+    actually are (``params.robot_strength > 0``), step by step (:mod:`mrrd_jax.rolling`)."""
+
+    state: SocialForceState  # the M slots at the trial's first step
+    params: SocialForceParams  # model constants, robot repulsion included
+
+
+def reactive_params(params: SocialForceParams = SocialForceParams()) -> SocialForceParams:
+    """``params`` with the robots' repulsion switched on (REACTIVE_ROBOT_STRENGTH) if it is off."""
+    if float(params.robot_strength) > 0.0:
+        return params
+    return params.replace(robot_strength=REACTIVE_ROBOT_STRENGTH)
+
+
+def forecast_social_force(state: SocialForceState, params: SocialForceParams, m: Map, robots: jax.Array,
+                          robot_mask: jax.Array, horizon: int) -> tuple[jax.Array, jax.Array]:
+    """The crowd's next ``horizon`` positions (M, H, 2) m and presence (M, H) (index 0 = now), simulated
+    from ``state`` with the robots held at ``robots`` (N, 2): the best prediction of a reactive crowd
+    when the robots' own future is what is being planned."""
+    def step(s, _):
+        nxt = social_force_step(s, params, m, robots, robot_mask)
+        return nxt, nxt.pos
+
+    _, later = jax.lax.scan(step, state, None, length=horizon - 1)
+    positions = jnp.concatenate([state.pos[None], later], axis=0)
+    return jnp.swapaxes(positions, 0, 1), jnp.broadcast_to(state.present[:, None], (state.present.shape[0], horizon))

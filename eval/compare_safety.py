@@ -1,0 +1,86 @@
+"""MRRD with the reactive safety layer beside ORCA and beside MRRD without it, cell by cell.
+
+    python eval/compare_safety.py [--tables eval/results/tables] [--out eval/results/tables/COMPARISON_safety.md]
+
+Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``):
+
+* ``mrrd/<predictor>/safety_on_k16_<crowd>/`` for perfect and constant-velocity prediction, UCY
+  replay and the reactive social-force crowd;
+* ``orca/perfect/ucy/`` (ORCA ignores the predictor; same UCY trials, every walker kept);
+* ``mrrd/perfect/safety_off_k16_ucy/`` (MRRD without the layer on the same trials);
+* ``mrrd/<predictor>/`` (the earlier runs without the layer, 24 human slots: the later walkers of
+  busy windows were dropped, so those trials hold fewer people).
+
+and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
+R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
+A cell not run yet prints "-".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import common
+
+CELLS = (("t1_empty_6", "empty, 6 robots"), ("t1_empty_9", "empty, 9 robots"), ("t1_empty_12", "empty, 12 robots"),
+         ("t1_empty_15", "empty, 15 robots"), ("t3_empty_10", "10 robots, empty"), ("t3_simple_10", "10 robots, simple"),
+         ("t3_spheres_sparse_10", "10 robots, spheres_sparse"), ("t3_spheres_10", "10 robots, spheres"))
+
+
+def _load(folder: Path, cell: str):
+    f = folder / cell / "summary.json"
+    return json.loads(f.read_text()) if f.exists() else None
+
+
+def _fmt(s, key, nd=2):
+    if s is None or s.get(key) is None:
+        return "-"
+    return f"{s[key]:.{nd}f}"
+
+
+def table(tables: Path, crowd: str) -> list[str]:
+    runs = [("MRRD + layer, constant velocity", tables / "mrrd" / "constant_velocity" / f"safety_on_k16_{crowd}"),
+            ("MRRD + layer, perfect", tables / "mrrd" / "perfect" / f"safety_on_k16_{crowd}")]
+    if crowd == "ucy":
+        runs += [("ORCA", tables / "orca" / "perfect" / "ucy"),
+                 ("MRRD, no layer, perfect", tables / "mrrd" / "perfect" / "safety_off_k16_ucy"),
+                 ("MRRD, no layer, constant velocity (24 slots)", tables / "mrrd" / "constant_velocity"),
+                 ("MRRD, no layer, perfect (24 slots)", tables / "mrrd" / "perfect")]
+    lines = ["| cell | run | R-H | R-H full | R-H seen | SR | SR full | arrived | GR (m) | T_P (s) | walkers |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for cell, label in CELLS:
+        for name, folder in runs:
+            s = _load(folder, cell)
+            lines.append(f"| {label} | {name} | {_fmt(s, 'rh')} | {_fmt(s, 'rh_full')} | {_fmt(s, 'rh_seen')} | "
+                         f"{_fmt(s, 'sr')} | {_fmt(s, 'sr_full')} | {_fmt(s, 'arrival')} | {_fmt(s, 'gr')} | "
+                         f"{_fmt(s, 'tp', 1)} | {_fmt(s, 'walkers', 1)} |")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tables", default=str(common.RESULTS / "tables"))
+    ap.add_argument("--out", default=str(common.RESULTS / "tables" / "COMPARISON_safety.md"))
+    args = ap.parse_args()
+    tables = Path(args.tables)
+    lines = ["# The reactive safety layer, cell by cell", "",
+             "50 trials per cell, evaluation seed 0, the paper's Tables I-IV cells. R-H / SR: robot-human collisions "
+             "until the last robot arrives (the paper's window); full: over the whole 17.6 s timeline; R-H seen: only "
+             "collisions that began more than 0.2 s after the human first appeared (a replayed walker appears where the "
+             "recording first saw it). A '-' is a cell not run. Earlier runs without the layer replayed 24 human slots, "
+             "which dropped the later walkers of busy windows (see `walkers`), and the earlier constant-velocity runs also "
+             "used the former sampler (S = 10 unclipped) and a 0.2 m/s prediction margin (0 with the layer: "
+             "mrrd_jax.evaluation.PREDICTION_MARGIN_RATE_WITH_SAFETY); every run with the layer keeps all walkers. "
+             "T_P is wall-clock planning time per trial and grows with the machine's load (each folder's "
+             "machine_load.json).", "",
+             "## UCY replay", ""] + table(tables, "ucy") + [
+             "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", ""] + table(
+                 tables, "social_force") + ["", "Regenerate: `python eval/compare_safety.py`.", ""]
+    Path(args.out).write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,315 @@
+"""Reactive safety layer: every executed 0.1 s step, the velocity nearest the plan that stays safe.
+
+Between two plans a robot executes K steps of its segment open loop; the humans it planned
+around are predictions. This layer runs at EVERY executed step, with what a sensor gives at
+that step (the humans' current positions and finite-difference velocities, no future), and
+replaces the plan's next position by the closest one that keeps the robot safe.
+
+Formulation (per robot i, in velocity space; ``v`` is the velocity over the next step, so the
+next position is ``p_i + v dt``)::
+
+    minimise  |v - v_nom|^2,      v_nom = (nominal next position - p_i) / dt
+    subject to
+      |v| <= v_max,  |v - v_i| <= a_max dt                         (physical limits)
+      n_l . v >= b_l   for the ORCA half-plane of each nearby robot (half responsibility)
+      n_o . v >= -(sdf_o(p_i) - d_o) / tau_o   for the two nearest obstacles   (barrier)
+      n_l . v >= b_l   for the ORCA half-plane of each nearby human (full responsibility)
+
+* Humans and robots: optimal reciprocal collision avoidance (J. van den Berg, S. J. Guy,
+  M. Lin, D. Manocha, "Reciprocal n-body collision avoidance", ISRR 2011). For a neighbour at
+  relative position p with relative velocity w = v_i - v_j (v_i: the robot's current velocity,
+  v_j: a human's observed velocity or another robot's current velocity), the velocity obstacle
+  VO^tau is the set of relative velocities that bring the centres closer than R within the
+  look-ahead tau; u is the smallest change of w that leaves it and n the outward normal there.
+  The robot must pick ``v . n >= (v_i + r u) . n``, with responsibility r = 1 towards humans
+  (they are not assumed to avoid the robot, so the robot takes all of it) and r = 1/2 towards
+  robots (every robot runs this layer with the same current velocities, so the two halves add
+  up). Already
+  closer than R, the half-plane asks to get out within one step dt (ORCA's rule). R is the
+  collision distance plus a margin: 0.45 m + ``human_margin`` for humans, 0.30 m +
+  ``robot_margin`` for robots.
+* Obstacles: a discrete-time control-barrier condition (A. Agrawal, K. Sreenath,
+  "Discrete control barrier functions for safety-critical control of discrete systems with
+  application to bipedal robot navigation", RSS 2017) on the signed distance, linearised at the
+  current position: the SDF may approach the clearance d_o = robot radius + ``obstacle_margin``
+  at most at the rate (sdf - d_o) / ``obstacle_time``.
+
+The problem is a 2-D quadratic programme with a handful of constraints. Its optimum has at most
+two active constraints, so it is solved exactly and without iteration by enumerating every
+candidate that could be optimal -- v_nom, its projection onto each constraint line and limit
+circle, every line-line, line-circle and circle-circle intersection (a fixed number, about 150
+for the defaults) -- and keeping the best admissible one. When the constraints cannot all hold
+(a dense crowd), the choice is lexicographic: first the physical limits, then robots and
+obstacles, then humans, each level minimising its largest violation among the candidates left
+by the level above, then the distance to v_nom. Robots and obstacles outrank humans because
+they are certain (a human's next second is a constant-velocity guess); the limits outrank
+everything because a real base cannot exceed them.
+
+Everything is a fixed-shape jnp computation (``lax.top_k`` picks the nearest neighbours, absent
+ones are masked): :func:`safe_step` jits and vmaps, and :func:`mrrd_jax.rolling.execute` runs
+it at each of the K executed steps inside the compiled rollout and the host rollout alike.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mrrd_jax.config import SafetyConfig, WorldConfig
+from mrrd_jax.world.maps import Map, box_sdf, circle_sdf
+
+__all__ = ["Observation", "observe_crowd", "orca_half_plane", "safe_step", "safe_velocity"]
+
+_EPS = 1e-9
+_TOL = 1e-4  # m/s: a constraint violated by less than this counts as met (float32 round-off)
+_BIG = 1e6  # m/s: stands in for an invalid candidate's violation
+# rad: a human's bearing is turned this much clockwise before its half-plane is built. ORCA has no
+# preferred side, and a walker exactly head-on keeps the escape on the cut-off disc (back off)
+# forever; turned, the escape slides onto a leg and the robot steps aside to the walker's right
+# (2 cm of bearing at 1 m, inside the margin)
+_TIE_BREAK = -0.02
+
+
+@struct.dataclass
+class Observation:
+    """What the robot's sensors report about the humans at one step (no future)."""
+
+    positions: jax.Array  # (M, 2) m, human centres now
+    velocities: jax.Array  # (M, 2) m/s, finite-difference velocity over the last step (0 if just appeared)
+    present: jax.Array  # (M,) bool, human in the scene now
+
+
+def observe_crowd(positions: jax.Array, present: jax.Array, step, dt: float) -> Observation:
+    """The :class:`Observation` at ``step`` of a crowd timeline positions (M, S, 2) / present (M, S).
+
+    Velocity: (x_step - x_{step-1}) / dt when the human was present at both steps, else 0. At
+    step 0 the timeline has no past, so steps 0 and 1 stand in for the sensor history (the rule
+    of :func:`mrrd_jax.world.predictors.predict_constant_velocity`). ``step`` may be traced and
+    is clipped to the timeline; past its end every human is absent.
+    """
+    last = present.shape[-1] - 1
+    s = jnp.asarray(step, jnp.int32)
+    t = jnp.clip(s, 0, last)
+    early = jnp.where(t > 0, t - 1, 0)
+    late = jnp.where(t > 0, t, jnp.minimum(1, last))
+    here = jnp.take(present, t, axis=-1) & (s <= last)
+    moving = here & jnp.take(present, early, axis=-1) & jnp.take(present, late, axis=-1) & (late > early)
+    velocity = (jnp.take(positions, late, axis=-2) - jnp.take(positions, early, axis=-2)) / dt
+    return Observation(positions=jnp.take(positions, t, axis=-2),
+                       velocities=jnp.where(moving[..., None], velocity, 0.0), present=here)
+
+
+def _norm(x: jax.Array) -> jax.Array:
+    return jnp.sqrt(jnp.sum(x * x, axis=-1) + _EPS * _EPS)
+
+
+def _cross(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def orca_half_plane(rel_pos: jax.Array, rel_vel: jax.Array, radius, tau, dt):
+    """ORCA's smallest escape ``u`` (..., 2) m/s and outward normal ``n`` (..., 2) for one neighbour.
+
+    rel_pos: (..., 2) m, neighbour minus robot; rel_vel: (..., 2) m/s, robot minus neighbour;
+    radius: m, combined radius R; tau: s, look-ahead; dt: s, the step used once already closer
+    than R. The admissible velocities are ``v . n >= (v_opt + r u) . n``.
+    """
+    dist2 = jnp.sum(rel_pos * rel_pos, axis=-1)
+    r2 = radius * radius
+    # outside: the velocity obstacle is the cone of apex 0 tangent to the disc (p, R), cut off by
+    # the disc (p / tau, R / tau); inside: get out within dt
+    w_cut = rel_vel - rel_pos / tau
+    w_in = rel_vel - rel_pos / dt
+    w_cut_len = _norm(w_cut)
+    dot = jnp.sum(w_cut * rel_pos, axis=-1)
+    on_cutoff = (dot < 0.0) & (dot * dot > r2 * w_cut_len * w_cut_len)
+    n_cut = w_cut / w_cut_len[..., None]
+    u_cut = (radius / tau - w_cut_len)[..., None] * n_cut
+    # legs: unit directions of the two tangents from the apex, the side of p that w lies on
+    leg = jnp.sqrt(jnp.maximum(dist2 - r2, 0.0))
+    px, py = rel_pos[..., 0], rel_pos[..., 1]
+    safe_d2 = jnp.maximum(dist2, _EPS)
+    left = _cross(rel_pos, w_cut) > 0.0
+    d_left = jnp.stack([px * leg - py * radius, px * radius + py * leg], -1) / safe_d2[..., None]
+    d_right = jnp.stack([px * leg + py * radius, -px * radius + py * leg], -1) / safe_d2[..., None]
+    d = jnp.where(left[..., None], d_left, d_right)
+    n_leg = jnp.where(left[..., None], jnp.stack([-d[..., 1], d[..., 0]], -1), jnp.stack([d[..., 1], -d[..., 0]], -1))
+    u_leg = jnp.sum(rel_vel * d, axis=-1)[..., None] * d - rel_vel
+    w_in_len = _norm(w_in)
+    n_in = w_in / w_in_len[..., None]
+    u_in = (radius / dt - w_in_len)[..., None] * n_in
+    inside = dist2 <= r2
+    u = jnp.where(inside[..., None], u_in, jnp.where(on_cutoff[..., None], u_cut, u_leg))
+    n = jnp.where(inside[..., None], n_in, jnp.where(on_cutoff[..., None], n_cut, n_leg))
+    return u, n
+
+
+def _turn(vectors: jax.Array, angle: float) -> jax.Array:
+    """vectors (..., 2) rotated by ``angle`` rad (counter-clockwise)."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([c * vectors[..., 0] - s * vectors[..., 1], s * vectors[..., 0] + c * vectors[..., 1]], -1)
+
+
+def _nearest(distances: jax.Array, valid: jax.Array, k: int):
+    """Indices (k,) of the k smallest valid distances (M,) and their validity (k,)."""
+    m = distances.shape[0]
+    if m == 0:
+        return jnp.zeros((k,), jnp.int32), jnp.zeros((k,), bool)
+    score = jnp.where(valid, -distances, -jnp.inf)
+    kk = min(k, m)
+    _, idx = jax.lax.top_k(score, kk)
+    ok = valid[idx]
+    if kk < k:
+        idx = jnp.concatenate([idx, jnp.zeros((k - kk,), idx.dtype)])
+        ok = jnp.concatenate([ok, jnp.zeros((k - kk,), bool)])
+    return idx, ok
+
+
+def _obstacle_lines(world_map: Map, position: jax.Array, cfg: SafetyConfig, world: WorldConfig, k: int):
+    """Barrier lines (n (k, 2), b (k,), valid (k,)) of the k nearest obstacles at ``position`` (2,)."""
+    def distances(p):
+        return jnp.concatenate([circle_sdf(world_map.circles, p), box_sdf(world_map.boxes, p)])
+
+    real = jnp.concatenate([world_map.circle_mask, world_map.box_mask])
+    if real.shape[0] == 0:
+        return jnp.zeros((k, 2)), jnp.zeros((k,)), jnp.zeros((k,), bool)
+    dist = distances(position)
+    grads = jax.jacfwd(distances)(position)  # (Q + P, 2), unit outward normals where defined
+    idx, ok = _nearest(dist, real, k)
+    g = grads[idx]
+    g_len = _norm(g)
+    ok = ok & (g_len > 0.5)  # at a circle centre the gradient is 0: no usable direction
+    clearance = world.robot_radius + cfg.obstacle_margin
+    b = -(dist[idx] - clearance) / cfg.obstacle_time
+    return g / g_len[:, None], b, ok
+
+
+def _candidates(v_nom, lines_n, lines_b, lines_ok, centres, radii):
+    """Every point that can be the optimum: (C, 2) velocities and (C,) validity."""
+    pts, ok = [v_nom[None]], [jnp.ones((1,), bool)]
+    # projections of v_nom onto each line and circle
+    gap = lines_b - lines_n @ v_nom
+    pts.append(v_nom[None] + gap[:, None] * lines_n)
+    ok.append(lines_ok)
+    off = v_nom[None] - centres
+    pts.append(centres + radii[:, None] * off / _norm(off)[:, None])
+    ok.append(jnp.ones((centres.shape[0],), bool))
+    # line-line intersections
+    n_lines = lines_n.shape[0]
+    i, j = jnp.triu_indices(n_lines, 1)
+    a, c = lines_n[i], lines_n[j]
+    det = _cross(a, c)
+    good = jnp.abs(det) > 1e-6
+    safe = jnp.where(good, det, 1.0)
+    bi, bj = lines_b[i], lines_b[j]
+    x = (bi * c[:, 1] - bj * a[:, 1]) / safe
+    y = (a[:, 0] * bj - c[:, 0] * bi) / safe
+    pts.append(jnp.stack([x, y], -1))
+    ok.append(good & lines_ok[i] & lines_ok[j])
+    # line-circle intersections (two per pair)
+    foot_off = lines_b[:, None] - jnp.einsum("ld,cd->lc", lines_n, centres)  # (L, Cc) signed distance centre -> line
+    half2 = radii[None, :] ** 2 - foot_off**2
+    meets = half2 >= 0.0
+    half = jnp.sqrt(jnp.maximum(half2, 0.0))
+    foot = centres[None] + foot_off[..., None] * lines_n[:, None]  # (L, Cc, 2)
+    tangent = jnp.stack([-lines_n[:, 1], lines_n[:, 0]], -1)[:, None]  # (L, 1, 2)
+    for sign in (1.0, -1.0):
+        pts.append((foot + sign * half[..., None] * tangent).reshape(-1, 2))
+        ok.append((meets & lines_ok[:, None]).reshape(-1))
+    # circle-circle intersections (the two limit circles)
+    delta = centres[1] - centres[0]
+    dd = _norm(delta)
+    along = (radii[0] ** 2 - radii[1] ** 2 + dd**2) / (2.0 * dd)
+    h2 = radii[0] ** 2 - along**2
+    meet = (h2 >= 0.0) & (dd > 1e-6)
+    unit = delta / dd
+    base = centres[0] + along * unit
+    perp = jnp.stack([-unit[1], unit[0]])
+    hh = jnp.sqrt(jnp.maximum(h2, 0.0))
+    pts.append(jnp.stack([base + hh * perp, base - hh * perp]))
+    ok.append(jnp.stack([meet, meet]))
+    return jnp.concatenate(pts), jnp.concatenate(ok)
+
+
+def _violation(cands, lines_n, lines_b, lines_ok):
+    """(C,) largest violation over the valid lines (0 when all hold or none is valid)."""
+    short = lines_b[None, :] - cands @ lines_n.T  # (C, L)
+    return jnp.max(jnp.where(lines_ok[None, :], jnp.maximum(short, 0.0), 0.0), axis=1, initial=0.0)
+
+
+def _lexicographic_best(levels, distance, valid):
+    """Index of the candidate minimising each level's violation in turn, then the distance."""
+    keep = valid
+    for level in levels:
+        best = jnp.min(jnp.where(keep, level, _BIG))
+        keep = keep & (level <= best + _TOL)
+    return jnp.argmin(jnp.where(keep, distance, jnp.inf))
+
+
+def safe_velocity(v_nom, v_now, human_lines, robot_lines, obstacle_lines, v_max, a_max, dt):
+    """The QP's solution for one robot: (2,) m/s, (3,) the violations (limits, robots+obstacles, humans)
+    and () bool, the solution is not v_nom itself.
+
+    *_lines: (n (L, 2) unit, b (L,), valid (L,)) half-planes ``n . v >= b``.
+    """
+    hard_n = jnp.concatenate([robot_lines[0], obstacle_lines[0]])
+    hard_b = jnp.concatenate([robot_lines[1], obstacle_lines[1]])
+    hard_ok = jnp.concatenate([robot_lines[2], obstacle_lines[2]])
+    all_n = jnp.concatenate([hard_n, human_lines[0]])
+    all_b = jnp.concatenate([hard_b, human_lines[1]])
+    all_ok = jnp.concatenate([hard_ok, human_lines[2]])
+    centres = jnp.stack([jnp.zeros_like(v_now), v_now])
+    radii = jnp.stack([jnp.asarray(v_max, v_now.dtype), jnp.asarray(a_max * dt, v_now.dtype)])
+    cands, valid = _candidates(v_nom, all_n, all_b, all_ok, centres, radii)
+    limits = jnp.maximum(jnp.maximum(_norm(cands) - radii[0], _norm(cands - v_now) - radii[1]), 0.0)
+    hard = _violation(cands, hard_n, hard_b, hard_ok)
+    human = _violation(cands, *human_lines)
+    pick = _lexicographic_best((limits, hard, human), _norm(cands - v_nom), valid)
+    return cands[pick], jnp.stack([limits[pick], hard[pick], human[pick]]), pick != 0
+
+
+def safe_step(positions: jax.Array, velocities: jax.Array, nominal: jax.Array, robot_mask: jax.Array,
+              observation: Observation, world_map: Map, cfg: SafetyConfig, world: WorldConfig,
+              v_max: float) -> tuple[jax.Array, jax.Array]:
+    """Next positions (N, 2) m of every robot, as near ``nominal`` (N, 2) m as safety allows.
+
+    positions: (N, 2) m, the robots now; velocities: (N, 2) m/s, over the last executed step
+    (the acceleration limit acts on the change from it); nominal: (N, 2) m, the plan's next
+    positions; robot_mask: (N,) bool (padding slots are returned as nominal and are nobody's
+    neighbour); observation: the humans now; v_max: m/s, the speed limit.
+
+    Returns (next positions (N, 2) m, violations (N, 3) m/s of the limits, the robot / obstacle
+    constraints and the human constraints at the chosen velocity; all 0 when every constraint
+    holds).
+    """
+    dt = world.dt
+    v_nom = (nominal - positions) / dt  # (N, 2)
+    k_h, k_r = cfg.human_neighbours, cfg.robot_neighbours
+    n = positions.shape[0]
+
+    def per_robot(i):
+        p, vn, vc = positions[i], v_nom[i], velocities[i]
+        # humans: full responsibility; like ORCA, the half-planes are built at the current velocities
+        to_h = observation.positions - p  # (M, 2)
+        idx, ok = _nearest(_norm(to_h), observation.present, k_h)
+        u, nrm = orca_half_plane(_turn(to_h[idx], _TIE_BREAK), vc[None] - observation.velocities[idx],
+                                 world.robot_human_distance + cfg.human_margin, cfg.look_ahead, dt)
+        human = (nrm, jnp.sum((vc[None] + u) * nrm, -1), ok)
+        # robots: half responsibility (each robot runs this layer with the same current velocities)
+        to_r = positions - p
+        others = robot_mask & (jnp.arange(n) != i)
+        if n > 1:
+            idx, ok = _nearest(_norm(to_r), others, min(k_r, n - 1))
+            u, nrm = orca_half_plane(to_r[idx], vc[None] - velocities[idx],
+                                     world.robot_robot_distance + cfg.robot_margin, cfg.look_ahead, dt)
+            robots = (nrm, jnp.sum((vc[None] + 0.5 * u) * nrm, -1), ok)
+        else:
+            robots = (jnp.zeros((0, 2)), jnp.zeros((0,)), jnp.zeros((0,), bool))
+        obstacles = _obstacle_lines(world_map, p, cfg, world, cfg.obstacle_neighbours)
+        return safe_velocity(vn, vc, human, robots, obstacles, v_max, cfg.max_acceleration, dt)
+
+    v, viol, changed = jax.vmap(per_robot)(jnp.arange(n))
+    # the nominal itself when it was admissible: exactly the plan's position, no round trip through v
+    nxt = jnp.where((robot_mask & changed)[:, None], positions + v * dt, nominal)
+    return nxt, jnp.where(robot_mask[:, None], viol, 0.0)

@@ -31,7 +31,7 @@ from mrrd_jax.config import SamplerConfig, TrainedModelConfig
 from mrrd_jax.machine import machine_info
 
 RESPACED_STEPS = SamplerConfig().steps  # denoising steps of the respaced sampler (the planner's default)
-DEFAULT_OUT = Path("eval") / "results" / "bench_foundation.json"
+DEFAULT_OUT = Path("mrrd_bench") / "bench_foundation.json"  # under the working folder, never a committed file
 QUICK = dict(train_steps=5, sample_batches=(16, 64), repeats=2)
 
 

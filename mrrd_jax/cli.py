@@ -33,7 +33,7 @@ def cmd_train(args) -> int:
     changes = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size, "learning_rate": args.lr, "seed": args.seed}.items() if v is not None}
     for name in ("steps", "batch_size"):
         if name in changes and changes[name] < 1:
-            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {changes[name]}")
+            raise _usage_error(f"--{name.replace('_', '-')} must be >= 1, got {changes[name]}")
     tc = replace(tc, **changes)
     if "steps" in changes:
         tc = replace(tc, checkpoint_every=min(tc.checkpoint_every, max(tc.steps // 4, 1)), val_every=min(tc.val_every, max(tc.steps // 4, 1)), log_every=min(tc.log_every, max(tc.steps // 20, 1)), warmup_steps=min(tc.warmup_steps, max(tc.steps // 10, 1)))
@@ -62,7 +62,7 @@ def cmd_demo(args) -> int:
     from mrrd_jax.demo import format_metrics, run_demo
 
     if args.robots < 1:
-        raise SystemExit(f"--robots must be >= 1, got {args.robots}")
+        raise _usage_error(f"--robots must be >= 1, got {args.robots}")
     _check_writable(args.out)
     summary = run_demo(args.out, robots=args.robots, map_name=args.map, crowd=args.crowd, data=args.data,
                        seed=args.seed, gif=not args.no_gif, progress=not args.no_progress,
@@ -72,18 +72,26 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _usage_error(message: str):
+    """A bad option value: ``main`` prints it as ``mrrd-jax CMD: error: ...`` and exits with 2 (as eval does)."""
+    from mrrd_jax.validation import InputError
+
+    return InputError(message)
+
+
 def _check_writable(out: str) -> None:
     from mrrd_jax.validation import InputError, check_writable_dir
 
     try:
         check_writable_dir("--out", out)
-    except InputError as exc:
-        raise SystemExit(str(exc))
+    except InputError:
+        raise
 
 
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="measure training steps/s and unguided sampling paths/s on this machine")
-    p.add_argument("--out", default="eval/results/bench_foundation.json", help="where to write the JSON (also printed)")
+    p.add_argument("--out", default="mrrd_bench/bench_foundation.json",
+                   help="where to write the JSON (also printed; default ./mrrd_bench/bench_foundation.json)")
     p.add_argument("--quick", action="store_true", help="fewer steps, batches and repeats (a smoke run, noisy numbers)")
     p.add_argument("--note", default=None, help="free text stored with the numbers (e.g. what else was running)")
 
@@ -103,12 +111,13 @@ def _add_eval(sub) -> None:
 
     p = sub.add_parser("eval", help="evaluate many trials of one setting; writes summary.json, trials.npz, table.md")
     p.add_argument("--map", default="empty", help="empty, simple, spheres, spheres_sparse or a JSON map file")
-    p.add_argument("--robots", type=int, default=6)
-    p.add_argument("--trials", type=int, default=50)
-    p.add_argument("--crowd", default="ucy", choices=CROWDS)
+    p.add_argument("--robots", type=int, default=6, help="robots per trial (default 6)")
+    p.add_argument("--trials", type=int, default=50, help="trials to run (default 50)")
+    p.add_argument("--crowd", default="auto", choices=("auto",) + tuple(CROWDS),
+                   help="auto (default): UCY replay if the data folder is found, else social force")
     p.add_argument("--predictor", default="perfect", choices=PREDICTORS)
     p.add_argument("--planner", default="mrrd", choices=PLANNERS)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="0 (default) is the evaluation seed; tune on others")
     p.add_argument("--data", default=None, help="ETH/UCY data folder (default: MRRD_DATA or ../shared/data/eth_ucy)")
     p.add_argument("--samples", type=int, default=None, help="override the sampler's samples per robot (B)")
     p.add_argument("--steps", type=int, default=None, help="override the sampler's denoising steps (S)")
@@ -124,7 +133,13 @@ def _add_eval(sub) -> None:
 def cmd_eval(args) -> int:
     from mrrd_jax.evaluation import EvalOptions, run_eval
 
-    opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
+    crowd = args.crowd
+    if crowd == "auto":
+        from mrrd_jax.data.eth_ucy import find_data_root
+
+        crowd = "ucy" if find_data_root(args.data) is not None else "social_force"
+        print(f"--crowd auto: {crowd}", file=sys.stderr)
+    opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=crowd, predictor=args.predictor,
                       planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps,
                       solver=args.solver, safety=args.safety, execute=args.execute)
     summary = run_eval(opt, args.out, progress=not args.no_progress)

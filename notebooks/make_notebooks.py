@@ -317,7 +317,10 @@ def quickstart():
         ),
         code(
             """
-            gif = animate_trial("quickstart.gif", result.positions, scenario.goals, scenario.robot_mask,
+            import os, tempfile  # the GIF goes to a temporary folder, not into your working directory
+
+            gif_path = os.path.join(tempfile.mkdtemp(prefix="mrrd_quickstart_"), "quickstart.gif")
+            gif = animate_trial(gif_path, result.positions, scenario.goals, scenario.robot_mask,
                                 result.human_positions, result.human_present, scenario.map,
                                 starts=scenario.starts, every=4 if FAST else 2)
             display(Image(filename=str(gif)))

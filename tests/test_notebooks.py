@@ -152,7 +152,7 @@ def test_notebook_executes(name, kernel_name, tmp_path, monkeypatch):
     assert f"from {ROOT / 'mrrd_jax'}" in install_out, f"{name}: the kernel imported another mrrd_jax ({install_out!r})"
     assert "image/png" in _mime_types(nb), f"{name}: no figure was displayed"
     if name == "01_quickstart.ipynb":
-        assert (tmp_path / "quickstart.gif").stat().st_size > 0
+        assert not (tmp_path / "quickstart.gif").exists()  # written to a temporary folder, not the working one
         assert "image/gif" in _mime_types(nb)
     elif name == "02_vmapped_evaluation.ipynb":
         assert (tmp_path / "planning_times.png").stat().st_size > 0

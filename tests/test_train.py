@@ -219,6 +219,12 @@ def test_cli_train_missing_data_dir_returns_2(tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
-def test_cli_train_rejects_nonpositive_steps(tmp_path):
-    with pytest.raises(SystemExit, match="--steps must be >= 1, got 0"):
-        cli.main(["train", "--data", "synthetic", "--steps", "0", "--out", str(tmp_path)])
+def test_cli_train_rejects_nonpositive_steps(tmp_path, capsys):
+    rc = cli.main(["train", "--data", "synthetic", "--steps", "0", "--out", str(tmp_path)])
+    assert rc == 2 and "mrrd-jax train: error: --steps must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_cli_demo_rejects_zero_robots_like_eval(tmp_path, capsys):
+    rc = cli.main(["demo", "--robots", "0", "--out", str(tmp_path / "demo")])
+    assert rc == 2 and "mrrd-jax demo: error: --robots must be >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "demo").exists()

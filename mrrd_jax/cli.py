@@ -126,6 +126,9 @@ def _add_eval(sub) -> None:
                    help="the reactive safety layer at every executed step (MRRD planners; default on)")
     p.add_argument("--execute", type=int, default=16, choices=(4, 8, 16),
                    help="K, steps executed per plan before replanning (default 16 = 1.6 s)")
+    p.add_argument("--reactive", default=None, choices=("on", "off"),
+                   help="social-force humans react to the robots inside the rollout (default: on for "
+                        "--crowd social_force with an MRRD planner; off runs the precomputed crowd)")
     p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
     p.add_argument("--no-progress", action="store_true")
 
@@ -141,7 +144,8 @@ def cmd_eval(args) -> int:
         print(f"--crowd auto: {crowd}", file=sys.stderr)
     opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=crowd, predictor=args.predictor,
                       planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps,
-                      solver=args.solver, safety=args.safety, execute=args.execute)
+                      solver=args.solver, safety=args.safety, execute=args.execute,
+                      reactive=None if args.reactive is None else args.reactive == "on")
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")

@@ -149,3 +149,11 @@ def test_execute_keeps_the_time_cap():
         world = execution_world(k)
         assert world.execute == k and world.max_iterations == iterations
         assert eval_plan_config(EvalOptions(execute=k)).world == world
+
+
+def test_cli_reactive_flag_reaches_the_options(tmp_path, capsys):
+    from mrrd_jax import cli
+
+    rc = cli.main(["eval", "--crowd", "ucy", "--reactive", "on", "--trials", "1", "--out", str(tmp_path / "e")])
+    assert rc == 2 and "a reactive crowd needs --crowd social_force" in capsys.readouterr().err
+    assert not (tmp_path / "e" / "options.json").exists()

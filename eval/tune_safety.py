@@ -35,6 +35,8 @@ DEFAULT_VARIANTS = (  # the cells behind SafetyConfig.max_acceleration and PREDI
     "tau1.5_margin0.2:look_ahead=1.5,sampler.prediction_margin_rate=0.2",
     "margin0.1:sampler.prediction_margin_rate=0.1",
     "default:",
+    "neigh12:human_neighbours=12",
+    "hmargin0.2:human_margin=0.2",
 )
 
 

@@ -312,7 +312,8 @@ def trial_arrays(scenario, result, times) -> dict:
         planned_flag=np.asarray(result.planned_flag), expansions=np.asarray(result.expansions),
         planning_times=np.asarray(times, np.float64),
         walkers=np.asarray(np.sum(np.any(np.asarray(result.human_present), axis=1)), np.int32),
-        safety_adjusted=(np.zeros(np.asarray(result.positions).shape[:1] + (np.asarray(result.positions).shape[1] - 1,), bool)
+        # (N, T - 1): steps the safety layer changed; a baseline records none
+        safety_adjusted=(np.zeros((result.positions.shape[0], result.positions.shape[1] - 1), bool)
                          if result.adjusted is None else np.asarray(result.adjusted)),
     )
 

@@ -141,24 +141,28 @@ def _smoothness(positions, robot_mask, arrived, arrival_step, dt):
     return per_robot_then_mean(_norm(accel), acc_mask), per_robot_then_mean(_norm(jerk), jerk_mask)
 
 
-def _seen_collision(positions, human_positions, human_present, robot_mask, distance, substeps):
-    """() bool: some robot-human contact (dense) that began more than SEEN_STEPS steps after that
-    human's first present step."""
+def _dense_gaps(positions, human_positions, substeps):
+    """(N, M, Kd) robot-human centre distances at every dense sub-step, presence not applied."""
     robots = densify(positions, substeps)  # (N, Kd, 2)
     people = densify(human_positions, substeps)  # (M, Kd, 2)
+    return _norm(robots[:, None] - people[None])
+
+
+def _seen_collision(gaps, human_present, robot_mask, distance, substeps):
+    """() bool: some robot-human contact (dense ``gaps`` (N, M, Kd)) that began more than SEEN_STEPS
+    steps after that human's first present step."""
     present = densify_mask(human_present, substeps)  # (M, Kd)
-    contact = (_norm(robots[:, None] - people[None]) < distance) & present[None] & robot_mask[:, None, None]
+    contact = (gaps < distance) & present[None] & robot_mask[:, None, None]
     onset = jnp.argmax(contact, axis=-1)  # (N, M) first dense index of contact
     first_seen = jnp.argmax(present, axis=-1)  # (M,)
     return jnp.any(jnp.any(contact, axis=-1) & (onset - first_seen[None] > SEEN_STEPS * substeps))
 
 
-def _human_distances(positions, human_positions, human_present, substeps):
-    """(N, Kd) dense distance to the nearest present human, and (N, T) the same at waypoints."""
-    robots = densify(positions, substeps)  # (N, Kd, 2)
-    people = densify(human_positions, substeps)  # (M, Kd, 2)
+def _human_distances(gaps, positions, human_positions, human_present, substeps):
+    """(N, Kd) dense distance (from ``gaps`` (N, M, Kd)) to the nearest present human, and (N, T) the
+    same at waypoints."""
     present = densify_mask(human_present, substeps)  # (M, Kd)
-    dense = jnp.where(present[None], _norm(robots[:, None] - people[None]), jnp.inf)  # (N, M, Kd)
+    dense = jnp.where(present[None], gaps, jnp.inf)  # (N, M, Kd)
     at_steps = jnp.where(human_present[None], _norm(positions[:, None] - human_positions[None]), jnp.inf)
     return jnp.min(dense, axis=1, initial=jnp.inf), jnp.min(at_steps, axis=1, initial=jnp.inf)
 
@@ -225,14 +229,15 @@ def trial_metrics_arrays(
     all_in = jnp.all(~robot_mask | (arrival_step >= 0))
     episode_end = jnp.where(all_in, jnp.max(jnp.where(robot_mask, arrival_step, 0), initial=0), t_len - 1)
     walkers = jnp.sum(jnp.any(human_present, axis=1), dtype=jnp.int32)
-    near_full, _ = _human_distances(positions, human_positions, human_present, substeps)
+    gaps = _dense_gaps(positions, human_positions, substeps)  # shared by every robot-human metric below
+    near_full, _ = _human_distances(gaps, positions, human_positions, human_present, substeps)
     min_human_full = jnp.min(jnp.where(robot_mask[:, None], near_full, jnp.inf), initial=jnp.inf)
     human_present = human_present & (jnp.arange(t_len)[None, :] <= episode_end)
 
     # collisions (dense)
     pair = pairwise_min_distance(positions, robot_mask, substeps)  # (N, N), inf off-mask
     min_robot = jnp.min(pair, initial=jnp.inf)
-    near_dense, near_steps = _human_distances(positions, human_positions, human_present, substeps)
+    near_dense, near_steps = _human_distances(gaps, positions, human_positions, human_present, substeps)
     near_dense = jnp.where(robot_mask[:, None], near_dense, jnp.inf)
     min_human = jnp.min(near_dense, initial=jnp.inf)
     clearance = jax.vmap(lambda p: robot_obstacle_min_clearance(p, world_map, substeps))(positions)  # (N,)
@@ -276,8 +281,7 @@ def trial_metrics_arrays(
         max_speed=jnp.max(jnp.where(real[:, None], step_len, 0.0), initial=0.0) / dt,
         arrival_speed=arrival_speed,
         rh_full=min_human_full < world.robot_human_distance,
-        rh_seen=_seen_collision(positions, human_positions, human_present, robot_mask, world.robot_human_distance,
-                                substeps),
+        rh_seen=_seen_collision(gaps, human_present, robot_mask, world.robot_human_distance, substeps),
         min_human_distance_full=min_human_full,
         walkers=walkers,
     )

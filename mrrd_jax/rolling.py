@@ -199,12 +199,12 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
     # them aside from a human who would walk into them (see the sampler's at_goal rule)
     already = carry.arrived[None, :, None]
     executed = jnp.where(already, steps, held)  # (K, N, 2)
-    reactive = None if scene is None or len(scene) < 3 else scene[2]
+    crowd, world_map, reactive = (tuple(scene or ()) + (None, None, None))[:3]
     if safety is not None:
-        return _execute_safely(carry, executed, goals, iteration, world, real, safety, scene)
+        return _execute_safely(carry, executed, goals, iteration, world, real, safety, crowd, world_map, reactive)
     if reactive is not None:
         carry = _advance_crowd(carry, jnp.concatenate([carry.position[None], executed[:-1]]), iteration, world, real,
-                               scene[1], reactive)
+                               world_map, reactive)
     newly = ~carry.arrived & reached[-1]
     step_index = iteration * k + 1 + first
     arrival_step = jnp.where(newly, step_index, carry.arrival_step).astype(jnp.int32)
@@ -248,10 +248,8 @@ def _advance_crowd(carry: Carry, robots: jax.Array, iteration, world: WorldConfi
 
 
 def _execute_safely(carry: Carry, nominal: jax.Array, goals: jax.Array, iteration, world: WorldConfig,
-                    robot_mask: jax.Array, safety: SafetyConfig, scene):
+                    robot_mask: jax.Array, safety: SafetyConfig, crowd, world_map, reactive):
     """Run the nominal steps (K, N, 2) through the safety layer, one observed step at a time."""
-    crowd, world_map = scene[0], scene[1]
-    reactive = scene[2] if len(scene) > 2 else None
     k, dt = world.execute, world.dt
 
     def step(state, inputs):

@@ -57,7 +57,9 @@ import jax.numpy as jnp
 from flax import struct
 
 from mrrd_jax.config import SafetyConfig, WorldConfig
+from mrrd_jax.world.crowds import Crowd
 from mrrd_jax.world.maps import Map, box_sdf, circle_sdf
+from mrrd_jax.world.predictors import observed_now
 
 __all__ = ["Observation", "observe_crowd", "orca_half_plane", "safe_step", "safe_velocity"]
 
@@ -83,21 +85,13 @@ class Observation:
 def observe_crowd(positions: jax.Array, present: jax.Array, step, dt: float) -> Observation:
     """The :class:`Observation` at ``step`` of a crowd timeline positions (M, S, 2) / present (M, S).
 
-    Velocity: (x_step - x_{step-1}) / dt when the human was present at both steps, else 0. At
-    step 0 the timeline has no past, so steps 0 and 1 stand in for the sensor history (the rule
-    of :func:`mrrd_jax.world.predictors.predict_constant_velocity`). ``step`` may be traced and
-    is clipped to the timeline; past its end every human is absent.
+    What a sensor has: :func:`mrrd_jax.world.predictors.observed_now` (the velocity over the last
+    step, 0 for a human who just appeared; at step 0, steps 0 and 1 stand in for the sensor
+    history). ``step`` may be traced; past the timeline's end every human is absent.
     """
-    last = present.shape[-1] - 1
-    s = jnp.asarray(step, jnp.int32)
-    t = jnp.clip(s, 0, last)
-    early = jnp.where(t > 0, t - 1, 0)
-    late = jnp.where(t > 0, t, jnp.minimum(1, last))
-    here = jnp.take(present, t, axis=-1) & (s <= last)
-    moving = here & jnp.take(present, early, axis=-1) & jnp.take(present, late, axis=-1) & (late > early)
-    velocity = (jnp.take(positions, late, axis=-2) - jnp.take(positions, early, axis=-2)) / dt
-    return Observation(positions=jnp.take(positions, t, axis=-2),
-                       velocities=jnp.where(moving[..., None], velocity, 0.0), present=here)
+    now, velocity, here = observed_now(Crowd(positions=positions, present=present), step, dt)
+    inside = jnp.asarray(step, jnp.int32) <= present.shape[-1] - 1
+    return Observation(positions=now, velocities=velocity, present=here & inside)
 
 
 def _norm(x: jax.Array) -> jax.Array:

@@ -48,6 +48,28 @@ def predict_perfect(crowd: Crowd, t0: jax.Array | int, horizon: int) -> tuple[ja
     return positions, present
 
 
+def observed_now(crowd: Crowd, t0, dt: float = WorldConfig.dt) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """What is known of every human at step t0 (clipped to [0, T - 1]) from the steps up to it.
+
+    Returns positions (M, 2) m, velocities (M, 2) m/s and present (M,) bool. The velocity is the
+    difference of steps t0 - 1 and t0 over dt when the human is present at both, else 0; at
+    t0 = 0 the timeline has no past, so steps 0 and 1 stand in for it (see
+    :func:`predict_constant_velocity`).
+    """
+    t = _current_step(crowd, t0)
+    last = crowd.present.shape[-1] - 1
+    # the two steps the velocity is measured between: (t - 1, t), or (0, 1) at t = 0
+    early = jnp.where(t > 0, t - 1, 0)
+    late = jnp.where(t > 0, t, jnp.minimum(1, last))
+    p_now = jnp.take(crowd.positions, t, axis=-2)  # (M, 2)
+    here = jnp.take(crowd.present, t, axis=-1)  # (M,)
+    p_early = jnp.take(crowd.positions, early, axis=-2)
+    p_late = jnp.take(crowd.positions, late, axis=-2)
+    moving = here & jnp.take(crowd.present, early, axis=-1) & jnp.take(crowd.present, late, axis=-1) & (late > early)
+    velocity = jnp.where(moving[..., None], (p_late - p_early) / dt, 0.0)  # m/s
+    return p_now, velocity, here
+
+
 def predict_constant_velocity(
     crowd: Crowd, t0: jax.Array | int, horizon: int, dt: float = WorldConfig.dt
 ) -> tuple[jax.Array, jax.Array]:
@@ -64,17 +86,7 @@ def predict_constant_velocity(
       positions (M, H, 2) m, present (M, H) bool.
     """
     _check_horizon(horizon)
-    t = _current_step(crowd, t0)
-    last = crowd.present.shape[-1] - 1
-    # the two steps the velocity is measured between: (t - 1, t), or (0, 1) at t = 0
-    early = jnp.where(t > 0, t - 1, 0)
-    late = jnp.where(t > 0, t, jnp.minimum(1, last))
-    p_now = jnp.take(crowd.positions, t, axis=-2)  # (M, 2)
-    here = jnp.take(crowd.present, t, axis=-1)  # (M,)
-    p_early = jnp.take(crowd.positions, early, axis=-2)
-    p_late = jnp.take(crowd.positions, late, axis=-2)
-    moving = here & jnp.take(crowd.present, early, axis=-1) & jnp.take(crowd.present, late, axis=-1) & (late > early)
-    velocity = jnp.where(moving[..., None], (p_late - p_early) / dt, 0.0)  # m/s
+    p_now, velocity, here = observed_now(crowd, t0, dt)
     times = dt * jnp.arange(horizon, dtype=p_now.dtype)  # s
     positions = p_now[..., None, :] + times[:, None] * velocity[..., None, :]
     present = jnp.broadcast_to(here[..., None], here.shape + (horizon,))

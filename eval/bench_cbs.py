@@ -95,8 +95,8 @@ def breakdown(planner, config: PlanConfig, states, repeats: int = 3) -> dict:
 def warm_up_programs(planner, config: PlanConfig, robots: int, humans: int) -> tuple[float, float]:
     """(first call s including compile, warm call s) of plan_segment on a crossing that needs the search."""
     warm_state = crossing_state(robots, humans, planner.config.model.horizon)
-    _, compile_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config).paths)
-    _, warm_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config).paths)
+    _, compile_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config, pad=False).paths)
+    _, warm_s = _timed(lambda: plan_segment(warm_state, planner, key=jax.random.PRNGKey(0), config=config, pad=False).paths)
     return compile_s, warm_s
 
 
@@ -109,7 +109,7 @@ def run_trials(planner, config: PlanConfig, robots: int, humans: int, trials: in
     rows = []
     for trial, state in enumerate(states):
         t0, c0 = time.perf_counter(), time.process_time()
-        plan, tree = plan_segment(state, planner, key=jax.random.PRNGKey(trial), config=config, return_tree=True)
+        plan, tree = plan_segment(state, planner, key=jax.random.PRNGKey(trial), config=config, return_tree=True, pad=False)
         jax.block_until_ready(plan.paths)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         status = np.asarray(plan.status)

@@ -36,7 +36,7 @@ def run(args) -> None:
         config = mrrd_jax.PlanConfig(safety=type(config.safety)(enabled=False))
     scenarios = make_scenarios(args.seed, args.trials, args.robots, args.map, "social_force")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.trials)
-    plan = lambda k, state: plan_segment(state, planner, key=k, config=config)  # noqa: E731
+    plan = lambda k, state: plan_segment(state, planner, key=k, config=config, pad=False)  # noqa: E731
     out = {}
     for i in range(args.trials):
         scenario = jax.tree.map(lambda a: a[i], scenarios)

@@ -1,19 +1,23 @@
 """Reproduce the structure of the paper's Tables I-IV (and Fig. 4) with `mrrd-jax eval` cells.
 
     python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3]
-                              [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force] [--out eval/results/tables]
+                              [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force]
+                              [--scene eth,hotel,univ,zara1,zara2] [--out eval/results/tables]
 
 Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
 machine_load.json), variant = safety_<on|off>_k<K>_<crowd> for the MRRD planners and <crowd>
-for the baselines. (The folders directly under <out>/<planner>/<predictor>/ are the earlier runs,
-before the safety layer, --execute and the crowd capacity sized to the scene existed: 24 human
-slots, which dropped the later walkers of busy windows.)
+for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_zara1+univ``).
+(The folders directly under <out>/<planner>/<predictor>/ are the earlier runs, before the safety
+layer, --execute and the crowd capacity sized to the scene existed: 24 human slots, which dropped
+the later walkers of busy windows.)
 
 Table I/II: empty map, 6, 9, 12, 15 robots. Table III/IV: 10 robots on empty, simple,
-spheres_sparse, spheres. UCY crowds (zara1, zara2, univ; never seen in training), perfect or
-constant-velocity prediction, seed 0 for every cell (the sampler was tuned on seeds 100, 500 and
-900 of `eval/bench_sampler.py`, never on these). Each cell is a resumable `run_eval` folder; the
-script then writes `<out>/<predictor>/RESULTS.md` with the paper's MRRD rows beside ours and the
+spheres_sparse, spheres. UCY crowds (zara1, zara2, univ; never seen in training; ``--scene``
+replays others, of which eth and hotel are in the bundled model's training data), perfect or
+constant-velocity prediction (ORCA uses no predictor: perfect only), seed 0 for every cell (the
+sampler was tuned on seeds 100, 500 and 900 of `eval/bench_sampler.py`, never on these). Each
+cell is a resumable `run_eval` folder; the script then writes `<out>/<predictor>/RESULTS.md` with
+the paper's MRRD rows beside ours and the
 planning-time histogram `fig4_planning_times.png`.
 """
 
@@ -26,7 +30,10 @@ from pathlib import Path
 
 import common
 from mrrd_jax.config import WorldConfig
-from mrrd_jax.evaluation import EvalOptions, run_eval
+from mrrd_jax.evaluation import PREDICTOR_FREE_PLANNERS, EvalError, EvalOptions, replay_scenes, run_eval
+
+# the scenes the bundled model trained on (mrrd_jax/assets/model/MODEL_CARD.md): a replay of these is not unseen
+TRAINING_SCENES = ("eth", "hotel", "zara3", "uni_examples")
 
 # The paper's MRRD ("Ours") rows: Tables I-IV.
 PAPER_T1 = {6: (0.00, 0.00, 1.00, 0.29), 9: (0.00, 0.04, 0.96, 0.24), 12: (0.00, 0.08, 0.92, 0.34), 15: (0.00, 0.08, 0.92, 0.37)}
@@ -131,15 +138,30 @@ def machine_line(summaries: dict, loads: dict) -> str:
     return "; ".join(f"{desc} ({', '.join(names)})" for desc, names in by_machine.items())
 
 
-def variant_name(planner: str, safety: str | None, execute: int, crowd: str) -> str:
-    """The folder of one table set under <out>/<planner>/<predictor>/."""
+def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None) -> str:
+    """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
+    replay, None for the evaluation mix)."""
+    crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     if planner.startswith("mrrd"):
         return f"safety_{safety or 'on'}_k{execute}_{crowd}"
     return crowd
 
 
+def crowd_description(crowd: str, scene: str | None, planner: str) -> str:
+    """How RESULTS.md names the crowds of its cells."""
+    if crowd != "ucy":
+        return "social-force crowds (10-20 humans" + (", reacting to the robots inside the rollout)"
+                                                     if planner.startswith("mrrd") else ", precomputed, non-reactive)")
+    if scene is None:
+        return "UCY crowds replayed (zara1, zara2, univ; every walker of a window kept)"
+    scenes = replay_scenes(scene)
+    seen = [name for name in scenes if name in TRAINING_SCENES]
+    note = f"; {', '.join(seen)} in the bundled model's training data" if seen and planner.startswith("mrrd") else ""
+    return f"ETH/UCY crowds replayed ({', '.join(scenes)}; every walker of a window kept{note})"
+
+
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
-                  safety: str | None = None, execute: int = 16, crowd: str = "ucy") -> None:
+                  safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None) -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -156,9 +178,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
         lines += ["The paper reports perfect prediction only: its rows are shown for reference, not as a like-for-like "
                   f"comparison. The harness sets SamplerConfig.prediction_margin_rate = {rate} m/s for this predictor "
                   f"(mrrd_jax.evaluation.{table}).", ""]
-    crowd_text = ("UCY crowds replayed (zara1, zara2, univ; every walker of a window kept)" if crowd == "ucy" else
-                  "social-force crowds (10-20 humans" + (", reacting to the robots inside the rollout)"
-                                                        if planner.startswith("mrrd") else ", precomputed, non-reactive)"))
+    crowd_text = crowd_description(crowd, scene, planner)
     setting = (f" Safety layer {safety or 'on'}, K = {execute} steps executed per plan "
                f"({execute * WorldConfig().dt:.1f} s)." if planner.startswith("mrrd") else "")
     lines += [
@@ -210,6 +230,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                   + ", ".join(f"{k} {v['loadavg_before'][0]:.1f}/{v['loadavg_after'][0]:.1f}" for k, v in loads.items())
                   + ". T_P is wall-clock planning time and grows with load.", ""]
     flags = (f" --safety {safety or 'on'} --execute {execute}" if planner.startswith("mrrd") else "") + f" --crowd {crowd}"
+    flags += "" if scene is None else f" --scene {','.join(replay_scenes(scene))}"
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -224,13 +245,24 @@ def main() -> None:
     ap.add_argument("--safety", default=None, choices=("on", "off"), help="MRRD planners' safety layer (default on)")
     ap.add_argument("--execute", type=int, default=16, choices=(4, 8, 16), help="K, steps executed per plan")
     ap.add_argument("--crowd", default="ucy", choices=("ucy", "social_force"))
+    ap.add_argument("--scene", default=None, help="--crowd ucy: the replayed scenes, comma-separated, from eth, hotel, "
+                                                  "univ, zara1, zara2 (default: zara1,zara2,univ)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
     mrrd = args.planner.startswith("mrrd")
     safety = (args.safety or "on") if mrrd else args.safety
-    out = Path(args.out) / args.planner / args.predictor / variant_name(args.planner, safety, args.execute, args.crowd)
-    report = dict(safety=safety, execute=args.execute, crowd=args.crowd)
+    if args.planner in PREDICTOR_FREE_PLANNERS and args.predictor != "perfect":
+        ap.error(f"--predictor {args.predictor}: --planner {args.planner} uses no predictor; its cells are "
+                 f"<out>/{args.planner}/perfect/ only")
+    if args.scene is not None and args.crowd != "ucy":
+        ap.error(f"--scene picks the recordings of a replay (--crowd ucy); --crowd {args.crowd} replays none")
+    try:
+        variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene)
+    except EvalError as exc:
+        ap.error(str(exc))
+    out = Path(args.out) / args.planner / args.predictor / variant
+    report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -243,10 +275,13 @@ def main() -> None:
         return
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
-                          planner=args.planner, seed=0, safety=safety, execute=args.execute)
+                          planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene)
         load_before = common.load_average()
         t0 = time.perf_counter()
-        summaries[name] = run_eval(opt, out / name)
+        try:
+            summaries[name] = run_eval(opt, out / name)
+        except EvalError as exc:  # a refused option (e.g. --predictor with ORCA): before any work of the cell
+            ap.error(str(exc))
         wall = time.perf_counter() - t0
         ran = summaries[name]["trials_run"]
         if ran or name not in loads:  # a finished cell that only resumed keeps the record of the run that computed it

@@ -18,9 +18,17 @@ Where to plug in a new model, search or predictor: ``docs/ARCHITECTURE.md``.
 
 ``mrrd_jax.plan_segment(state)`` uses the bundled model and ``key=jax.random.PRNGKey(0)``
 when no key is given (keyword-only ``key=``); the rollouts take their keys explicitly.
+
+Importing the package turns on JAX's persistent compilation cache (a restart does not
+recompile): ``~/.cache/mrrd_jax/xla`` by default, ``MRRD_JAX_COMPILATION_CACHE=off`` to opt out,
+details in :mod:`mrrd_jax.compile_cache`.
 """
 
+from mrrd_jax.compile_cache import enable_compilation_cache as _enable_compilation_cache
+
 __version__ = "0.1.0"
+
+_enable_compilation_cache()
 
 _LAZY = {
     # planning one segment
@@ -61,6 +69,7 @@ _LAZY = {
     "training_banks": "mrrd_jax.training_data",
     "train_model": "mrrd_jax.train:train",  # (not `train`: that is the mrrd_jax.train module)
     "export_params": "mrrd_jax.checkpoint",
+    "CheckpointError": "mrrd_jax.checkpoint",
     "count_params": "mrrd_jax.model",
 }
 

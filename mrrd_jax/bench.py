@@ -20,6 +20,7 @@ from __future__ import annotations
 import datetime
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -132,13 +133,19 @@ def run_bench(
     sample_batches: Sequence[int] = (16, 64, 256),
     repeats: int = 5,
     note: str | None = None,
+    progress: bool = False,
 ) -> dict:
     """Measure training and sampling throughput; optionally write the JSON to ``out``.
 
     planner: the planner to sample from; None loads the bundled one, or initialises a fresh
     default model if that cannot be loaded (the result says which). Training always uses the
-    default model and ``TrainConfig`` batch on a synthetic bank.
+    default model and ``TrainConfig`` batch on a synthetic bank. progress: print one line to
+    stderr before each measurement (each starts with a compile).
     """
+    def say(message: str) -> None:
+        if progress:
+            print(f"bench: {message}", file=sys.stderr, flush=True)
+
     batches = [int(b) for b in sample_batches]
     if not batches or min(batches) < 1:
         raise ValueError(f"sample_batches must be positive integers, got {list(sample_batches)}")
@@ -149,12 +156,19 @@ def run_bench(
         "machine": machine_info(),
         "settings": {"train_steps": train_steps, "sample_batches": batches, "repeats": repeats, "respaced_steps": RESPACED_STEPS},
     }
+    say("loading the planner ...")
     planner, result["planner"] = _resolve_planner(planner)
     train_cfg = TrainedModelConfig()
+    say(f"training step, batch {train_cfg.train.batch_size} (compile, then {train_steps} timed) ...")
     result["train"] = {"model": "default ModelConfig", **bench_training(train_cfg, train_steps)}
     train_sampling_steps = planner.config.diffusion.steps
     step_counts = [None] + ([RESPACED_STEPS] if RESPACED_STEPS < train_sampling_steps else [])
-    result["sampling"] = [bench_sampling(planner, b, s, repeats) for s in step_counts for b in batches]
+    result["sampling"] = []
+    for s in step_counts:
+        for b in batches:
+            say(f"sampling {b} paths, {train_sampling_steps if s is None else s} denoising steps "
+                f"(compile, then {repeats} timed) ...")
+            result["sampling"].append(bench_sampling(planner, b, s, repeats))
     result["total_wall_s"] = time.perf_counter() - t_all
     result["note"] = note
     if out is not None:

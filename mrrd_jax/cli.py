@@ -100,14 +100,14 @@ def cmd_bench(args) -> int:
     from mrrd_jax.bench import QUICK, run_bench
 
     kwargs = dict(QUICK) if args.quick else {}
-    result = run_bench(out=args.out, note=args.note, **kwargs)
+    result = run_bench(out=args.out, note=args.note, progress=True, **kwargs)
     print(json.dumps(result, indent=2))
     print(f"written to {Path(args.out).resolve()}", file=sys.stderr)
     return 0
 
 
 def _add_eval(sub) -> None:
-    from mrrd_jax.evaluation import CROWDS, PLANNERS, PREDICTORS
+    from mrrd_jax.config import BUILTIN_PREDICTORS as PREDICTORS, CROWDS, PLANNERS, REPLAY_SCENES  # no JAX: --help stays fast
 
     p = sub.add_parser("eval", help="evaluate many trials of one setting; writes summary.json, trials.npz, table.md")
     p.add_argument("--map", default="empty", help="empty, simple, spheres, spheres_sparse or a JSON map file")
@@ -129,6 +129,9 @@ def _add_eval(sub) -> None:
     p.add_argument("--reactive", default=None, choices=("on", "off"),
                    help="social-force humans react to the robots inside the rollout (default: on for "
                         "--crowd social_force with an MRRD planner; off runs the precomputed crowd)")
+    p.add_argument("--scene", default=None,
+                   help="--crowd ucy only: the replayed recordings, one or several separated by commas, from "
+                        f"{', '.join(REPLAY_SCENES)} (default: the evaluation mix zara1,zara2,univ)")
     p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
     p.add_argument("--no-progress", action="store_true")
 
@@ -145,12 +148,45 @@ def cmd_eval(args) -> int:
     opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=crowd, predictor=args.predictor,
                       planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps,
                       solver=args.solver, safety=args.safety, execute=args.execute,
-                      reactive=None if args.reactive is None else args.reactive == "on")
+                      reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")
     print(json.dumps({k: summary[k] for k in keys}, default=float))
     return 0
+
+
+def _add_plot(sub) -> None:
+    p = sub.add_parser("plot", help="draw an eval output folder: trial trajectories, planning-time histogram, "
+                                    "metrics chart (PNGs), optionally a GIF")
+    p.add_argument("dir", help="a folder written by `mrrd-jax eval --out DIR`")
+    p.add_argument("--out", default=None, help="where to write the pictures (default DIR/plots)")
+    p.add_argument("--trials", default=None,
+                   help="trials to draw, e.g. 0,3 or 'all' (default: the first 4)")
+    p.add_argument("--gif", nargs="?", type=int, const=-1, default=None, metavar="TRIAL",
+                   help="also animate one trial as a GIF (slow; default trial: the first of --trials)")
+
+
+def cmd_plot(args) -> int:
+    from mrrd_jax.eval_plots import plot_eval_folder
+
+    result = plot_eval_folder(args.dir, args.out, trials=args.trials, gif=args.gif,
+                              log=lambda line: print(f"  {line}", file=sys.stderr, flush=True))
+    for note in result["notes"]:
+        print(f"mrrd-jax plot: note: {note}", file=sys.stderr)
+    for path in result["written"]:
+        print(path)
+    return 0
+
+
+# the line main prints to stderr before the slow imports of these commands
+_STARTING = {
+    "train": "loading JAX and the training data",
+    "demo": "loading JAX and the planner (then the scene, and compiling: a minute or more on CPU)",
+    "bench": "loading JAX (then one compile per measured program)",
+    "eval": "loading JAX and the planner (then the scenes, and compiling: a minute or more on CPU)",
+    "plot": "loading the folder and matplotlib",
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,7 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     _add_demo(sub)
     _add_bench(sub)
     _add_eval(sub)
+    _add_plot(sub)
     args = parser.parse_args(argv)
+    # say something at once: the imports below load JAX (seconds), then scenes and compiles follow
+    if args.command in _STARTING:
+        print(f"mrrd-jax {args.command}: {_STARTING[args.command]} ...", file=sys.stderr, flush=True)
     from mrrd_jax.checkpoint import CheckpointError
     from mrrd_jax.config import ConfigError
     from mrrd_jax.data.eth_ucy import DataError
@@ -169,12 +209,14 @@ def main(argv: list[str] | None = None) -> int:
     from mrrd_jax.world.maps import MapError
     from mrrd_jax.world.scenarios import ScenarioError
 
+    from mrrd_jax.eval_plots import EvalFolderError
     from mrrd_jax.evaluation import EvalError
 
-    commands = {"train": cmd_train, "demo": cmd_demo, "bench": cmd_bench, "eval": cmd_eval}
+    commands = {"train": cmd_train, "demo": cmd_demo, "bench": cmd_bench, "eval": cmd_eval, "plot": cmd_plot}
     try:
         return commands[args.command](args)
-    except (DataError, CheckpointError, ConfigError, InputError, CrowdError, MapError, ScenarioError, EvalError) as exc:
+    except (DataError, CheckpointError, ConfigError, InputError, CrowdError, MapError, ScenarioError, EvalError,
+            EvalFolderError) as exc:
         print(f"mrrd-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -16,6 +16,17 @@ T = TypeVar("T")
 
 SOLVERS = ("ddpm", "ddim")  # reverse updates of the sampler over its kept steps (mrrd_jax.diffusion.reverse_step)
 
+# Names the command line offers (kept here, in a module without JAX, so ``mrrd-jax --help`` is fast;
+# mrrd_jax.evaluation uses the same tuples).
+PLANNERS = ("mrrd", "mrrd_sequential", "cobl", "orca")  # --planner (baselines: mrrd_jax.baselines.BASELINES)
+MRRD_PLANNERS = ("mrrd", "mrrd_sequential")  # the planners that run the diffusion model
+CROWDS = ("ucy", "social_force")  # --crowd
+# the predictors mrrd_jax.world.predictors ships (its registry may hold more: register_predictor)
+BUILTIN_PREDICTORS = ("perfect", "constant_velocity")
+# --scene: the ETH/UCY recordings a --crowd ucy replay can use (registered in mrrd_jax.data.eth_ucy.SCENES;
+# the default evaluation mix is its EVAL_SCENES: zara1, zara2, univ)
+REPLAY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+
 
 class ConfigError(ValueError):
     """A configuration value or file is invalid."""

@@ -7,11 +7,17 @@ reactive safety layer on (``--safety off`` executes the plans as they are). The
 rolling-horizon loop runs from Python so every horizon's planning time is measured (the
 compiled programs are warmed up first and their compile time reported on its own). Writes
 ``metrics.json``, ``demo.gif`` and ``trial.png`` into ``--out``.
+
+``metrics.json`` is strict JSON: a value with no number (NaN or infinite in Python, e.g.
+``metrics.min_obstacle_sdf`` on the empty map) is ``null``, its reason under the dotted key in
+the top-level ``"nulls"`` map (:func:`mrrd_jax.metrics.json_safe`). ``trial.png`` shows the trial
+at its end, titled with it: the last robot's arrival, or the time cap when not all arrived.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -60,18 +66,22 @@ def run_demo(
     layer = resolved_safety(config)
     t_start = time.perf_counter()
     kind, root = _pick_crowd(crowd, data)
+    say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
+    say("loading the bundled model ...")
     planner = default_planner()
+    say(f"building the scene ({kind}, {map_name}, {robots} robots) ...")
     scenarios = make_scenarios(seed, 1, robots, map_name, kind, data_root=root)
     scenario = jax.tree.map(lambda a: a[0], scenarios)
     key = jax.random.PRNGKey(seed)
 
     def plan(k, state):
-        return plan_segment(state, planner, key=k, config=config)
+        return plan_segment(state, planner, key=k, config=config, pad=False)
 
     # warm-up: compile the root sampler, the search step and the per-horizon glue once
+    say("compiling the planner (once; about a minute on a 2-core CPU) ...")
     t0 = time.perf_counter()
     rollout_host(scenario, plan, key, world, "perfect", max_iterations=1, safety=layer)
-    warm_up(first_state(scenario, key, world), planner, config=config)  # the search step too
+    warm_up(first_state(scenario, key, world), planner, config=config, pad=False)  # the search step too
     compile_s = time.perf_counter() - t0
 
     bar = tqdm(total=world.max_iterations, desc="horizons", unit="horizon", disable=not progress)
@@ -85,22 +95,31 @@ def run_demo(
     summary = {
         "robots": robots, "map": map_name, "crowd": kind, "data_root": str(root) if root else None,
         "predictor": "perfect", "seed": seed, "model": planner.path, "safety": "on" if safety else "off",
-        "compile_s": compile_s, "planning_times_s": [None if np.isnan(t) else float(t) for t in times],
+        "compile_s": compile_s, "planning_times_s": [float(t) for t in times],  # NaN: did not plan
         "expansions": np.asarray(result.expansions).tolist(), "metrics": m,
         "safety_adjusted_steps": int(np.asarray(result.adjusted).sum()),
     }
-    (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float))
-    from mrrd_jax.viz import animate_trial, plot_trial
+    (out / "metrics.json").write_text(metrics_json(summary))
+    from mrrd_jax.viz import animate_trial, plot_trial, trial_end
 
+    end, title = trial_end(result.arrival_step, scenario.robot_mask, result.positions.shape[1], world.dt)
     fig = plot_trial(None, result.positions, scenario.goals, scenario.robot_mask, result.human_positions,
-                     result.human_present, scenario.map, starts=scenario.starts)
+                     result.human_present, scenario.map, starts=scenario.starts, step=end, world=world, title=title)
     fig.savefig(out / "trial.png", dpi=110)
     if gif:
         animate_trial(out / "demo.gif", result.positions, scenario.goals, scenario.robot_mask, result.human_positions,
                       result.human_present, scenario.map, starts=scenario.starts)
     summary["wall_s"] = time.perf_counter() - t_start
-    (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float))
+    (out / "metrics.json").write_text(metrics_json(summary))
     return summary
+
+
+def metrics_json(summary: dict) -> str:
+    """The text of ``metrics.json``: ``summary`` as strict JSON (no NaN / Infinity token can be
+    written; such values are null with their reason in "nulls")."""
+    from mrrd_jax.metrics import json_safe
+
+    return json.dumps(json_safe(summary), indent=2, allow_nan=False)
 
 
 def format_metrics(summary: dict) -> str:

@@ -13,24 +13,40 @@ The plan configuration is an argument (``config=``; default :func:`eval_plan_con
 options); it is written to ``DIR/plan_config.json`` and a resume with another one is refused.
 :func:`trial_runner` exposes the per-trial function the loop uses (the reproduction check
 ``eval/check_reproduction.py`` reruns chosen trials with it).
+
+Surviving a kill (SIGKILL, OOM, full disk): each trial's ``NNNN.npz`` is written to a temporary
+file and renamed into place, then its record is appended to ``trials.jsonl`` as one whole line,
+flushed and fsynced; only a line that ends in a newline counts. A kill therefore leaves at most a
+torn LAST line: the next run drops it with a warning naming the file and the trial, cuts the file
+back to its last complete record and runs that trial again. A damaged line before the last one is
+not a kill's doing and is refused (EvalError). ``options.json`` / ``plan_config.json`` are written
+once the scenarios were built, and they lock the folder (a rerun with other options is refused)
+only once it holds a trial record: a start that failed leaves the folder free for any options.
+``summary.json``, ``trials.npz`` and ``table.md`` are written whole or not at all.
+
+The JSON files are strict JSON (``allow_nan=False``): a metric with no value (NaN or infinite in
+Python) is ``null`` with its reason in a top-level ``"nulls"`` map, in each ``trials.jsonl`` record
+and in ``summary.json`` (:func:`mrrd_jax.metrics.json_safe`; older folders may hold NaN / Infinity
+tokens, which are still read).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import re
+import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, NamedTuple
 
 import jax
 import numpy as np
 
-from mrrd_jax.config import SOLVERS
+from mrrd_jax.config import CROWDS, MRRD_PLANNERS, PLANNERS, SOLVERS  # JAX-free: the CLI's --help reads them
 
-PLANNERS = ("mrrd", "mrrd_sequential", "cobl", "orca")
-MRRD_PLANNERS = ("mrrd", "mrrd_sequential")
-CROWDS = ("ucy", "social_force")
 
 def _predictor_names() -> tuple:
     from mrrd_jax.world.predictors import PREDICTORS as registered
@@ -64,23 +80,60 @@ class EvalOptions:
     reactive: bool | None = None  # social-force humans react to the robots inside the rollout (None: yes for
     #                               --crowd social_force with an MRRD planner; the baselines run the
     #                               precomputed, non-reactive crowd; a UCY replay cannot react)
+    scene: str | None = None  # --crowd ucy: the replayed ETH/UCY scenes, comma-separated, from REPLAY_SCENES
+    #                           (None: the evaluation mix zara1,zara2,univ; recorded explicitly)
 
 
 SAFETY_CHOICES = ("on", "off")
 EXECUTE_CHOICES = (4, 8, 16)
 # what a result folder written before an option existed ran with (resume compares against these)
 _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
-                   "execute": lambda opts: 16, "reactive": lambda opts: False}
+                   "execute": lambda opts: 16, "reactive": lambda opts: False,
+                   "scene": lambda opts: _default_scene(opts.get("crowd", "ucy"))}
+# the planners that use no --predictor (ORCA reads each human's velocity from its last two positions)
+PREDICTOR_FREE_PLANNERS = ("orca",)
+
+
+def _default_scene(crowd: str) -> str | None:
+    """``scene`` of a run that did not name one: the evaluation mix for a replay, None otherwise."""
+    from mrrd_jax.data.eth_ucy import EVAL_SCENES
+
+    return ",".join(EVAL_SCENES) if crowd == "ucy" else None
+
+
+def replay_scenes(scene: str | None) -> tuple:
+    """The ETH/UCY scenes of ``--scene`` (comma-separated names from REPLAY_SCENES, in the given
+    order: it orders the replay windows); None: the evaluation mix (EVAL_SCENES). EvalError
+    naming the option and the valid names for an unknown, empty or repeated name."""
+    from mrrd_jax.config import REPLAY_SCENES
+
+    if scene is None:
+        return tuple(_default_scene("ucy").split(","))
+    valid = ", ".join(REPLAY_SCENES)
+    if not isinstance(scene, str):
+        raise EvalError(f"--scene: expected scene names separated by commas ({valid}), got {scene!r}")
+    names = tuple(part.strip() for part in scene.split(","))
+    unknown = [name for name in names if name not in REPLAY_SCENES]
+    if unknown:
+        raise EvalError(f"--scene {scene!r}: unknown scene {', '.join(map(repr, unknown))}; choose from {valid} "
+                        "(several separated by commas, e.g. zara1,univ)")
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise EvalError(f"--scene {scene!r}: {', '.join(repeated)} named more than once")
+    return names
 
 
 def resolved_options(opt: EvalOptions) -> EvalOptions:
     """``opt`` with its defaults made explicit: ``safety`` None -> "on" for the MRRD planners;
-    ``reactive`` None -> True for ``--crowd social_force`` with an MRRD planner, else False."""
+    ``reactive`` None -> True for ``--crowd social_force`` with an MRRD planner, else False;
+    ``scene`` of ``--crowd ucy`` -> its scene names joined by commas (None: "zara1,zara2,univ")."""
     mrrd = opt.planner in MRRD_PLANNERS
     if opt.safety is None and mrrd:
         opt = dataclasses.replace(opt, safety="on")
     if opt.reactive is None:
         opt = dataclasses.replace(opt, reactive=mrrd and opt.crowd == "social_force")
+    if opt.crowd == "ucy":
+        opt = dataclasses.replace(opt, scene=",".join(replay_scenes(opt.scene)))
     return opt
 
 
@@ -126,8 +179,18 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--solver {opt.solver!r}: choose one of {', '.join(SOLVERS)}")
     if opt.crowd not in CROWDS:
         raise EvalError(f"--crowd {opt.crowd!r}: unknown crowd; choose from {', '.join(CROWDS)}")
-    if opt.predictor not in PREDICTORS:
-        raise EvalError(f"--predictor {opt.predictor!r}: unknown predictor; choose from {', '.join(PREDICTORS)}")
+    if opt.predictor not in _predictor_names():  # read now: a predictor registered after import counts
+        raise EvalError(f"--predictor {opt.predictor!r}: unknown predictor; choose from {', '.join(_predictor_names())}")
+    default_predictor = EvalOptions.predictor
+    if opt.planner in PREDICTOR_FREE_PLANNERS and opt.predictor != default_predictor:
+        # refused rather than relabelled: its results would carry a predictor it never used
+        raise EvalError(f"--predictor {opt.predictor}: --planner {opt.planner} uses no predictor (it reads each "
+                        f"human's velocity from the last two observed positions); leave --predictor at "
+                        f"{default_predictor}")
+    if opt.scene is not None and opt.crowd != "ucy":
+        raise EvalError(f"--scene {opt.scene!r} picks the recordings of a UCY replay (--crowd ucy); "
+                        f"--crowd {opt.crowd} replays none")
+    scenes = replay_scenes(opt.scene)
     if opt.robots < 1 or opt.trials < 1:
         raise EvalError(f"--robots and --trials must be >= 1 (got {opt.robots}, {opt.trials})")
     try:
@@ -139,6 +202,7 @@ def check_options(opt: EvalOptions, out: Path):
         root = find_data_root(opt.data)
         if root is None:
             raise EvalError("--crowd ucy needs the ETH/UCY data folder: pass --data PATH or set MRRD_DATA")
+        _check_scene_files(root, scenes)
     from mrrd_jax.validation import InputError, check_writable_dir
 
     try:
@@ -146,6 +210,17 @@ def check_options(opt: EvalOptions, out: Path):
     except InputError as exc:
         raise EvalError(str(exc)) from exc
     return root, wmap
+
+
+def _check_scene_files(root: Path, scenes) -> None:
+    """EvalError naming the scene and the file when ``root`` lacks a file a scene is read from."""
+    from mrrd_jax.data.eth_ucy import SCENES
+
+    for name in scenes:
+        missing = [src.relpath for src in SCENES[name].files if not (Path(root) / src.relpath).is_file()]
+        if missing:
+            raise EvalError(f"--scene {name}: cannot be replayed from the data folder {root}: "
+                            f"{', '.join(missing)} not found there")
 
 
 # SamplerConfig.prediction_margin_rate per predictor (m/s): an uncertain prediction asks for more
@@ -190,9 +265,100 @@ def _baseline_config(name: str) -> dict:
 
 
 def _trial_record(i: int, times, metrics) -> dict:
-    return {"trial": i, **{k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.items()
-                           if not isinstance(v, (list, np.ndarray))},
-            "planning_times": [None if np.isnan(t) else float(t) for t in times]}
+    """One line of ``trials.jsonl``: trial ``i``'s scalar metrics and its (I,) planning times (s),
+    as strict JSON data (a metric with no value is None, its reason under "nulls")."""
+    from mrrd_jax.metrics import json_safe
+
+    scalars = {k: v for k, v in metrics.items() if not isinstance(v, (list, np.ndarray))}
+    return json_safe({"trial": i, **scalars, "planning_times": [float(t) for t in times]})
+
+
+def _json_text(data: dict, *, indent: int | None = None, reasons=None) -> str:
+    """``data`` as strict JSON text: no NaN / Infinity token can be written (json_safe, allow_nan=False)."""
+    from mrrd_jax.metrics import json_safe
+
+    return json.dumps(json_safe(data, reasons), indent=indent, allow_nan=False)
+
+
+def _write_whole(path: Path, write: Callable) -> None:
+    """Write ``path`` whole or not at all: ``write(fh)`` fills a temporary sibling (binary), which
+    is fsynced and renamed over ``path``."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _write_text_whole(path: Path, text: str) -> None:
+    _write_whole(path, lambda fh: fh.write(text.encode()))
+
+
+def _append_record(fh, record: dict) -> None:
+    """Append one trial record to the open ``trials.jsonl`` as a whole line, flushed and fsynced."""
+    fh.write(_json_text(record) + "\n")
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+class TrialLog(NamedTuple):
+    """What ``trials.jsonl`` holds (:func:`read_trial_log`)."""
+
+    records: dict  # {trial: record} of the complete lines (a later line of a trial wins)
+    intact: int  # bytes up to the end of the last complete line
+    torn: str | None  # a torn last line, described for the warning (None: the file ends on a complete line)
+
+
+def _decode_record(line: bytes) -> dict:
+    """A ``trials.jsonl`` line as its record; ValueError when it is not one."""
+    record = json.loads(line.decode("utf-8"))  # NaN / Infinity tokens of older folders are read
+    if not isinstance(record, dict) or type(record.get("trial")) is not int or record["trial"] < 0:
+        raise ValueError("not a trial record (an object with an int 'trial')")
+    return record
+
+
+def _torn_text(path: Path, line: bytes, why: str) -> str:
+    trial = re.match(rb'\s*\{\s*"trial"\s*:\s*(\d+)', line)
+    which = f"trial {int(trial.group(1))}" if trial else "a trial"
+    return (f"{path}: dropped the torn last line ({which}, {len(line)} bytes, {why}: the run was killed while "
+            f"writing it); the file is cut back to its last complete record and that trial runs again")
+
+
+def read_trial_log(path: str | Path) -> TrialLog:
+    """The trial records of a ``trials.jsonl`` (an absent file holds none).
+
+    A record counts only when its line ends in a newline and decodes to an object with an int
+    "trial". The last line may be torn (a kill while it was written: no newline, or undecodable):
+    it is left out and described in ``torn``. A damaged line before the last one raises EvalError
+    (a kill cannot cause it); blank lines are skipped.
+    """
+    path = Path(path)
+    data = path.read_bytes() if path.exists() else b""
+    *lines, tail = data.split(b"\n")  # tail: what follows the last newline (b"" when the file ends on one)
+    records, offset = {}, 0
+    for number, line in enumerate(lines, 1):
+        if line.strip():
+            try:
+                record = _decode_record(line)
+            except ValueError as exc:
+                if number == len(lines) and not tail:
+                    return TrialLog(records, offset, _torn_text(path, line, f"undecodable: {exc}"))
+                raise EvalError(f"{path}: line {number} is not a complete trial record ({exc}); a kill can only "
+                                "tear the last line, so the file was damaged otherwise: move it aside (its trials "
+                                "run again) or use another --out") from exc
+            records[record["trial"]] = record
+        offset += len(line) + 1
+    torn = _torn_text(path, tail, "no end of line") if tail else None
+    return TrialLog(records, offset, torn)
+
+
+def _cut_to(path: Path, size: int) -> None:
+    """Truncate ``path`` to ``size`` bytes, durably (so the next append starts a fresh line)."""
+    with path.open("r+b") as fh:
+        fh.truncate(size)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 class TrialRunner(NamedTuple):
@@ -219,8 +385,9 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
     from mrrd_jax.world.scenarios import make_scenarios
 
     opt = resolved_options(opt)
+    scenes = replay_scenes(opt.scene) if opt.crowd == "ucy" else None
     scenarios = make_scenarios(opt.seed, opt.trials, opt.robots, opt.map, opt.crowd, data_root=data_root,
-                               reactive=bool(opt.reactive))
+                               reactive=bool(opt.reactive), scenes=scenes)
     keys = jax.random.split(jax.random.PRNGKey(opt.seed), opt.trials)
     if opt.planner in MRRD_PLANNERS:
         config = eval_plan_config(opt) if config is None else config
@@ -230,7 +397,7 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
         sequential = opt.planner == "mrrd_sequential"
 
         def plan(key, state):
-            return plan_segment(state, planner, key=key, config=config, sequential_root=sequential)
+            return plan_segment(state, planner, key=key, config=config, sequential_root=sequential, pad=False)
 
         safety = resolved_safety(config)
 
@@ -240,7 +407,7 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
 
         def warm(scenario, key):  # one horizon compiles the glue; warm_up also the search step
             run(scenario, key, max_iterations=1)
-            warm_up(first_state(scenario, key, config.world, opt.predictor), planner, config=config,
+            warm_up(first_state(scenario, key, config.world, opt.predictor), planner, config=config, pad=False,
                     sequential_root=sequential)
 
         return TrialRunner(scenarios, keys, run, warm, config, config.world, planner.path)
@@ -318,8 +485,15 @@ def trial_arrays(scenario, result, times) -> dict:
     )
 
 
+def _say(progress: bool, message: str) -> None:
+    """A progress line on stderr (the long silent steps: scenarios, compile) when progress is on."""
+    if progress:
+        print(message, file=sys.stderr, flush=True)
+
+
 def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool = True, planner=None) -> dict:
-    """Run (or resume) the evaluation ``opt`` into folder ``out``; returns the summary dict.
+    """Run (or resume) the evaluation ``opt`` into folder ``out``; returns the summary dict (NaN /
+    inf where a metric has no value; ``summary.json`` writes those as null, see the module doc).
 
     config: the PlanConfig of ``--planner mrrd`` / ``mrrd_sequential`` (None:
     :func:`eval_plan_config` of ``opt``); it is recorded in ``plan_config.json`` and in the
@@ -333,26 +507,24 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     out = Path(out)
     root, _ = check_options(opt, out)
     opt = resolved_options(opt)
+    log = out / "trials.jsonl"
+    previous = read_trial_log(log)  # a damaged log fails here, before any work
+    _say(progress, f"building {opt.trials} scenarios ({opt.crowd}, {opt.map}, {opt.robots} robots) ...")
     runner = trial_runner(opt, config=config, planner=planner, data_root=root)  # fails before any file is written
     config, world, scenarios, keys = runner.config, runner.world, runner.scenarios, runner.keys
-    _check_resume(out, opt, config)
-    (out / "trials").mkdir(exist_ok=True)
-    (out / "options.json").write_text(json.dumps(dataclasses.asdict(opt), indent=2))
-    if config is not None:
-        (out / "plan_config.json").write_text(json.dumps(config.to_dict(), indent=2))
-
-    log = out / "trials.jsonl"
-    done = {}
-    if log.exists():
-        for line in log.read_text().splitlines():
-            if line.strip():
-                rec = json.loads(line)
-                if (out / "trials" / f"{rec['trial']:04d}.npz").exists():
-                    done[rec["trial"]] = rec
+    if previous.records:  # only trial records lock a folder: a start that failed leaves it free
+        _check_resume(out, opt, config)
+    _record_setting(out, opt, config)
+    if previous.torn is not None:
+        warnings.warn(previous.torn, stacklevel=2)
+        _cut_to(log, previous.intact)
+    done = {i: rec for i, rec in previous.records.items() if (out / "trials" / f"{i:04d}.npz").exists()}
     t0 = time.perf_counter()
     first = jax.tree.map(lambda a: a[0], scenarios)
+    _say(progress, "compiling the planner for these shapes (once; about a minute on a 2-core CPU) ...")
     runner.warm_up(first, keys[0])  # compile everything once (a baseline runs trial 0 once more)
     compile_s = time.perf_counter() - t0
+    _say(progress, f"compiled in {compile_s:.1f} s")
     resumed = len(done)
     bar = tqdm(total=opt.trials, initial=len(done), desc=f"eval {opt.map} x{opt.robots}", unit="trial", disable=not progress)
     with log.open("a") as fh:
@@ -366,10 +538,10 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
                 scenario.map, arrival_step=result.arrival_step, planning_times=times,
                 halted=bool(halted_from_status(result.status, result.planned_flag)), world=world,
             )
-            np.savez_compressed(out / "trials" / f"{i:04d}.npz", **trial_arrays(scenario, result, times))
+            arrays = trial_arrays(scenario, result, times)
+            _write_whole(out / "trials" / f"{i:04d}.npz", lambda f: np.savez_compressed(f, **arrays))
             rec = _trial_record(i, times, metrics)
-            fh.write(json.dumps(rec, default=float) + "\n")
-            fh.flush()
+            _append_record(fh, rec)  # after the npz: a record always has its arrays
             done[i] = rec
             bar.update(1)
     bar.close()
@@ -380,7 +552,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "planner": opt.planner, "seed": opt.seed, "compile_s": compile_s,
         "trials_run": opt.trials - resumed,  # computed by this call (the rest were resumed from the folder)
         "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
-        "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive,
+        "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive, "scene": opt.scene,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
                    if config is not None else
@@ -388,15 +560,29 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "model": runner.model_path,
         "machine": machine_info(),
     })
+    from mrrd_jax.metrics import SUMMARY_NULL_REASONS
+
     _stack_trials(out, opt.trials)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
-    (out / "table.md").write_text(markdown_table(summary, label=opt.planner) + "\n")
+    _write_text_whole(out / "summary.json", _json_text(summary, indent=2, reasons=SUMMARY_NULL_REASONS))
+    _write_text_whole(out / "table.md", markdown_table(summary, label=opt.planner) + "\n")
     return summary
+
+
+def _record_setting(out: Path, opt: EvalOptions, config) -> None:
+    """Write ``options.json`` and ``plan_config.json`` (an MRRD planner) of the run starting in ``out``."""
+    (out / "trials").mkdir(exist_ok=True)
+    _write_text_whole(out / "options.json", _json_text(dataclasses.asdict(opt), indent=2))
+    cfg_file = out / "plan_config.json"
+    if config is not None:
+        _write_text_whole(cfg_file, _json_text(config.to_dict(), indent=2))
+    elif cfg_file.exists():  # left by a failed start of an MRRD run: this run has no plan configuration
+        cfg_file.unlink()
 
 
 def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str | Path, crowd: str = "ucy",  # noqa: A002
              predictor: str = "perfect", planner: str = "mrrd", seed: int = 0, data: str | None = None,
-             config=None, model=None, progress: bool = True, safety: str | None = None, execute: int = 16) -> dict:
+             config=None, model=None, progress: bool = True, safety: str | None = None, execute: int = 16,
+             scene: str | None = None) -> dict:
     """The function behind ``mrrd-jax eval``: run (or resume) one evaluation, return its summary.
 
     map: a built-in map name or a JSON map file; robots, trials: per cell; out: result folder
@@ -406,17 +592,20 @@ def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str 
     data: ETH/UCY folder; config: PlanConfig of the MRRD planners (None: the defaults plus the
     predictor's margin, :func:`eval_plan_config`); model: a Planner (None: the bundled model);
     safety: "on" | "off" (None: on for MRRD; the reactive layer, :mod:`mrrd_jax.safety`); execute:
-    K steps executed per plan (4, 8, 16).
+    K steps executed per plan (4, 8, 16); scene: the replayed scenes of ``crowd="ucy"``, comma-separated
+    names or a sequence of them from eth, hotel, univ, zara1, zara2 (None: zara1, zara2, univ).
     """
+    if isinstance(scene, (list, tuple)):
+        scene = ",".join(str(name) for name in scene)  # (``map`` is an argument here)
     opt = EvalOptions(map=str(map), robots=robots, trials=trials, crowd=crowd, predictor=predictor, planner=planner,
-                      seed=seed, data=data, safety=safety, execute=execute)
+                      seed=seed, data=data, safety=safety, execute=execute, scene=scene)
     return run_eval(opt, out, config=config, progress=progress, planner=model)
 
 
 def _stack_trials(out: Path, n: int) -> None:
     files = [np.load(out / "trials" / f"{i:04d}.npz") for i in range(n)]
     stacked = {k: np.stack([f[k] for f in files]) for k in files[0].files}
-    np.savez_compressed(out / "trials.npz", **stacked)
+    _write_whole(out / "trials.npz", lambda fh: np.savez_compressed(fh, **stacked))
 
 
 def recorded_world(folder: str | Path):

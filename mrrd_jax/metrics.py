@@ -16,6 +16,16 @@ Layers:
   ``Scenario``.
 * :func:`summarize` -- aggregate over ALL trials (failed ones included);
   :func:`markdown_table` -- one row of the paper's Table I-IV metrics.
+* :func:`json_safe` -- a record as strict JSON data for the result files.
+
+Metrics without a value: in Python a metric with no value is NaN (e.g. ``arrival_speed`` when
+no robot arrived) or +inf (``min_obstacle_sdf`` on a map without obstacles). JSON has neither,
+so the result files (``trials.jsonl``, ``summary.json``, the demo's ``metrics.json``) write such a
+value as ``null`` and say why in a top-level ``"nulls"`` map, ``{dotted key: reason}`` (e.g.
+``{"min_obstacle_sdf": "no obstacle on the map", "metrics.tp": "no planning call was timed"}``;
+a list holding nulls, such as ``planning_times``, is named once). The reasons are
+:data:`NULL_REASONS` (per trial) and :data:`SUMMARY_NULL_REASONS` (means over trials). A null
+that is not in ``"nulls"`` was None to begin with: not applicable (e.g. ``safety`` of a baseline).
 
 Collision semantics (from ``WorldConfig``), checked at every step and at ``world.substeps`` linear
 sub-steps per step (:func:`mrrd_jax.collisions.densify`), over the whole trial (also after a
@@ -33,7 +43,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple, Sequence
+from typing import Mapping, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -46,11 +56,14 @@ from mrrd_jax.validation import InputError, as_array, check_finite
 from mrrd_jax.world.maps import NO_OBSTACLE_DISTANCE, Map
 
 __all__ = [
+    "NULL_REASONS",
     "PERSONAL_SPACE",
+    "SUMMARY_NULL_REASONS",
     "TrialArrays",
     "batch_rollout_metrics",
     "collision_semantics",
     "halted_from_status",
+    "json_safe",
     "markdown_table",
     "planning_metrics",
     "rollout_metrics",
@@ -468,11 +481,80 @@ def batch_rollout_metrics(rollouts, scenarios, planning_times=None, *, world: Wo
 
 
 # ----------------------------------------------------------------------------------------------
+# Strict JSON (result files)
+# ----------------------------------------------------------------------------------------------
+
+# Why a metric of one trial has no value (it is NaN or infinite in Python; null in the files).
+NULL_REASONS = {
+    "tp": "no planning call was timed",
+    "frac_over_budget": "no horizon was planned",
+    "planning_times": "null entries: horizons in which the planner did not run",
+    "planning_times_s": "null entries: horizons in which the planner did not run",
+    "acc": "no robot moved for 2 or more steps before its arrival (no acceleration sample)",
+    "jerk": "no robot moved for 3 or more steps before its arrival (no jerk sample)",
+    "arrival_speed": "no robot arrived",
+    "min_human_distance": "no human was present while the robots were executing",
+    "min_human_distance_min": "no human was present while the robots were executing",
+    "min_human_distance_full": "no human was present in the trial",
+    "min_robot_distance": "fewer than 2 robots",
+    "min_obstacle_sdf": "no obstacle on the map",
+    "halted": "no trial reports whether the safety stop held a robot",
+    "rh_full": "the trials were recorded before this metric existed",
+    "sr_full": "the trials were recorded before this metric existed",
+    "rh_seen": "the trials were recorded before this metric existed",
+}
+# The same for a mean over trials (summary.json): no trial has a value.
+SUMMARY_NULL_REASONS = {key: f"no trial has a value: {why}" for key, why in NULL_REASONS.items()}
+
+
+def _null_reason(path: str, value: float, reasons: Mapping[str, str]) -> str:
+    key = path.rsplit(".", 1)[-1]
+    return reasons.get(key, f"computed as {value}")  # "computed as nan" / "inf" / "-inf"
+
+
+def _strict(value, path: str, nulls: dict, reasons: Mapping[str, str]):
+    """``value`` with non-finite floats -> None (noted in ``nulls`` under ``path``), numpy -> Python."""
+    if isinstance(value, dict):
+        return {k: _strict(v, f"{path}.{k}" if path else str(k), nulls, reasons) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v, path, nulls, reasons) for v in value]
+    if isinstance(value, (np.ndarray, jax.Array)):
+        return _strict(np.asarray(value).tolist(), path, nulls, reasons)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        nulls.setdefault(path, _null_reason(path, value, reasons))
+        return None
+    return value
+
+
+def json_safe(record: dict, reasons: Mapping[str, str] | None = None) -> dict:
+    """``record`` as strict JSON data: every NaN / +-inf float, at any depth (lists too), becomes
+    None and its dotted key goes into a top-level ``"nulls"`` map with the reason (``reasons``,
+    default :data:`NULL_REASONS`, looked up by the last part of the key; else "computed as nan").
+    numpy scalars and arrays become Python values. A ``"nulls"`` map already in ``record`` is kept
+    (merged). ``json.dumps(json_safe(r), allow_nan=False)`` never fails on a number.
+    """
+    if not isinstance(record, dict):
+        raise InputError(f"record: expected a dict, got {type(record).__name__}")
+    reasons = NULL_REASONS if reasons is None else reasons
+    nulls = dict(record.get("nulls") or {})
+    out = _strict({k: v for k, v in record.items() if k != "nulls"}, "", nulls, reasons)
+    if nulls:
+        out["nulls"] = nulls
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
 # Aggregation and tables
 # ----------------------------------------------------------------------------------------------
 
 _REQUIRED = ("rr", "rh", "ro", "gr", "tt", "acc", "arrival")
 _MEAN_EXTRAS = ("jerk", "path_length", "arrival_rate", "personal_space_s", "max_speed", "arrival_speed", "walkers")
+
+
+def _finite(value) -> bool:
+    return value is not None and math.isfinite(value)
 
 
 def _nanmean(values) -> float:
@@ -526,7 +608,7 @@ def summarize(trials: Sequence[dict], world: WorldConfig = WorldConfig(), budget
     out["halted"] = float(np.mean(halted)) if halted else math.nan
     for key in _MEAN_EXTRAS:
         out[key] = _nanmean(t.get(key) for t in trials)
-    human = [t["min_human_distance"] for t in trials if math.isfinite(t.get("min_human_distance", math.inf))]
+    human = [t["min_human_distance"] for t in trials if _finite(t.get("min_human_distance"))]  # None: read from a file
     out["min_human_distance"] = float(np.mean(human)) if human else math.inf
     out["min_human_distance_min"] = float(np.min(human)) if human else math.inf
     budget = world.execute * world.dt if budget is None else budget

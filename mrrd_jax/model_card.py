@@ -11,6 +11,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from mrrd_jax.checkpoint import refresh_manifest
 from mrrd_jax.config import WorldConfig
 
 DEFAULT_URGENCIES = (50, 80, 120, 160)
@@ -94,6 +95,7 @@ def write_markdown_card(export_dir) -> None:
         lines += ["![loss curve](loss.png)", ""]
     lines += ["Reproduce: `python train/train_bundled.py` (about 30 min on 2 CPU cores).", ""]
     (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))
+    refresh_manifest(export_dir)  # list MODEL_CARD.md in the export's sha256 manifest
 
 
 # ----------------------------------------------------------------------------------------------
@@ -226,3 +228,4 @@ def write_fixed_time_markdown_card(export_dir) -> None:
     lines += [f"Reproduce: `python train/train_cobl.py --steps {t['steps']} --batch {t['batch_size']}` "
               "(`--bench 30` first measures steps/s).", ""]
     (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))
+    refresh_manifest(export_dir)  # list MODEL_CARD.md in the export's sha256 manifest

@@ -100,7 +100,12 @@ def planner_from_params(cfg: TrainedModelConfig, params: Any, card: dict | None 
 
 
 def load_planner(path: str | Path | None = None) -> Planner:
-    """Load the bundled planner (no argument) or any directory the trainer or export wrote."""
+    """Load the bundled planner (no argument) or any directory the trainer or export wrote.
+
+    A directory with a ``MANIFEST.sha256.json`` (every export, the bundled models) is first
+    checked against it: a damaged or edited file is a CheckpointError naming it. Directories
+    without one (older exports, training directories) load without that check.
+    """
     if path is None:
         path = BUNDLED_MODEL
         if not (path / "config.json").exists():

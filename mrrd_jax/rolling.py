@@ -527,7 +527,7 @@ def _host_fns(world: WorldConfig, predictor: str, safety: SafetyConfig | None):
     """(begin, end, idle) of one horizon, jitted once per (world, predictor, safety); the horizon count
     does not matter."""
     world = dataclasses.replace(world, max_iterations=WorldConfig.max_iterations)
-    key = (world, predictor, safety)
+    key = (world, predictor, get_predictor(predictor), safety)  # the function too: a re-registered name rebuilds
     if key not in _HOST_CACHE:
         begin = jax.jit(lambda c, s, i: begin_horizon(c, s, i, world, predictor))
         end = jax.jit(lambda c, s, st, i, out, ran: end_horizon(c, s, st, i, out, ran, world, safety))
@@ -548,14 +548,15 @@ def rollout(scenario: Scenario, planner=None, *, key: jax.Array, config: PlanCon
     scenario: ONE trial (e.g. ``jax.tree.map(lambda a: a[i], make_scenarios(...))``); planner:
     a :class:`mrrd_jax.planner.Planner` (None: the bundled model); key: PRNG key (required,
     keyword-only); config: :class:`mrrd_jax.config.PlanConfig` (None: defaults); predictor:
-    "perfect" | "constant_velocity". ``timed=False`` runs the compiled rollout (one program,
-    compiled once per shape); ``timed=True`` runs :func:`rollout_host` with ``plan_segment``
+    "perfect" | "constant_velocity" | a name added with
+    :func:`mrrd_jax.world.predictors.register_predictor`. ``timed=False`` runs the compiled rollout
+    (one program, compiled once per shape); ``timed=True`` runs :func:`rollout_host` with ``plan_segment``
     and returns ``(Rollout, planning_times_s (I,))``. Both give the same trajectories.
     """
     config = check_plan_config(config)
     planner = default_planner() if planner is None else planner
     if timed:
-        return rollout_host(scenario, lambda k, state: plan_segment(state, planner, key=k, config=config), key,
+        return rollout_host(scenario, lambda k, state: plan_segment(state, planner, key=k, config=config, pad=False), key,
                             config.world, predictor, safety=resolved_safety(config))
     return _compiled_rollout(planner, config, predictor, False)(key, scenario)
 
@@ -583,7 +584,7 @@ _ROLLOUT_CACHE_SIZE = 8  # compiled rollouts kept (each holds its planner's weig
 
 def _compiled_rollout(planner, config: PlanConfig, predictor: str, batched: bool, shard: bool = True):
     """The jitted (batched) rollout for one (planner, config, predictor): built once, reused (LRU of 8)."""
-    key = (id(planner), config, predictor, batched, shard)
+    key = (id(planner), config, predictor, get_predictor(predictor), batched, shard)
     if key in _ROLLOUT_CACHE:
         _ROLLOUT_CACHE.move_to_end(key)
     else:

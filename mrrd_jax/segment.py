@@ -13,6 +13,14 @@ Two drivers run the same jitted pieces and return identical plans for the same k
   the same step (:func:`mrrd_jax.search.run_compiled`); jit / vmap it (no time budget: a
   compiled loop cannot read a clock). :mod:`mrrd_jax.rolling` runs it over horizons.
 
+Shapes and compiles: :func:`plan_segment` and :func:`warm_up` pad the state to capacity buckets
+(:func:`pad_state`: robots to 4, 8, 16, 32, ... slots, humans to multiples of 16) before calling
+the compiled pieces and crop the plan back to the caller's robots, so a robot whose crowd
+changes from horizon to horizon compiles a handful of shapes per session, not one per count.
+Padding slots are masked, and every robot's noise depends on its id only, so padding changes
+no real robot's samples. The compiled planner sees whatever shape it is given: pad the state
+yourself (``pad_state``) when counts vary.
+
 Fallback of the default search when it ends unsolved (bounds hit or no open node left): the
 best node found (fewest collisions, then fewest infeasible robots, open or closed) is taken,
 and every robot still in a conflict there holds its start position for the whole segment
@@ -35,14 +43,17 @@ import numpy as np
 from flax import struct
 
 from mrrd_jax.cbs import make_cbs_search, rescue_infeasible, root_from_batch
-from mrrd_jax.config import ConfigError, PlanConfig, WorldConfig
+from mrrd_jax.config import ConfigError, PlanConfig, SamplerConfig, WorldConfig
 from mrrd_jax.sampler import RobotQuery, SceneInputs, build_generate, generate_sequential
 from mrrd_jax.search import Search, SearchFactory, SegmentPlan, run_compiled
 from mrrd_jax.status import (STATUS_AT_GOAL, STATUS_HOLDING, STATUS_INACTIVE, STATUS_NAMES, STATUS_NO_FEASIBLE,
                              STATUS_OK)
 from mrrd_jax.validation import (InputError, as_array, build_map, check_clear_of_obstacles, check_finite, check_in_map,
-                                 check_segment_state, check_start_separation, robot_arrays)
+                                 check_segment_state, check_speeds, check_start_separation, robot_arrays)
+from mrrd_jax.world.crowds import capacity_bucket as human_capacity  # 16, 32, 48, ... slots, as the crowds
 from mrrd_jax.world.maps import Map
+
+ROBOT_BUCKET_SMALLEST = 4  # robot slots of the smallest bucket; larger buckets double (8, 16, 32, ...)
 
 
 @struct.dataclass
@@ -76,6 +87,7 @@ class SegmentState:
         robot_mask=None,
         allow_start_collisions: bool = False,
         world: WorldConfig | None = None,
+        speed_limit: float | None = None,
     ) -> "SegmentState":
         """Validated state from plain arrays / lists.
 
@@ -84,9 +96,15 @@ class SegmentState:
         (None: always present); obstacles: (Q, 3) circles [x, y, r] m added to the map's
         circles; map: a built-in name, a JSON map path or a Map (None: "empty");
         robot_mask: (N,) bool (None: all real); horizon: H when humans is None (None:
-        ``world.horizon``); world: the conventions (None: WorldConfig()).
+        ``world.horizon``); world: the conventions (None: WorldConfig()); speed_limit: m/s, the
+        fastest current velocity accepted (None: ``SamplerConfig.speed_limit``, 2.5 m/s: a
+        faster robot can follow no sample, so it would only hold).
 
-        Raises InputError naming the field for NaN / inf, wrong shapes, N = 0, starts or goals
+        The state keeps the caller's shapes; :func:`plan_segment` pads it to capacity buckets
+        itself (:func:`pad_state`).
+
+        Raises InputError naming the field for NaN / inf, wrong shapes, N = 0, a speed above
+        ``speed_limit``, starts or goals
         outside the map bounds or closer than the robot radius to an obstacle (SDF < r), and
         starts of two robots closer than the robot-robot collision distance (``world``), unless
         ``allow_start_collisions=True`` (the search can then not separate them: both end up
@@ -110,6 +128,7 @@ class SegmentState:
         hmask = np.ones(hum.shape[:2], bool) if human_mask is None else as_array("human_mask", human_mask, hum.shape[:2], bool)
         wmap = build_map(map, obstacles)
 
+        check_speeds("velocities", vel, mask, SamplerConfig.speed_limit if speed_limit is None else speed_limit)
         check_in_map("positions", pos, mask, wmap)
         check_in_map("goals", goal, mask, wmap)
         check_clear_of_obstacles("positions", pos, mask, wmap, world.robot_radius)
@@ -122,6 +141,46 @@ class SegmentState:
             world_map=wmap,
         )
 
+
+
+def robot_capacity(count: int) -> int:
+    """Robot slots of the bucket that holds ``count`` robots: 4, 8, 16, 32, ..."""
+    capacity = ROBOT_BUCKET_SMALLEST
+    while capacity < count:
+        capacity *= 2
+    return capacity
+
+
+def _pad_rows(a: jax.Array, rows: int, fill=0) -> jax.Array:
+    """``a`` with its leading axis padded to ``rows`` entries of ``fill``."""
+    extra = rows - a.shape[0]
+    return a if extra == 0 else jnp.concatenate([a, jnp.full((extra,) + a.shape[1:], fill, a.dtype)], axis=0)
+
+
+def pad_state(state: SegmentState, robots: int | None = None, humans: int | None = None) -> SegmentState:
+    """``state`` padded to ``robots`` robot and ``humans`` human slots (None: the bucket of its count).
+
+    Padding robots sit at the origin with robot_mask False; padding humans are absent at every
+    step (human_mask False). The real robots keep their slots 0..N-1 and their ids, so their
+    samples are unchanged. InputError when a capacity is smaller than what the state holds.
+    """
+    n, m = state.positions.shape[0], state.humans.shape[0]
+    robots = robot_capacity(n) if robots is None else int(robots)
+    humans = human_capacity(m) if humans is None else int(humans)
+    if robots < n:
+        raise InputError(f"robots: capacity {robots} is smaller than the state's {n} robot slots")
+    if humans < m:
+        raise InputError(f"humans: capacity {humans} is smaller than the state's {m} human slots")
+    return state.replace(
+        positions=_pad_rows(state.positions, robots), velocities=_pad_rows(state.velocities, robots),
+        goals=_pad_rows(state.goals, robots), robot_mask=_pad_rows(state.robot_mask, robots, False),
+        humans=_pad_rows(state.humans, humans), human_mask=_pad_rows(state.human_mask, humans, False),
+    )
+
+
+def crop_plan(plan: SegmentPlan, robots: int) -> SegmentPlan:
+    """The plan of the first ``robots`` slots (the caller's robots of a padded state)."""
+    return plan.replace(paths=plan.paths[:robots], urgency=plan.urgency[:robots], status=plan.status[:robots])
 
 
 def state_inputs(state: SegmentState, slots: int) -> tuple[RobotQuery, SceneInputs]:
@@ -222,14 +281,15 @@ def _sequential_root(progs: _Programs, params, key, state: SegmentState):
     return progs.root_from_batch(batch, state)
 
 
-def _prepare(state: SegmentState, planner, config, search: SearchFactory | None, sequential_root: bool):
-    """(config, planner, programs) of a host-driven call, after the boundary checks."""
+def _prepare(state: SegmentState, planner, config, search: SearchFactory | None, sequential_root: bool, pad: bool):
+    """(config, planner, programs, state to run) of a host-driven call, after the boundary checks."""
     config = check_plan_config(config)
     planner = default_planner() if planner is None else planner
     check_segment_state(state, planner.config.model.horizon)
     if sequential_root and search is not None:
         raise ConfigError("sequential_root=True is the conflict-based search's ablation; it takes no search=")
-    return config, planner, _programs(planner.graphdef, planner.config, _search_config(config), search)
+    progs = _programs(planner.graphdef, planner.config, _search_config(config), search)
+    return config, planner, progs, (pad_state(state) if pad else state)
 
 
 def _root(progs: _Programs, params, key, state: SegmentState, sequential_root: bool):
@@ -238,7 +298,8 @@ def _root(progs: _Programs, params, key, state: SegmentState, sequential_root: b
 
 
 def plan_segment(state: SegmentState, planner=None, *, key: jax.Array | None = None, config: PlanConfig | None = None,
-                 search: SearchFactory | None = None, return_tree: bool = False, sequential_root: bool = False):
+                 search: SearchFactory | None = None, return_tree: bool = False, sequential_root: bool = False,
+                 pad: bool = True):
     """Plan one segment with the Python-driven search.
 
     state: a :class:`SegmentState` (from :meth:`SegmentState.create`); planner: a
@@ -251,35 +312,40 @@ def plan_segment(state: SegmentState, planner=None, *, key: jax.Array | None = N
     ``config.cbs.max_expansions`` expansions) or once ``config.cbs.time_budget_s`` has passed.
     ``sequential_root=True`` generates the root robot by robot (the paper's ablation
     "Ours (No Parallelization)", conflict-based search only); everything else is identical.
+    ``pad=True`` (default) plans on the state padded to its capacity buckets (:func:`pad_state`)
+    and returns the plan of the caller's N robots; the tree of ``return_tree`` keeps the padded
+    slots. ``pad=False`` compiles for the state's own shapes (the rollouts, whose shapes are
+    fixed per trial, use it).
     """
-    config, planner, progs = _prepare(state, planner, config, search, sequential_root)
+    config, planner, progs, padded = _prepare(state, planner, config, search, sequential_root, pad)
     key = jax.random.PRNGKey(0) if key is None else key
     budget = config.cbs.time_budget_s
     t0 = time.perf_counter()
-    tree = _root(progs, planner.params, key, state, sequential_root)
+    tree = _root(progs, planner.params, key, padded, sequential_root)
     while not bool(progs.done(tree)):
         if budget is not None and time.perf_counter() - t0 >= budget:
             break
-        tree = progs.step(planner.params, key, state, tree)
-    plan = progs.finish(tree, state)
+        tree = progs.step(planner.params, key, padded, tree)
+    plan = crop_plan(progs.finish(tree, padded), state.positions.shape[0])
     return (plan, tree) if return_tree else plan
 
 
 def warm_up(state: SegmentState, planner=None, *, config: PlanConfig | None = None, search: SearchFactory | None = None,
-            sequential_root: bool = False) -> float:
+            sequential_root: bool = False, pad: bool = True) -> float:
     """Compile every program :func:`plan_segment` runs for this state's shapes; returns the seconds spent.
 
     A plan that needs no expansion never compiles the search step, so the first segment that
     does would otherwise pay that compile inside its (timed) planning call. This runs init,
     done, one step (on the root, whatever its state; the result is discarded) and finish once.
-    Call it before timing; later calls of the same shapes and config compile nothing.
+    Call it before timing; later calls of the same shapes (after padding: ``pad`` as in
+    :func:`plan_segment`) and config compile nothing.
     """
-    _, planner, progs = _prepare(state, planner, config, search, sequential_root)
+    _, planner, progs, padded = _prepare(state, planner, config, search, sequential_root, pad)
     key = jax.random.PRNGKey(0)
     t0 = time.perf_counter()
-    tree = _root(progs, planner.params, key, state, sequential_root)
+    tree = _root(progs, planner.params, key, padded, sequential_root)
     progs.done(tree)
-    jax.block_until_ready(progs.finish(progs.step(planner.params, key, state, tree), state))
+    jax.block_until_ready(progs.finish(progs.step(planner.params, key, padded, tree), padded))
     return time.perf_counter() - t0
 
 
@@ -325,6 +391,10 @@ __all__ = [
     "SegmentState",
     "build_plan_segment",
     "check_plan_config",
+    "crop_plan",
+    "human_capacity",
+    "pad_state",
+    "robot_capacity",
     "default_planner",
     "make_compiled_planner",
     "plan_segment",

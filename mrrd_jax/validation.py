@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from mrrd_jax.world.maps import CIRCLE_CAPACITY, Map, MapError, get_map, make_map, sdf
+from mrrd_jax.world.maps import CIRCLE_CAPACITY, Map, MapError, capacity_for, get_map, make_map, sdf
 
 
 class InputError(ValueError):
@@ -99,7 +99,7 @@ def build_map(map_spec, obstacles) -> Map:
         raise InputError(f"obstacles[{int(bad[0])}]: radius must be > 0, got {float(extra[bad[0], 2]):g}")
     circles = np.concatenate([np.asarray(base.circles)[np.asarray(base.circle_mask)], extra], axis=0)
     boxes = np.asarray(base.boxes)[np.asarray(base.box_mask)]
-    capacity = max(CIRCLE_CAPACITY, len(circles))  # more circles than slots: a larger (recompiling) map
+    capacity = capacity_for(len(circles), max(CIRCLE_CAPACITY, base.circles.shape[0]))  # bucketed: few shapes
     try:
         return make_map(circles=circles, boxes=boxes, bounds=np.asarray(base.bounds),
                         circle_capacity=capacity, box_capacity=base.boxes.shape[0])
@@ -125,6 +125,19 @@ def check_clear_of_obstacles(name: str, pts: np.ndarray, mask: np.ndarray, wmap:
         raise InputError(
             f"{name}[{i}] = {pts[i].tolist()} is inside or too close to an obstacle "
             f"(clearance {clearance[i]:.3f} m < robot radius {radius} m)"
+        )
+
+
+def check_speeds(name: str, vel: np.ndarray, mask: np.ndarray, limit: float) -> None:
+    """Active rows of vel (N, 2) m/s no faster than ``limit`` m/s (a faster robot can follow no sample)."""
+    speed = np.linalg.norm(vel, axis=-1)
+    bad = np.flatnonzero(mask & (speed > limit))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(
+            f"{name}[{i}] = {vel[i].tolist()}: speed {speed[i]:.3g} m/s exceeds the speed limit {limit:g} m/s "
+            "(SamplerConfig.speed_limit; no sample can start that fast, so the robot would only hold; "
+            "pass speed_limit= to accept it)"
         )
 
 

@@ -26,7 +26,7 @@ from mrrd_jax.config import WorldConfig
 from mrrd_jax.validation import InputError, as_array
 from mrrd_jax.world.maps import Map
 
-__all__ = ["animate_trial", "figure_axes", "planning_time_histogram", "plot_segments", "plot_trial"]
+__all__ = ["animate_trial", "figure_axes", "planning_time_histogram", "plot_segments", "plot_trial", "trial_end"]
 
 OBSTACLE_COLOR = "tan"
 HUMAN_COLOR = "0.6"
@@ -143,15 +143,38 @@ class _TrialArtists:
 # ----------------------------------------------------------------------------------------------
 
 
+def trial_end(arrival_step, robot_mask, steps: int, dt: float = WorldConfig.dt) -> tuple[int, str]:
+    """(step, title) of the end of an executed trial, as the metrics define it (``tt``).
+
+    arrival_step: (N,) int, first position index at the goal, -1 never (``Rollout.arrival_step``);
+    robot_mask: (N,) bool; steps: T, positions per robot (index T - 1 = the time cap).
+    When every real robot arrived the trial ends at the last arrival ("all 6 robots arrived:
+    t = 12.3 s"); otherwise at the time cap ("time cap t = 17.6 s: 4 of 6 robots arrived").
+    """
+    mask = as_array("robot_mask", robot_mask, (None,), bool)
+    arrival = as_array("arrival_step", arrival_step, mask.shape, np.int64)[mask]
+    if arrival.size == 0:
+        raise InputError("robot_mask: no real robot in the trial")
+    if int(steps) < 1 or np.any(arrival >= int(steps)):
+        raise InputError(f"steps: {steps} positions per robot cannot hold arrival steps {arrival.tolist()}")
+    arrived = int(np.sum(arrival >= 0))
+    if arrived == arrival.size:
+        step = int(arrival.max(initial=0))
+        return step, f"all {arrived} robots arrived: t = {step * dt:.1f} s"
+    step = int(steps) - 1
+    return step, f"time cap t = {step * dt:.1f} s: {arrived} of {arrival.size} robots arrived"
+
+
 def plot_trial(ax, positions, goals, robot_mask, human_positions, human_present, world_map: Map, *,
                step: int | None = None, starts=None, world: WorldConfig = WorldConfig(),
-               human_trail: int | None = HUMAN_TRAIL_STEPS) -> Figure:
+               human_trail: int | None = HUMAN_TRAIL_STEPS, title: str | None = None) -> Figure:
     """Snapshot of an executed trial at ``step`` (default: the last) -> Figure.
 
     Robots: coloured circles of radius ``world.robot_radius`` with their executed trails;
     starts (default positions[:, 0]) squares, goals stars of the same colour; present humans
     grey circles of radius ``world.human_radius`` with faint trails of ``human_trail`` steps
-    (None: the whole history); obstacles tan; workspace bounds outlined; title = time.
+    (None: the whole history); obstacles tan; workspace bounds outlined; title = ``title``
+    (None: the time of ``step``; :func:`trial_end` gives the step and title of a trial's end).
     ``ax`` None creates a new figure; otherwise draws into it and returns its figure.
     """
     pos, gl, mask, hpos, hpres, st = _check_trial(positions, goals, robot_mask, human_positions, human_present, starts)
@@ -161,6 +184,8 @@ def plot_trial(ax, positions, goals, robot_mask, human_positions, human_present,
         raise InputError(f"step: must be in [0, {last}], got {step}")
     fig, ax = figure_axes(ax)
     _TrialArtists(ax, pos, gl, mask, hpos, hpres, st, world_map, world, human_trail).show(step)
+    if title is not None:
+        ax.set_title(title)
     return fig
 
 

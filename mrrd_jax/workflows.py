@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 
-from mrrd_jax.checkpoint import export_params
+from mrrd_jax.checkpoint import export_params, refresh_manifest
 from mrrd_jax.config import TrainedModelConfig
 from mrrd_jax.machine import machine_info
 from mrrd_jax.model import count_params
@@ -59,6 +59,10 @@ def train_and_export(cfg: TrainedModelConfig, train_bank, val_bank, data_info: d
 
 
 def copy_training_record(out_dir, export) -> None:
-    """Copy the run's loss plot and history beside an exported model (loss.png, training_history.json)."""
+    """Copy the run's loss plot and history beside an exported model (loss.png, training_history.json).
+
+    The export's sha256 manifest (written by ``export_params``) is rewritten to list them.
+    """
     for name, target in (("loss.png", "loss.png"), ("history.json", "training_history.json")):
         shutil.copyfile(Path(out_dir) / name, Path(export) / target)
+    refresh_manifest(export)

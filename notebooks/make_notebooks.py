@@ -8,8 +8,9 @@ deterministic cell ids, so regenerating an unchanged notebook gives a byte-ident
 ``tests/test_notebooks.py`` checks that the committed files equal :func:`render` and
 executes them end to end with ``MRRD_FAST=1``.
 
-Common layout of every notebook: a title with an "Open in Colab" badge, an install cell that
-only installs on Colab (or wherever ``import mrrd_jax`` fails), a setup cell with the
+Common layout of every notebook: a title (with an "Open in Colab" badge once ``REPOSITORY_URL``
+names the GitHub repository), an install cell that only installs where ``import mrrd_jax``
+fails (e.g. Colab), a setup cell with the
 ``FAST`` switch (``MRRD_FAST=1`` shrinks every size so CI runs a notebook in a minute or two).
 
 Code cells use only the public, top-level API: ``import mrrd_jax`` and ``from mrrd_jax import``
@@ -29,7 +30,11 @@ import nbformat
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 HERE = Path(__file__).resolve().parent
-REPO_PLACEHOLDER = "OWNER/REPO"  # placeholder: the GitHub repository that hosts mrrd-jax
+# The repository that hosts mrrd-jax, e.g. "https://github.com/<owner>/<name>": the one place to
+# set it. pyproject.toml names none yet, so the notebooks carry no Colab badge and their install
+# cell installs from MRRD_JAX_SOURCE (a clone's folder); with a GitHub URL here, regenerate to get
+# the badge and an install from the repository.
+REPOSITORY_URL: str | None = None
 COLAB_URL = "https://colab.research.google.com/github/{repo}/blob/main/notebooks/{name}"
 BADGE_SVG = "https://colab.research.google.com/assets/colab-badge.svg"
 
@@ -52,22 +57,29 @@ def code(text: str):
 
 
 def header(name: str, title: str, intro: str) -> list:
-    url = COLAB_URL.format(repo=REPO_PLACEHOLDER, name=name)
-    badge = md(
-        f"# {title}\n\n"
-        f"[![Open In Colab]({BADGE_SVG})]({url})\n\n"
-        f"*`{REPO_PLACEHOLDER}` in the badge link and in the install cell below is a placeholder: "
-        f"replace it with the GitHub repository that hosts mrrd-jax.*\n\n" + _src(intro)
-    )
+    url = (REPOSITORY_URL or "").rstrip("/")
+    source = f"mrrd-jax @ git+{url}" if url else ""  # what the install cell installs where the import fails
+    if url.startswith("https://github.com/"):
+        where = f"[![Open In Colab]({BADGE_SVG})]({COLAB_URL.format(repo=url.removeprefix('https://github.com/'), name=name)})\n\n"
+    else:
+        where = ("*Locally, `pip install -e .` in a clone of the mrrd-jax repository is all this notebook needs. "
+                 "On Colab (or wherever `import mrrd_jax` fails), copy a clone into the runtime and set "
+                 "`MRRD_JAX_SOURCE` in the next cell to its folder.*\n\n")
+    badge = md(f"# {title}\n\n" + where + _src(intro))
     install = code(
         f"""
-        # Colab ships JAX (with CUDA on a GPU runtime), so only mrrd-jax itself is installed,
-        # without any CUDA extra. Locally, where `import mrrd_jax` already works, this does nothing.
-        # {REPO_PLACEHOLDER} is a placeholder for the repository that hosts mrrd-jax.
+        # Locally, where `import mrrd_jax` already works (`pip install -e .` in a clone), this does nothing.
+        # Elsewhere, pip installs MRRD_JAX_SOURCE: the folder of a clone copied into the runtime (e.g.
+        # "/content/mrrd_jax") or a pip requirement ("mrrd-jax @ git+https://..."). Colab ships JAX
+        # (with CUDA on a GPU runtime), so no CUDA extra is installed.
+        MRRD_JAX_SOURCE = "{source}"
         try:
             import mrrd_jax
         except ImportError:
-            %pip install -q "mrrd-jax @ git+https://github.com/{REPO_PLACEHOLDER}"
+            if not MRRD_JAX_SOURCE:
+                raise ImportError("mrrd_jax is not installed: set MRRD_JAX_SOURCE in this cell to the folder of "
+                                  "a clone of the repository, then run the cell again") from None
+            %pip install -q "{{MRRD_JAX_SOURCE}}"
             import mrrd_jax
         print("mrrd_jax", mrrd_jax.__version__, "from", mrrd_jax.__file__)
         """

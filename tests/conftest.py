@@ -8,8 +8,20 @@ directory; the checkpoint and resume tests reuse it instead of compiling their o
 
 from __future__ import annotations
 
+import atexit
 import functools
+import os
+import shutil
+import tempfile
 import warnings
+
+# The suite's own persistent compilation cache (mrrd_jax.compile_cache), set before mrrd_jax is
+# imported: the subprocess tests (notebooks, sharding) reuse what this process compiled, and a
+# developer's ~/.cache is left alone. Removed when the session ends.
+if "MRRD_JAX_COMPILATION_CACHE" not in os.environ:
+    _SUITE_CACHE = tempfile.mkdtemp(prefix="mrrd_jax_test_xla_")
+    os.environ["MRRD_JAX_COMPILATION_CACHE"] = _SUITE_CACHE
+    atexit.register(shutil.rmtree, _SUITE_CACHE, ignore_errors=True)
 
 import jax
 import jax.numpy as jnp

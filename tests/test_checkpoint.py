@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
+import textwrap
+import time
 from pathlib import Path
 
 import jax
@@ -11,13 +16,12 @@ import numpy as np
 import pytest
 
 from conftest import TRAINED_STEPS, leaves_equal
-from mrrd_jax.checkpoint import CARD_FILE, CONFIG_FILE, PARAMS_DIR, CheckpointError, export_params, load_params, read_config
-from mrrd_jax.planner import Planner, load_planner, planner_from_params
+from mrrd_jax.checkpoint import (CARD_FILE, CONFIG_FILE, MANIFEST_FILE, PARAMS_DIR, CheckpointError, check_array_store,
+                                 export_params, load_params, read_config, verify_manifest, write_manifest)
+from mrrd_jax.planner import BUNDLED_MODEL, Planner, load_planner, planner_from_params
 from mrrd_jax.train import CHECKPOINT_DIR
 
-# A failed orbax restore leaves callbacks on a closed asyncio loop; they surface later, in
-# whichever test runs when they are collected, as "Exception ignored ... Event loop is closed".
-pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+BUNDLED_COBL_MODEL = BUNDLED_MODEL.parent / "cobl_model"
 
 N = 256  # samples per Planner.sample call (the model card's count: one compile for both)
 
@@ -39,9 +43,24 @@ def planner(exported) -> Planner:
     return load_planner(exported)
 
 
-def _copy(src, dst) -> Path:
+def _copy(src, dst, keep_manifest: bool = False) -> Path:
+    """A copy to damage or edit. Without its manifest (the default) the damage reaches the checks
+    behind it (config parsing, the array store, orbax, shapes), as in a pre-manifest export."""
     shutil.copytree(src, dst)
+    if not keep_manifest:
+        (dst / MANIFEST_FILE).unlink(missing_ok=True)
     return dst
+
+
+def _data_files(params_dir: Path) -> list[Path]:
+    """The array data files of an OCDBT store (params/d/* and params/ocdbt.process_0/d/*)."""
+    return sorted(f for f in params_dir.rglob("*") if f.is_file() and f.parent.name == "d")
+
+
+def _largest_data_file(params_dir: Path) -> Path:
+    """A data file the store certainly reads (array chunks). Files are named at random, and some
+    under ocdbt.process_0/d/ (the per-process B-tree) are not read once merged into the root."""
+    return max(_data_files(params_dir), key=lambda f: (f.stat().st_size, f.name))
 
 
 def _edit_config(path: Path, section: str, **changes) -> None:
@@ -56,7 +75,7 @@ def _edit_config(path: Path, section: str, **changes) -> None:
 
 
 def test_export_then_load_is_bit_identical(exported, tiny_cfg, ema):
-    assert sorted(p.name for p in exported.iterdir()) == sorted([CONFIG_FILE, CARD_FILE, PARAMS_DIR])
+    assert sorted(p.name for p in exported.iterdir()) == sorted([CONFIG_FILE, CARD_FILE, PARAMS_DIR, MANIFEST_FILE])
     cfg, params = load_params(exported)
     assert cfg == tiny_cfg
     assert jax.tree.structure(params) == jax.tree.structure(ema)
@@ -153,20 +172,27 @@ def test_config_with_other_depth_raises(tmp_path, exported):
 def test_training_directory_with_other_config_raises_mentioning_shapes(tmp_path, trained_run):
     path = _copy(trained_run["out_dir"], tmp_path / "run")
     _edit_config(path, "model", base_channels=16)
-    with pytest.raises(CheckpointError, match=rf"{path}: cannot restore training checkpoint .*Requested shape.*not compatible with the stored shape"):
+    with pytest.raises(CheckpointError, match=rf"{path}: cannot restore training checkpoint step {TRAINED_STEPS}: the stored weights do not "
+                       r"match the config's model \(ema_params\..*: expected shape \(16,\), found \(8,\)"):
         load_params(path)
 
 
 def _corrupt_truncate(params_dir: Path) -> None:
-    for f in params_dir.rglob("*"):
-        if f.is_file() and f.parent.name == "d":  # the array data files of the OCDBT store
-            f.write_bytes(f.read_bytes()[:7])
+    for f in _data_files(params_dir):
+        f.write_bytes(f.read_bytes()[:7])
 
 
 def _corrupt_overwrite(params_dir: Path) -> None:
-    for f in params_dir.rglob("*"):
-        if f.is_file() and f.parent.name == "d":
-            f.write_bytes(b"\x00garbage" * 8)
+    for f in _data_files(params_dir):
+        f.write_bytes(b"\x00garbage" * 8)
+
+
+def _corrupt_delete_one(params_dir: Path) -> None:
+    _largest_data_file(params_dir).unlink()
+
+
+def _corrupt_delete_index(params_dir: Path) -> None:
+    (params_dir / "manifest.ocdbt").unlink()
 
 
 def _corrupt_metadata(params_dir: Path) -> None:
@@ -179,7 +205,7 @@ def _corrupt_empty(params_dir: Path) -> None:
             f.unlink()
 
 
-@pytest.mark.parametrize("corrupt", [_corrupt_truncate, _corrupt_overwrite, _corrupt_metadata, _corrupt_empty])
+@pytest.mark.parametrize("corrupt", [_corrupt_truncate, _corrupt_overwrite, _corrupt_delete_one, _corrupt_delete_index, _corrupt_metadata, _corrupt_empty])
 def test_corrupt_exported_weights_raise_naming_the_path(tmp_path, exported, corrupt):
     path = _copy(exported, tmp_path / "planner")
     corrupt(path / PARAMS_DIR)
@@ -225,6 +251,150 @@ def test_missing_bundled_model_is_a_clear_error(monkeypatch, tmp_path):
     monkeypatch.setattr(planner_mod, "BUNDLED_MODEL", tmp_path / "absent")
     with pytest.raises(CheckpointError, match="bundled model is missing"):
         load_planner()
+
+
+def test_array_store_check_reads_every_array_and_names_the_damage(tmp_path, exported):
+    shapes = check_array_store(exported / PARAMS_DIR)
+    assert len(shapes) == len(jax.tree.leaves(load_params(exported)[1])) and all(isinstance(s, tuple) for s in shapes.values())
+    path = _copy(exported, tmp_path / "planner")
+    victim = _largest_data_file(path / PARAMS_DIR)
+    victim.write_bytes(victim.read_bytes()[:7])
+    with pytest.raises(ValueError, match=rf"unreadable array \S+\.value: .*{path / PARAMS_DIR}"):  # the array and the store
+        check_array_store(path / PARAMS_DIR)
+    victim.unlink()
+    with pytest.raises(ValueError, match=rf"unreadable array \S+\.value: .*{path / PARAMS_DIR}"):
+        check_array_store(path / PARAMS_DIR)
+
+
+# ---------------------------------------------------------------------------------------
+# the sha256 manifest of an export
+# ---------------------------------------------------------------------------------------
+
+
+def _all_files(path: Path) -> list[str]:
+    return sorted(f.relative_to(path).as_posix() for f in path.rglob("*") if f.is_file() and f.name != MANIFEST_FILE)
+
+
+def test_export_writes_a_manifest_that_verifies(exported):
+    data = json.loads((exported / MANIFEST_FILE).read_text())
+    assert data["format"] == 1 and data["algorithm"] == "sha256"
+    assert sorted(data["files"]) == _all_files(exported)  # every file but the manifest itself
+    assert {CONFIG_FILE, CARD_FILE, f"{PARAMS_DIR}/_METADATA"} <= set(data["files"])
+    entry = data["files"][CONFIG_FILE]
+    assert entry["size"] == (exported / CONFIG_FILE).stat().st_size and len(entry["sha256"]) == 64
+    assert verify_manifest(exported) is True
+
+
+@pytest.mark.parametrize("model_dir", [BUNDLED_MODEL, BUNDLED_COBL_MODEL], ids=["model", "cobl_model"])
+def test_bundled_models_verify_against_their_manifest(model_dir):
+    t0 = time.perf_counter()
+    assert verify_manifest(model_dir) is True
+    assert time.perf_counter() - t0 < 2.0  # ~2 MB of hashing: milliseconds
+    assert sorted(json.loads((model_dir / MANIFEST_FILE).read_text())["files"]) == _all_files(model_dir)
+
+
+def _flip_a_byte(path: Path) -> str:
+    f = _largest_data_file(path / PARAMS_DIR)
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    f.write_bytes(bytes(data))
+    return f.relative_to(path).as_posix() + r" differs \(sha256\)"
+
+
+def _delete_a_file(path: Path) -> str:
+    f = _data_files(path / PARAMS_DIR)[0]
+    f.unlink()
+    return f.relative_to(path).as_posix() + " is missing"
+
+
+def _truncate_a_file(path: Path) -> str:
+    f = path / PARAMS_DIR / "_METADATA"
+    size = f.stat().st_size
+    f.write_bytes(f.read_bytes()[:10])
+    return rf"{PARAMS_DIR}/_METADATA has 10 bytes, expected {size}"
+
+
+def _edit_the_config(path: Path) -> str:
+    _edit_config(path, "diffusion", steps=7)  # still a valid config: only the manifest notices
+    return r"config\.json "
+
+
+@pytest.mark.parametrize("damage", [_flip_a_byte, _delete_a_file, _truncate_a_file, _edit_the_config])
+def test_damaged_copy_with_manifest_names_the_file(tmp_path, exported, damage):
+    path = _copy(exported, tmp_path / "planner", keep_manifest=True)
+    problem = damage(path)
+    with pytest.raises(CheckpointError, match=rf"{path}: files differ from {MANIFEST_FILE} \({problem}"):
+        load_params(path)
+    with pytest.raises(CheckpointError, match=problem):
+        load_planner(path)
+
+
+def test_directory_without_manifest_still_loads(tmp_path, exported, ema):
+    path = _copy(exported, tmp_path / "planner")
+    assert not (path / MANIFEST_FILE).exists() and verify_manifest(path) is False
+    assert leaves_equal(load_params(path)[1], ema)
+    assert leaves_equal(load_planner(path).params, ema)
+
+
+def test_unreadable_manifest_raises_naming_it(tmp_path, exported):
+    path = _copy(exported, tmp_path / "planner", keep_manifest=True)
+    (path / MANIFEST_FILE).write_text('{"format": 1, "algorithm": "sha256", "files": [1]}')
+    with pytest.raises(CheckpointError, match=rf"{path / MANIFEST_FILE}: unreadable manifest"):
+        load_params(path)
+
+
+def test_files_added_by_the_export_helpers_join_the_manifest(tmp_path, exported, trained_run):
+    from mrrd_jax.workflows import copy_training_record
+
+    path = _copy(exported, tmp_path / "planner", keep_manifest=True)
+    copy_training_record(trained_run["out_dir"], path)
+    listed = json.loads((path / MANIFEST_FILE).read_text())["files"]
+    assert {"loss.png", "training_history.json"} <= set(listed) and verify_manifest(path)
+    (path / "notes.txt").write_text("unlisted files are ignored")
+    assert verify_manifest(path)
+    write_manifest(path)
+    assert "notes.txt" in json.loads((path / MANIFEST_FILE).read_text())["files"]
+
+
+_LOAD_DAMAGED = textwrap.dedent(
+    """
+    import sys
+    from mrrd_jax.checkpoint import CheckpointError
+    from mrrd_jax.planner import load_planner
+    for path in sys.argv[1:]:
+        try:
+            load_planner(path)
+        except CheckpointError as exc:
+            print("CheckpointError:", exc, file=sys.stderr)
+        else:
+            print("loaded", path, file=sys.stderr)
+    """
+)
+
+
+def test_loading_damaged_copies_prints_only_the_errors(tmp_path, exported, trained_run):
+    """Orbax's failed parallel reads used to print 'RuntimeError: Event loop is closed' tracebacks
+    (a race: none to ~200 per load, also at interpreter exit). One process loads several damaged
+    copies, with and without a manifest; its stderr must be exactly one line per copy."""
+    copies = []
+    for i, corrupt in enumerate([_corrupt_delete_one, _corrupt_truncate, _corrupt_delete_one, _corrupt_overwrite]):
+        path = _copy(exported, tmp_path / f"planner{i}", keep_manifest=i >= 2)
+        corrupt(path / PARAMS_DIR)
+        copies.append(path)
+    run = _copy(trained_run["out_dir"], tmp_path / "run")
+    _largest_data_file(run / CHECKPOINT_DIR / str(TRAINED_STEPS) / "state").unlink()
+    bad_config = _copy(exported, tmp_path / "config")
+    (bad_config / CONFIG_FILE).write_text("{not json")
+    copies += [run, bad_config]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", _LOAD_DAMAGED, *map(str, copies)], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for noise in ("Event loop is closed", "Traceback", "RuntimeError"):
+        assert noise not in proc.stderr, proc.stderr[-3000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("CheckpointError: ")]
+    assert len(errors) == len(copies), proc.stderr[-3000:]
+    for path, line in zip(copies, errors):
+        assert str(path) in line
 
 
 # ---------------------------------------------------------------------------------------

@@ -71,6 +71,12 @@ def test_other_options_in_same_folder_are_refused(small_run):
         (EvalOptions(planner="orca", crowd="social_force", safety="on"), "--safety"),
         (EvalOptions(planner="cobl", crowd="social_force", execute=4), "--execute"),
         (EvalOptions(crowd="ucy", reactive=True), "reactive crowd"),
+        (EvalOptions(planner="orca", crowd="social_force", predictor="constant_velocity"),
+         "--predictor constant_velocity: --planner orca uses no predictor"),
+        (EvalOptions(crowd="social_force", scene="zara1"), "--scene 'zara1' picks the recordings of a UCY replay"),
+        (EvalOptions(crowd="ucy", scene="zara1,atlantis"),
+         r"--scene 'zara1,atlantis': unknown scene 'atlantis'; choose from eth, hotel, univ, zara1, zara2"),
+        (EvalOptions(crowd="ucy", scene="univ,univ"), "univ named more than once"),
     ],
 )
 def test_bad_options_fail_before_work(opt, match, tmp_path):
@@ -157,3 +163,101 @@ def test_cli_reactive_flag_reaches_the_options(tmp_path, capsys):
     rc = cli.main(["eval", "--crowd", "ucy", "--reactive", "on", "--trials", "1", "--out", str(tmp_path / "e")])
     assert rc == 2 and "a reactive crowd needs --crowd social_force" in capsys.readouterr().err
     assert not (tmp_path / "e" / "options.json").exists()
+
+
+def _data_root():
+    from mrrd_jax.data.eth_ucy import find_data_root
+
+    try:
+        return find_data_root()
+    except Exception:  # noqa: BLE001  (a bad MRRD_DATA: no data for these tests)
+        return None
+
+
+needs_data = pytest.mark.skipif(_data_root() is None, reason="ETH/UCY data folder not available")
+
+
+def test_scene_names_resolve_and_old_folders_resume_as_they_ran(tmp_path):
+    from dataclasses import asdict, replace
+
+    from mrrd_jax.config import REPLAY_SCENES
+    from mrrd_jax.data.eth_ucy import EVAL_SCENES, SCENES
+    from mrrd_jax.evaluation import _check_resume, resolved_options
+
+    assert set(REPLAY_SCENES) <= set(SCENES) and set(EVAL_SCENES) <= set(REPLAY_SCENES)
+    assert resolved_options(EvalOptions(crowd="ucy")).scene == "zara1,zara2,univ"  # today's evaluation mix
+    assert resolved_options(EvalOptions(crowd="ucy", scene=" zara1, univ")).scene == "zara1,univ"
+    assert resolved_options(EvalOptions(crowd="social_force")).scene is None
+    old = resolved_options(EvalOptions(planner="orca", robots=2, trials=2, crowd="ucy"))
+    (tmp_path / "options.json").write_text(json.dumps({k: v for k, v in asdict(old).items() if k != "scene"}))
+    _check_resume(tmp_path, old, None)  # a folder from before --scene replayed the mix
+    with pytest.raises(EvalError, match="other options"):
+        _check_resume(tmp_path, resolved_options(replace(old, scene="eth")), None)
+
+
+def test_evaluate_takes_a_sequence_of_scenes(tmp_path):
+    from mrrd_jax.evaluation import evaluate
+
+    with pytest.raises(EvalError, match="--scene 'zara1,univ' picks the recordings of a UCY replay"):
+        evaluate(out=tmp_path / "e", crowd="social_force", planner="orca", scene=["zara1", "univ"])
+
+
+def test_a_scene_missing_from_the_data_folder_is_a_clear_error(tmp_path):
+    data = tmp_path / "eth_ucy"
+    (data / "zara1").mkdir(parents=True)
+    with pytest.raises(EvalError, match=r"--scene eth: cannot be replayed from the data folder .*raw/eth/seq_eth/obsmat.txt"):
+        check_options(EvalOptions(crowd="ucy", scene="eth", data=str(data)), tmp_path / "out")
+
+
+@needs_data
+def test_the_eth_recording_can_be_replayed():
+    from mrrd_jax.world.crowds import ucy_catalogue
+    from mrrd_jax.world.maps import get_map
+
+    crowd = ucy_catalogue(_data_root(), 2, scenes=("eth",), m=get_map("empty"))
+    starting = np.asarray(crowd.present[:, :, 0].sum(axis=1))
+    assert crowd.positions.shape[:1] == (2,) and np.all((starting >= 10) & (starting <= 20))
+
+
+@needs_data
+def test_cli_scene_replays_that_recording_and_records_it(tmp_path):
+    pytest.importorskip("pyrvo")
+    from mrrd_jax import cli
+    from mrrd_jax.world.crowds import ucy_catalogue
+    from mrrd_jax.world.maps import get_map
+
+    out = tmp_path / "hotel"
+    rc = cli.main(["eval", "--crowd", "ucy", "--scene", "hotel", "--planner", "orca", "--robots", "1", "--trials", "1",
+                   "--seed", "2", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    assert json.loads((out / "options.json").read_text())["scene"] == "hotel"
+    assert json.loads((out / "summary.json").read_text())["scene"] == "hotel"
+    want = ucy_catalogue(_data_root(), 1, scenes=("hotel",), m=get_map("empty"), seed=2)
+    got = np.load(out / "trials.npz")
+    steps = got["human_present"].shape[-1]  # the trial's timeline, the replay window's first steps
+    present = np.asarray(want.present[0, :, :steps])
+    np.testing.assert_array_equal(got["human_present"][0], present)
+    np.testing.assert_allclose(got["human_positions"][0][present], np.asarray(want.positions[0, :, :steps])[present])
+
+
+def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    scripts = Path(__file__).resolve().parents[1] / "eval"
+    monkeypatch.syspath_prepend(str(scripts))
+    import run_tables
+
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy") == "safety_on_k16_ucy"  # the existing folders
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", "zara1, univ") == "safety_on_k16_ucy_zara1+univ"
+    assert run_tables.variant_name("orca", None, 16, "ucy", "eth") == "ucy_eth"
+    with pytest.raises(EvalError, match="unknown scene 'atlantis'"):
+        run_tables.variant_name("mrrd", "on", 16, "ucy", "atlantis")
+    assert "eth in the bundled model's training data" in run_tables.crowd_description("ucy", "eth,zara1", "mrrd")
+    run = subprocess.run([sys.executable, str(scripts / "run_tables.py"), "--planner", "orca", "--predictor",
+                          "constant_velocity", "--out", str(tmp_path / "t")], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert run.returncode == 2 and "--planner orca uses no predictor" in run.stderr, run.stderr[-1000:]
+    assert not (tmp_path / "t").exists()  # refused before any folder was made

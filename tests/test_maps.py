@@ -1,6 +1,7 @@
 """Tests for mrrd_jax.world.maps: built-in maps, JSON loading, validation, analytic SDF."""
 
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +15,7 @@ from mrrd_jax.world.maps import (
     NO_OBSTACLE_DISTANCE,
     Map,
     MapError,
+    capacity_for,
     get_map,
     inside_bounds,
     make_map,
@@ -22,6 +24,7 @@ from mrrd_jax.world.maps import (
 )
 
 ATOL = 1e-5
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def num_obstacles(m) -> int:
@@ -222,6 +225,18 @@ def test_json_map_roundtrip(tmp_path):
         assert int(num_obstacles(m)) == 2
 
 
+def test_json_map_of_any_size_gets_a_bucketed_capacity(tmp_path):
+    # files used to stop at 16 circles; now 16 -> 32 -> 64 slots (boxes 4 -> 8), few shapes to compile
+    assert [capacity_for(k, 16) for k in (0, 16, 17, 32, 33, 100)] == [16, 16, 32, 32, 64, 128]
+    many = get_map(_write(tmp_path, {"circles": [[i - 8.0, 0, 0.1] for i in range(20)],
+                                      "boxes": [[i - 8.0, 5, 0.2, 0.2] for i in range(5)]}, "many.json"))
+    assert many.circles.shape == (32, 3) and int(np.sum(many.circle_mask)) == 20
+    assert many.boxes.shape == (8, 4) and int(np.sum(many.box_mask)) == 5
+    assert float(sdf(many, jnp.array([[19 - 8.0, 0.0]]))[0]) == pytest.approx(-0.1, abs=1e-5)  # the 20th circle counts
+    example = get_map(ROOT / "docs" / "maps" / "thirty_circles.json")  # the README's example file
+    assert example.circles.shape == (32, 3) and int(np.sum(example.circle_mask)) == 30
+
+
 def test_json_map_defaults(tmp_path):
     m = get_map(_write(tmp_path, {}))
     assert int(num_obstacles(m)) == 0
@@ -244,9 +259,6 @@ def test_json_map_errors_name_file_and_field(tmp_path):
     not_list = _write(tmp_path, {"boxes": {"a": 1}}, "boxes.json")
     with pytest.raises(MapError, match=r"boxes\.json: boxes: expected a list"):
         get_map(not_list)
-    too_many = _write(tmp_path, {"circles": [[i - 8.0, 0, 0.1] for i in range(20)]}, "many.json")
-    with pytest.raises(MapError, match=r"many\.json: circles: 20 entries exceed the capacity of 16"):
-        get_map(too_many)
     top_level = _write(tmp_path, "[1, 2]", "list.json")
     with pytest.raises(MapError, match=r"list\.json: expected a JSON object"):
         get_map(top_level)

@@ -401,3 +401,48 @@ def test_bad_inputs_raise_naming_the_field():
     with pytest.raises(InputError, match="goals"):
         trial_metrics(trial["positions"], trial["goals"][:2], trial["robot_mask"], trial["human_positions"],
                       trial["human_present"], EMPTY)
+
+
+def test_json_safe_writes_null_with_a_reason():
+    import json
+
+    from mrrd_jax.metrics import NULL_REASONS, SUMMARY_NULL_REASONS, json_safe
+
+    record = {"tp": math.nan, "min_obstacle_sdf": math.inf, "gr": np.float32(0.5), "safety": None,
+              "odd": -math.inf, "metrics": {"acc": np.float64("nan"), "planning_times": [0.1, math.nan, math.nan]},
+              "walkers": np.int32(3), "shape": np.zeros(2)}
+    out = json_safe(record)
+    assert out["tp"] is None and out["min_obstacle_sdf"] is None and out["metrics"]["acc"] is None
+    assert out["metrics"]["planning_times"] == [0.1, None, None] and out["safety"] is None
+    assert out["gr"] == 0.5 and out["walkers"] == 3 and out["shape"] == [0.0, 0.0]
+    assert out["nulls"] == {"tp": "no planning call was timed", "min_obstacle_sdf": "no obstacle on the map",
+                            "odd": "computed as -inf", "metrics.acc": NULL_REASONS["acc"],
+                            "metrics.planning_times": "null entries: horizons in which the planner did not run"}
+    json.dumps(out, allow_nan=False)  # strict JSON
+    summary = json_safe({"arrival_speed": math.nan}, SUMMARY_NULL_REASONS)
+    assert summary["nulls"] == {"arrival_speed": "no trial has a value: no robot arrived"}
+    assert json_safe({"x": 1.0}) == {"x": 1.0}  # no "nulls" without a null
+    with pytest.raises(InputError, match="record"):
+        json_safe([1.0])
+
+
+def test_summarize_reads_trial_records_back_from_json():
+    """Records read from trials.jsonl hold None where a metric had no value (json_safe)."""
+    from mrrd_jax.metrics import json_safe
+
+    trial = {"rr": False, "rh": False, "ro": False, "gr": 0.1, "tt": 5.0, "acc": math.nan, "arrival": True,
+             "min_human_distance": math.inf, "arrival_speed": 0.3}
+    again = summarize([json_safe(trial), json_safe({**trial, "min_human_distance": 0.8})])
+    assert again["min_human_distance"] == 0.8 and math.isnan(again["acc"]) and again["arrival_speed"] == 0.3
+
+
+def test_demo_metrics_json_is_strict():
+    import json
+
+    from mrrd_jax.demo import metrics_json
+
+    text = metrics_json({"metrics": {"tp": math.nan, "min_obstacle_sdf": math.inf}, "planning_times_s": [math.nan]})
+    data = json.loads(text, parse_constant=lambda token: pytest.fail(f"{token} in metrics.json"))
+    assert data["metrics"] == {"tp": None, "min_obstacle_sdf": None}
+    assert data["nulls"]["metrics.min_obstacle_sdf"] == "no obstacle on the map"
+    assert data["nulls"]["planning_times_s"].startswith("null entries")

@@ -1,8 +1,8 @@
 """The tutorial notebooks: committed clean, in sync with their generator, and executable.
 
 * static checks (fast): every notebook is stripped (no outputs, execution_count None), equals
-  what ``notebooks/make_notebooks.py`` renders, and has the common layout (Colab badge, guarded
-  install cell, ``FAST`` switch);
+  what ``notebooks/make_notebooks.py`` renders, and has the common layout (title, guarded
+  install cell, ``FAST`` switch; a Colab badge only once the generator names the repository);
 * execution (slow): each notebook runs end to end with nbclient in a fresh kernel, with
   ``MRRD_FAST=1`` (small sizes) and ``JAX_PLATFORMS=cpu``, in a temporary working directory so
   the files it writes (GIF, PNG, training runs) never land in the repository. A failing cell
@@ -77,17 +77,27 @@ def test_committed_notebook_matches_its_generator(name):
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_layout(name):
     cells = _read(name).cells
+    assert "OWNER/REPO" not in (NOTEBOOK_DIR / name).read_text(encoding="utf-8")  # no placeholder URL left
     badge = cells[0]
-    assert badge.cell_type == "markdown"
-    assert f"https://colab.research.google.com/github/OWNER/REPO/blob/main/notebooks/{name}" in badge.source
-    assert "placeholder" in badge.source
+    assert badge.cell_type == "markdown" and badge.source.startswith("# ")
+    if _generator().REPOSITORY_URL is None:  # no repository named: no badge, instructions instead
+        assert "colab.research.google.com" not in badge.source and "pip install -e ." in badge.source
     install = cells[1]
     assert install.cell_type == "code"
-    assert '%pip install -q "mrrd-jax @ git+https://github.com/OWNER/REPO"' in install.source
+    assert '%pip install -q "{MRRD_JAX_SOURCE}"' in install.source and "MRRD_JAX_SOURCE = " in install.source
     assert "cuda" not in install.source.split("%pip", 1)[1].split("\n", 1)[0].lower()  # no CUDA extra
     guard, pip_line = install.source.index("import mrrd_jax"), install.source.index("%pip")
     assert guard < pip_line and "except ImportError" in install.source  # installs only when the import fails
     assert 'FAST = os.environ.get("MRRD_FAST", "0") == "1"' in cells[2].source
+
+
+def test_a_named_github_repository_gives_the_badge_and_the_install(monkeypatch):
+    gen = _generator()
+    monkeypatch.setattr(gen, "REPOSITORY_URL", "https://github.com/someone/mrrd-jax")
+    badge, install = gen.header("01_quickstart.ipynb", "T", "intro")
+    assert ("(https://colab.research.google.com/github/someone/mrrd-jax/blob/main/notebooks/01_quickstart.ipynb)"
+            in badge.source)
+    assert 'MRRD_JAX_SOURCE = "mrrd-jax @ git+https://github.com/someone/mrrd-jax"' in install.source
 
 
 # ----------------------------------------------------------------------------------------------

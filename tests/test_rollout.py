@@ -341,7 +341,7 @@ def test_pad_trials_is_a_no_op_on_a_multiple(batch, batch_keys):
 
 def test_rollout_host_matches_the_compiled_rollout(planner, crossing, crossing_rollout):
     def plan(key, state):
-        return plan_segment(state, planner, key=key, config=CONFIG)
+        return plan_segment(state, planner, key=key, config=CONFIG, pad=False)
 
     host, times = rollout_host(crossing, plan, KEY, WORLD)
     _assert_rollouts_close(host, crossing_rollout, "host vs compiled")

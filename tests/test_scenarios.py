@@ -138,3 +138,8 @@ def test_make_scenarios_errors(tmp_path):
         make_scenarios(0, 1, 2, "empty", "social_force", n_humans=(10, 30), capacity=24)
     with pytest.raises(ScenarioError, match=r"trial 0: 40 robots .* could only place"):
         make_scenarios(0, 1, 40, "spheres", "social_force", steps=5, capacity=4, n_humans=(2, 2), robot_spacing=4.0)
+
+
+def test_scenes_pick_the_recordings_of_a_replay_only():
+    with pytest.raises(ScenarioError, match="scenes=\\['eth'\\] picks the recordings of crowd_kind 'ucy'"):
+        make_scenarios(0, 1, 2, "empty", "social_force", scenes=("eth",))

@@ -78,7 +78,7 @@ def _crowded(seed: int = 0, n: int = 6) -> SegmentState:
     velocities = np.zeros((n, 2))
     velocities[0], velocities[1] = [3.5, 0.0], [-3.5, 0.0]
     humans = rng.uniform(-8, 8, (3, 1, 2)) + rng.normal(0, 1, (3, 1, 2)) * 0.1 * np.arange(H)[None, :, None]
-    return SegmentState.create(starts, goals, humans=humans, velocities=velocities)
+    return SegmentState.create(starts, goals, humans=humans, velocities=velocities, speed_limit=SAMPLER.speed_limit)
 
 
 def _compiled(planner, config=CONFIG):
@@ -131,6 +131,56 @@ def test_create_defaults_and_obstacles():
 def test_create_rejects_bad_input(kwargs, match):
     with pytest.raises(InputError, match=match):
         SegmentState.create(**kwargs)
+
+
+def test_create_rejects_a_robot_faster_than_the_speed_limit():
+    # 10 m/s used to give status 2 and a robot frozen at its start with no word
+    with pytest.raises(InputError, match=r"velocities\[1\] = \[10.0, 0.0\]: speed 10 m/s exceeds the speed limit 2.5 m/s"):
+        SegmentState.create([[0.0, 0.0], [3.0, 0.0]], [[5.0, 0.0], [-5.0, 0.0]], velocities=[[1.0, 0.0], [10.0, 0.0]])
+    fast = SegmentState.create([[0.0, 0.0]], [[5.0, 0.0]], velocities=[[3.0, 0.0]], speed_limit=4.0)
+    np.testing.assert_allclose(np.asarray(fast.velocities), [[3.0, 0.0]])
+    # a padding robot's velocity is not checked
+    SegmentState.create([[0.0, 0.0], [3.0, 0.0]], [[5.0, 0.0], [3.0, 0.0]], velocities=[[0.0, 0.0], [9.0, 0.0]],
+                        robot_mask=[True, False])
+
+
+# ------------------------------------------------------------------ capacity buckets
+
+
+def test_capacity_buckets():
+    assert [segment.robot_capacity(n) for n in (1, 4, 5, 8, 9, 15, 16, 17, 40)] == [4, 4, 8, 8, 16, 16, 16, 32, 64]
+    assert [segment.human_capacity(m) for m in (0, 1, 16, 17, 40, 48, 49)] == [16, 16, 16, 32, 48, 48, 64]
+
+
+def test_pad_state_masks_the_new_slots_and_keeps_the_real_ones():
+    state = SegmentState.create([[0.0, 0.0], [3.0, 1.0], [-2.0, 4.0]], [[5.0, 0.0], [-5.0, 1.0], [0.0, -4.0]],
+                                humans=np.ones((5, H, 2)), velocities=[[0.5, 0.0], [0.0, 0.5], [0.0, 0.0]])
+    padded = segment.pad_state(state)
+    assert padded.positions.shape == (4, 2) and padded.humans.shape == (16, H, 2) and padded.human_mask.shape == (16, H)
+    assert np.asarray(padded.robot_mask).tolist() == [True, True, True, False]
+    assert not np.asarray(padded.human_mask)[5:].any() and np.asarray(padded.human_mask)[:5].all()
+    for field in ("positions", "velocities", "goals"):
+        np.testing.assert_array_equal(np.asarray(getattr(padded, field))[:3], np.asarray(getattr(state, field)))
+    np.testing.assert_array_equal(np.asarray(padded.humans)[:5], 1.0)
+    assert segment.pad_state(state, robots=3, humans=5).positions.shape == (3, 2)  # already full: unchanged
+    with pytest.raises(InputError, match="robots: capacity 2 is smaller than the state's 3 robot slots"):
+        segment.pad_state(state, robots=2)
+    with pytest.raises(InputError, match="humans: capacity 4 is smaller"):
+        segment.pad_state(state, humans=4)
+
+
+def test_counts_within_a_bucket_compile_nothing_new(tiny_planner):
+    # 5-8 robots with 0-16 humans all run on the (8 robots, 16 humans) programs
+    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(CONFIG), None)
+    fns = (progs.init, progs.step, progs.done, progs.finish)
+    segment.warm_up(_crowded(50, n=6), tiny_planner, config=CONFIG)
+    sizes = [f._cache_size() for f in fns]
+    for i, (n, m) in enumerate([(5, 0), (7, 16), (8, 9)]):
+        state = _crowded(51 + i, n=n)
+        state = state.replace(humans=jnp.zeros((m, H, 2)), human_mask=jnp.ones((m, H), bool))
+        plan = plan_segment(state, tiny_planner, key=jax.random.PRNGKey(i), config=CONFIG)
+        assert plan.paths.shape == (n, H, 2)
+    assert [f._cache_size() for f in fns] == sizes
 
 
 def test_allow_start_collisions_and_padding_robots():
@@ -200,10 +250,13 @@ def test_search_is_bounded_and_fallback_is_safe(tiny_planner):
 
 
 def test_drivers_agree(tiny_planner, compiled_single):
+    # also the padding check: the Python driver plans the state padded to its buckets (8 robots,
+    # 16 humans) and crops, the compiled one plans the caller's 6 robots and 3 humans as given
     state = _crowded(1)
     key = jax.random.PRNGKey(7)
     py = plan_segment(state, tiny_planner, key=key, config=CONFIG)
     co = compiled_single(tiny_planner.params, key, state)
+    assert py.paths.shape == co.paths.shape == (6, H, 2) and py.status.shape == (6,)
     assert int(py.expansions) > 0
     for name in ("expansions", "status", "urgency", "solved", "remaining_conflicts", "search_conflicts", "best_node"):
         np.testing.assert_array_equal(np.asarray(getattr(py, name)), np.asarray(getattr(co, name)), err_msg=name)
@@ -325,14 +378,14 @@ def test_sequential_root_matches_parallel_root():
 
 
 def test_warm_up_compiles_the_step_before_any_timed_call(tiny_planner):
-    # a shape no other test of the suite plans (5 robots): warm_up compiles init, done, step and
-    # finish, so the first plan that expands compiles nothing inside its timed call
+    # a shape no other test of the suite plans (5 robots, unpadded): warm_up compiles init, done,
+    # step and finish, so the first plan that expands compiles nothing inside its timed call
     progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(CONFIG), None)
     fns = (progs.init, progs.step, progs.done, progs.finish)
     before = [f._cache_size() for f in fns]
-    seconds = segment.warm_up(_crowded(40, n=5), tiny_planner, config=CONFIG)
+    seconds = segment.warm_up(_crowded(40, n=5), tiny_planner, config=CONFIG, pad=False)
     warmed = [f._cache_size() for f in fns]
     assert seconds > 0 and all(w == b + 1 for w, b in zip(warmed, before))
-    plan = plan_segment(_crowded(41, n=5), tiny_planner, key=jax.random.PRNGKey(3), config=CONFIG)
+    plan = plan_segment(_crowded(41, n=5), tiny_planner, key=jax.random.PRNGKey(3), config=CONFIG, pad=False)
     assert int(plan.expansions) >= 1
     assert [f._cache_size() for f in fns] == warmed

@@ -88,3 +88,18 @@ def test_planning_time_histogram_writes_png(tmp_path):
         planning_time_histogram({}, tmp_path / "h.png")
     with pytest.raises(InputError, match="finite"):
         planning_time_histogram({"a": [-1.0]}, tmp_path / "h.png")
+
+
+def test_trial_end_is_the_last_arrival_or_the_time_cap():
+    from mrrd_jax.viz import trial_end
+
+    mask = np.array([True, True, False])
+    assert trial_end(np.array([40, 123, -1]), mask, 177) == (123, "all 2 robots arrived: t = 12.3 s")
+    assert trial_end(np.array([40, -1, -1]), mask, 177) == (176, "time cap t = 17.6 s: 1 of 2 robots arrived")
+    with pytest.raises(InputError, match="robot_mask"):
+        trial_end(np.array([1, 2, 3]), np.zeros(3, bool), 177)
+
+
+def test_plot_trial_takes_a_title():
+    fig = plot_trial(None, *_tiny_trial(), get_map("empty"), step=6, title="all 2 robots arrived: t = 0.6 s")
+    assert fig.axes[0].get_title() == "all 2 robots arrived: t = 0.6 s"

@@ -13,6 +13,9 @@ Built-in maps (`MAP_NAMES`), all on the workspace [-10, 10]^2:
 A map file is JSON: ``{"bounds": [xmin, ymin, xmax, ymax], "circles": [[x, y, r], ...],
 "boxes": [[cx, cy, half_w, half_h], ...]}``; every key is optional (defaults: the standard
 workspace, no circles, no boxes); "name" and "description" keys are allowed and ignored.
+A file may hold any number of circles and boxes: its slot counts are rounded up to the next
+capacity bucket (:func:`capacity_for`: 16, 32, 64, ... circles; 4, 8, 16, ... boxes), so maps of
+similar size share one compiled shape. ``docs/maps/thirty_circles.json`` is an example.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ class MapError(ValueError):
 
 CIRCLE_CAPACITY = 16  # circle slots in every Map
 BOX_CAPACITY = 4  # box slots in every Map
+# A larger map doubles the slot count (16 -> 32 -> 64 circles): a few shapes to compile, not one per count.
 DEFAULT_BOUNDS = (-10.0, -10.0, 10.0, 10.0)  # m, (xmin, ymin, xmax, ymax)
 NO_OBSTACLE_DISTANCE = 1.0e3  # m, what `sdf` returns where no obstacle exists (finite on purpose)
 
@@ -118,6 +122,14 @@ def _check_capacity(count: int, capacity: int, field: str) -> None:
         raise MapError(f"{field}: capacity must be a non-negative int, got {capacity!r}")
     if count > capacity:
         raise MapError(f"{field}: {count} entries exceed the capacity of {capacity}")
+
+
+def capacity_for(count: int, smallest: int) -> int:
+    """Slots for ``count`` entries: ``smallest`` doubled until it holds them (16 -> 32 -> 64 ...)."""
+    capacity = int(smallest)
+    while capacity < count:
+        capacity *= 2
+    return capacity
 
 
 def _pad(rows: np.ndarray, capacity: int) -> tuple[jax.Array, jax.Array]:
@@ -207,11 +219,14 @@ def _load_map_file(path: Path) -> Map:
     for key in ("circles", "boxes"):
         if key in data and not isinstance(data[key], list):
             raise MapError(f"{path}: {key}: expected a list of rows, got {type(data[key]).__name__}")
+    circles, boxes = data.get("circles") or [], data.get("boxes") or []
     try:
         return make_map(
-            circles=data.get("circles"),
-            boxes=data.get("boxes"),
+            circles=circles,
+            boxes=boxes,
             bounds=data.get("bounds", DEFAULT_BOUNDS),
+            circle_capacity=capacity_for(len(circles), CIRCLE_CAPACITY),
+            box_capacity=capacity_for(len(boxes), BOX_CAPACITY),
         )
     except MapError as exc:
         raise MapError(f"{path}: {exc}") from exc
@@ -284,6 +299,7 @@ def inside_bounds(m: Map, points: jax.Array, margin: float = 0.0) -> jax.Array:
 __all__ = [
     "BOX_CAPACITY",
     "CIRCLE_CAPACITY",
+    "capacity_for",
     "DEFAULT_BOUNDS",
     "MAP_NAMES",
     "NO_OBSTACLE_DISTANCE",

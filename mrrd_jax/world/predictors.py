@@ -4,6 +4,10 @@ Every predictor has the signature ``predict(crowd, t0, horizon) -> (positions, p
 with crowd positions (M, T, 2), a current step t0 (may be traced) and a static horizon
 H; it returns positions (M, H, 2) m and present (M, H) bool, where index 0 is the current
 step t0. Only information up to step t0 is used, except by the oracle `predict_perfect`.
+
+Rollouts look predictors up by name in ``PREDICTORS``; :func:`register_predictor` adds your own
+(pure and jittable, same signature) and :func:`get_predictor` lists the registered names when a
+name is unknown.
 """
 
 from __future__ import annotations
@@ -97,11 +101,68 @@ PREDICTORS: dict[str, Predictor] = {
     "perfect": predict_perfect,
     "constant_velocity": predict_constant_velocity,
 }
+BUILTIN = tuple(PREDICTORS)  # cannot be replaced ("perfect" also names the reactive crowd's exact forecast)
 
 
 def get_predictor(name: str) -> Predictor:
-    """The predictor called `name` (one of PREDICTORS)."""
+    """The predictor registered as `name` (a built-in or one added with :func:`register_predictor`)."""
     try:
         return PREDICTORS[name]
-    except KeyError:
-        raise ValueError(f"unknown predictor {name!r}; choose one of {sorted(PREDICTORS)}") from None
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown predictor {name!r}; registered: {', '.join(sorted(PREDICTORS))} "
+                         "(add one with mrrd_jax.world.predictors.register_predictor)") from None
+
+
+def register_predictor(name: str, fn: Predictor, *, overwrite: bool = False, check: bool = True) -> Predictor:
+    """Register ``fn`` as predictor ``name``: then ``predictor=name`` works in every rollout.
+
+    ``fn(crowd, t0, horizon) -> (positions, present)`` must be pure and jittable: crowd a
+    :class:`mrrd_jax.world.crowds.Crowd` (positions (M, T, 2) float32 m, present (M, T) bool, on
+    the 0.1 s grid), t0 the current step (an int32 scalar, traced inside the compiled rollout),
+    horizon H a static Python int; it returns positions (M, H, 2) float32 m and present (M, H)
+    bool, index 0 being step t0. Use only steps <= t0 (anything later is the future; only the
+    oracle "perfect" reads it). With a reactive crowd (``Scenario.reactive``) the crowd passed is
+    the track recorded so far (steps after t0 hold the last position).
+
+    overwrite: replace an earlier registration of ``name`` (the built-ins cannot be replaced).
+    check: trace ``fn`` once on a small crowd (``jax.eval_shape``: nothing runs) and refuse it
+    when the output shapes or dtypes are wrong. Returns ``fn``. Rollouts compiled for a name are
+    rebuilt after it is re-registered (their caches key on the function too).
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"register_predictor: name must be a non-empty str, got {name!r}")
+    if not callable(fn):
+        raise ValueError(f"register_predictor({name!r}): fn must be callable, got {type(fn).__name__}")
+    if name in BUILTIN:
+        raise ValueError(f"register_predictor: {name!r} is a built-in predictor and cannot be replaced; "
+                         "register yours under another name")
+    if name in PREDICTORS and not overwrite:
+        raise ValueError(f"register_predictor: {name!r} is already registered; pass overwrite=True to replace it")
+    if check:
+        _check_predictor(name, fn)
+    PREDICTORS[name] = fn
+    return fn
+
+
+def unregister_predictor(name: str) -> None:
+    """Remove a predictor added with :func:`register_predictor` (the built-ins stay)."""
+    if name in BUILTIN:
+        raise ValueError(f"unregister_predictor: {name!r} is a built-in predictor")
+    get_predictor(name)
+    del PREDICTORS[name]
+
+
+def _check_predictor(name: str, fn: Predictor, humans: int = 3, steps: int = 8, horizon: int = 4) -> None:
+    crowd = Crowd(positions=jax.ShapeDtypeStruct((humans, steps, 2), jnp.float32),
+                  present=jax.ShapeDtypeStruct((humans, steps), jnp.bool_))
+    try:
+        out = jax.eval_shape(lambda c, t: fn(c, t, horizon), crowd, jax.ShapeDtypeStruct((), jnp.int32))
+    except Exception as exc:  # noqa: BLE001 - any failure to trace is the user's predictor's
+        raise ValueError(f"register_predictor({name!r}): calling fn(crowd, t0, {horizon}) on a crowd of {humans} "
+                         f"humans x {steps} steps with a traced t0 failed: {type(exc).__name__}: {exc}") from exc
+    want = (((humans, horizon, 2), jnp.float32), ((humans, horizon), jnp.bool_))
+    pair = isinstance(out, (tuple, list)) and len(out) == 2 and all(hasattr(o, "shape") for o in out)
+    got = tuple((tuple(o.shape), o.dtype) for o in out) if pair else None
+    if got is None or any(g[0] != w[0] or g[1] != w[1] for g, w in zip(got, want)):
+        raise ValueError(f"register_predictor({name!r}): fn(crowd, t0, H) must return (positions (M, H, 2) float32, "
+                         f"present (M, H) bool); for M = {humans}, H = {horizon} it returned {got or type(out).__name__}")

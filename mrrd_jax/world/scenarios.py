@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mrrd_jax.data.eth_ucy import EVAL_SCENES
 from mrrd_jax.world.crowds import Crowd, ucy_catalogue
 from mrrd_jax.world.maps import Map, get_map, sdf
 from mrrd_jax.world.social_force import (ReactiveCrowd, SocialForceParams, init_social_force, reactive_params,
@@ -225,6 +226,7 @@ def make_scenarios(
     bounds_margin: float = 0.5,
     max_tries: int = 2000,
     reactive: bool = False,
+    scenes: Sequence[str] | None = None,
 ) -> Scenario:
     """A batch of `n_trials` trials, deterministic in `seed`.
 
@@ -248,6 +250,8 @@ def make_scenarios(
         pushed by the robots' actual positions (``Scenario.reactive``; robot repulsion
         REACTIVE_ROBOT_STRENGTH unless ``social_force_params`` sets one). The same humans start
         in the same places as the non-reactive crowd of the same seed.
+      scenes: "ucy" only: the ETH/UCY recordings the windows are cut from (names of
+        ``mrrd_jax.data.eth_ucy.SCENES``; None: EVAL_SCENES, zara1, zara2, univ).
       capacity: M, human slots. None: for "ucy", sized to hold every walker of the picked windows
         (a multiple of 16, see `ucy_catalogue`; an explicit value too small for them raises);
         for "social_force", SOCIAL_FORCE_CAPACITY (24) or n_humans max if larger.
@@ -264,6 +268,8 @@ def make_scenarios(
         raise ScenarioError(f"unknown crowd_kind {crowd_kind!r}; choose one of {list(CROWD_KINDS)}")
     if reactive and crowd_kind != "social_force":
         raise ScenarioError(f"reactive=True needs crowd_kind 'social_force' (a replay cannot react), got {crowd_kind!r}")
+    if scenes is not None and crowd_kind != "ucy":
+        raise ScenarioError(f"scenes={list(scenes)} picks the recordings of crowd_kind 'ucy', got {crowd_kind!r}")
     if not isinstance(n_trials, (int, np.integer)) or n_trials < 1:
         raise ScenarioError(f"n_trials must be a positive int, got {n_trials!r}")
     if not isinstance(n_robots, (int, np.integer)) or n_robots < 1:
@@ -290,6 +296,7 @@ def make_scenarios(
             max_humans=hi_h,
             m=m,
             seed=seed,
+            scenes=EVAL_SCENES if scenes is None else tuple(scenes),
         )
     else:
         params = SocialForceParams() if social_force_params is None else social_force_params

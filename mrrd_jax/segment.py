@@ -216,6 +216,7 @@ class _Programs(NamedTuple):
     inputs: object  # jitted state -> (RobotQuery, SceneInputs)
     root_from_batch: object  # jitted (batch, state) -> CBSTree (sequential root)
     rescue: object  # jitted (params, key, state, batch) -> SampleBatch (sequential root's rescue rounds)
+    warmed: set  # shape keys (:func:`_shape_key`) whose every program, the search step included, is compiled
 
 
 @functools.lru_cache(maxsize=32)
@@ -243,7 +244,7 @@ def _programs(graphdef, planner_config, config: PlanConfig, search: SearchFactor
                                  config.cbs.rescue_rounds, world, config.cbs.rescue_capacity)
 
     return _Programs(jax.jit(init), jax.jit(step), jax.jit(s.done), jax.jit(end), jax.jit(generate),
-                     jax.jit(lambda state: state_inputs(state, slots)), jax.jit(from_batch), jax.jit(rescue))
+                     jax.jit(lambda state: state_inputs(state, slots)), jax.jit(from_batch), jax.jit(rescue), set())
 
 
 @functools.lru_cache(maxsize=1)
@@ -292,6 +293,23 @@ def _prepare(state: SegmentState, planner, config, search: SearchFactory | None,
     return config, planner, progs, (pad_state(state) if pad else state)
 
 
+def _shape_key(state: SegmentState, sequential_root: bool) -> tuple:
+    """What the compiled programs are specialised to: every array shape of the state, and the driver."""
+    return (sequential_root,) + tuple(tuple(a.shape) for a in jax.tree.leaves(state))
+
+
+def _compile_the_step_once(progs: _Programs, params, key, state: SegmentState, root, expanded: bool,
+                           sequential_root: bool) -> None:
+    """The first time a shape is planned without an expansion, run the search step once on its
+    ``root`` (result discarded), so a later plan of that shape that needs one compiles nothing: a
+    new crowd size costs one compile, on its first call, never a second one in mid-operation."""
+    shape = _shape_key(state, sequential_root)
+    if shape not in progs.warmed:
+        if not expanded:
+            jax.block_until_ready(progs.step(params, key, state, root))
+        progs.warmed.add(shape)
+
+
 def _root(progs: _Programs, params, key, state: SegmentState, sequential_root: bool):
     """The search's root: one batched call, or robot by robot for the ablation."""
     return _sequential_root(progs, params, key, state) if sequential_root else progs.init(params, key, state)
@@ -315,18 +333,20 @@ def plan_segment(state: SegmentState, planner=None, *, key: jax.Array | None = N
     ``pad=True`` (default) plans on the state padded to its capacity buckets (:func:`pad_state`)
     and returns the plan of the caller's N robots; the tree of ``return_tree`` keeps the padded
     slots. ``pad=False`` compiles for the state's own shapes (the rollouts, whose shapes are
-    fixed per trial, use it).
+    fixed per trial, use it). The first call of a shape that needed no expansion also runs the
+    search step once (result discarded) to compile it, so that shape never compiles again.
     """
     config, planner, progs, padded = _prepare(state, planner, config, search, sequential_root, pad)
     key = jax.random.PRNGKey(0) if key is None else key
     budget = config.cbs.time_budget_s
     t0 = time.perf_counter()
-    tree = _root(progs, planner.params, key, padded, sequential_root)
+    tree = root = _root(progs, planner.params, key, padded, sequential_root)
     while not bool(progs.done(tree)):
         if budget is not None and time.perf_counter() - t0 >= budget:
             break
         tree = progs.step(planner.params, key, padded, tree)
     plan = crop_plan(progs.finish(tree, padded), state.positions.shape[0])
+    _compile_the_step_once(progs, planner.params, key, padded, root, tree is not root, sequential_root)
     return (plan, tree) if return_tree else plan
 
 
@@ -346,6 +366,7 @@ def warm_up(state: SegmentState, planner=None, *, config: PlanConfig | None = No
     tree = _root(progs, planner.params, key, padded, sequential_root)
     progs.done(tree)
     jax.block_until_ready(progs.finish(progs.step(planner.params, key, padded, tree), padded))
+    progs.warmed.add(_shape_key(padded, sequential_root))
     return time.perf_counter() - t0
 
 

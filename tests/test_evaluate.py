@@ -220,6 +220,23 @@ def test_the_eth_recording_can_be_replayed():
 
 
 @needs_data
+def test_cli_eval_runs_a_map_file_with_thirty_circles(tmp_path):
+    # map files used to stop at 16 circles; the README's example holds 30 (and a box)
+    pytest.importorskip("pyrvo")
+    from mrrd_jax import cli
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "docs" / "maps" / "thirty_circles.json"
+    out = tmp_path / "hall"
+    rc = cli.main(["eval", "--map", str(example), "--crowd", "social_force", "--planner", "orca", "--robots", "3",
+                   "--trials", "1", "--seed", "3", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    got = np.load(out / "trials.npz")
+    assert got["circles"].shape[1:] == (32, 3) and int(got["circle_mask"][0].sum()) == 30  # bucketed: 32 slots
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trials"] == 1 and summary["map"] == str(example)
+
+
 def test_cli_scene_replays_that_recording_and_records_it(tmp_path):
     pytest.importorskip("pyrvo")
     from mrrd_jax import cli

@@ -183,6 +183,21 @@ def test_counts_within_a_bucket_compile_nothing_new(tiny_planner):
     assert [f._cache_size() for f in fns] == sizes
 
 
+def test_a_new_shape_compiles_once_even_if_its_first_plan_needs_no_expansion(tiny_planner):
+    # 3 robots unpadded: a shape no other test plans. The first plan is conflict-free (root only),
+    # yet it leaves the search step compiled, so the next plan, which expands, compiles nothing
+    progs = segment._programs(tiny_planner.graphdef, tiny_planner.config, segment._search_config(CONFIG), None)
+    fns = (progs.init, progs.step, progs.done, progs.finish)
+    apart = SegmentState.create([[-8.0, -8.0], [8.0, 8.0], [8.0, -8.0]], [[-7.0, -8.0], [8.0, 7.0], [7.0, -8.0]],
+                                humans=np.full((3, H, 2), 9.0))
+    first = plan_segment(apart, tiny_planner, key=jax.random.PRNGKey(0), config=CONFIG, pad=False)
+    assert int(first.expansions) == 0
+    sizes = [f._cache_size() for f in fns]
+    crowded = plan_segment(_crowded(60, n=3), tiny_planner, key=jax.random.PRNGKey(1), config=CONFIG, pad=False)
+    assert int(crowded.expansions) >= 1
+    assert [f._cache_size() for f in fns] == sizes
+
+
 def test_allow_start_collisions_and_padding_robots():
     s = SegmentState.create([[0.0, 0.0], [0.2, 0.0]], [[5.0, 0.0], [-5.0, 0.0]], allow_start_collisions=True)
     assert s.positions.shape == (2, 2)

@@ -86,13 +86,17 @@ class TrialArrays(NamedTuple):
     tt: jax.Array  # s, arrival time of the last robot; L * dt if some robot never arrives
     acc: jax.Array  # m/s^2, mean over robots of the mean |second difference| up to arrival (NaN: no sample)
     jerk: jax.Array  # m/s^3, mean over robots of the mean |third difference| up to arrival (NaN: no sample)
+    acc_step: jax.Array  # m/s, acc in the paper's code convention: mean |v_{t+1} - v_t| per step, no division
+    #                      by dt (acc * dt; compare with the paper's 0.046)
+    acc_p99: jax.Array  # m/s^2, 99th percentile of |a_t| over every real robot's samples up to arrival (NaN: none)
     path_length: jax.Array  # m, mean over real robots of the executed path length
     arrival: jax.Array  # bool, every real robot arrived (within goal_tolerance)
     arrival_rate: jax.Array  # fraction of real robots that arrived
     num_robots: jax.Array  # int32, number of real robots
     min_human_distance: jax.Array  # m, smallest robot-human centre distance (dense); +inf without humans
     min_robot_distance: jax.Array  # m, smallest robot-robot centre distance (dense); +inf with < 2 robots
-    min_obstacle_sdf: jax.Array  # m, smallest SDF of a robot centre (dense); 1e3 on an empty map
+    min_obstacle_sdf: jax.Array  # m, smallest SDF of a robot centre (dense); 1e3 here on an empty map
+    #                              (NO_OBSTACLE_DISTANCE: the trial dicts turn it into +inf, the files into null)
     personal_space_s: jax.Array  # s, mean over robots of time with nearest human in [r_rh, personal_space)
     max_speed: jax.Array  # m/s, largest step speed |x_{t+1} - x_t| / dt of any real robot
     arrival_speed: jax.Array  # m/s, mean speed over the last step before arrival (arrived robots; NaN if none)
@@ -131,7 +135,8 @@ def arrival_steps(positions, goals, robot_mask, arrival_step, tolerance):
 
 
 def _smoothness(positions, robot_mask, arrived, arrival_step, dt):
-    """(acc, jerk) means; samples are restricted to the motion before each robot's arrival.
+    """(acc, jerk) means and the 99th percentile of |a_t| (pooled over the real robots' samples);
+    samples are restricted to the motion before each robot's arrival.
 
     With A = arrival index (T - 1 if the robot never arrives), acceleration samples are the
     centred second differences a_t = (x_{t+1} - 2 x_t + x_{t-1}) / dt^2 for t = 1 .. A - 1 (they
@@ -151,7 +156,9 @@ def _smoothness(positions, robot_mask, arrived, arrival_step, dt):
         per_robot = jnp.sum(jnp.where(mask, values, 0.0), axis=1) / jnp.maximum(count, 1)
         return _masked_mean(per_robot, count > 0)
 
-    return per_robot_then_mean(_norm(accel), acc_mask), per_robot_then_mean(_norm(jerk), jerk_mask)
+    acc_norm = _norm(accel)
+    p99 = jnp.nanpercentile(jnp.where(acc_mask, acc_norm, jnp.nan), 99.0)  # NaN when there is no sample
+    return per_robot_then_mean(acc_norm, acc_mask), per_robot_then_mean(_norm(jerk), jerk_mask), p99
 
 
 def _dense_gaps(positions, human_positions, substeps):
@@ -221,6 +228,9 @@ def trial_metrics_arrays(
         differences that only involve positions 0 .. A, so the instantaneous stop at arrival,
         an artefact of the execution rule, is excluded; see ``arrival_speed``), resp. of |j_t|
         for t = 1 .. A - 2; then the mean over real robots having at least one sample.
+      * acc_step: acc * dt, m/s: the mean |v_{t+1} - v_t| per step of the paper's public code
+        (which does not divide by dt; the paper reports 0.046 on that convention).
+      * acc_p99: the 99th percentile of |a_t| over the same samples of every real robot, pooled.
       * path_length: sum_t |x_{t+1} - x_t| (whole trial), averaged over real robots.
       * personal_space_s: per robot dt * #{t in 1 .. T-1 : r_rh <= nearest present human
         centre distance at step t < personal_space}, averaged over real robots (waypoints only).
@@ -266,7 +276,7 @@ def trial_metrics_arrays(
 
     # kinematics
     step_len = _norm(positions[:, 1:] - positions[:, :-1])  # (N, T-1)
-    acc, jerk = _smoothness(positions, robot_mask, arrived, arrival_step, dt)
+    acc, jerk, acc_p99 = _smoothness(positions, robot_mask, arrived, arrival_step, dt)
     last_step = jnp.take_along_axis(step_len, jnp.clip(arrival_step - 1, 0, t_len - 2)[:, None], axis=1)[:, 0]
     arrival_speed = _masked_mean(last_step / dt, arrived & (arrival_step >= 1))
 
@@ -283,6 +293,8 @@ def trial_metrics_arrays(
         tt=jnp.asarray(tt, positions.dtype),
         acc=acc,
         jerk=jerk,
+        acc_step=acc * dt,
+        acc_p99=acc_p99,
         path_length=_masked_mean(jnp.sum(step_len, axis=1), real),
         arrival=all_arrived,
         arrival_rate=n_arrived / jnp.maximum(n_real, 1),
@@ -492,6 +504,8 @@ NULL_REASONS = {
     "planning_times_s": "null entries: horizons in which the planner did not run",
     "acc": "no robot moved for 2 or more steps before its arrival (no acceleration sample)",
     "jerk": "no robot moved for 3 or more steps before its arrival (no jerk sample)",
+    "acc_step": "no robot moved for 2 or more steps before its arrival (no acceleration sample)",
+    "acc_p99": "no robot moved for 2 or more steps before its arrival (no acceleration sample)",
     "arrival_speed": "no robot arrived",
     "min_human_distance": "no human was present while the robots were executing",
     "min_human_distance_min": "no human was present while the robots were executing",
@@ -550,7 +564,7 @@ def json_safe(record: dict, reasons: Mapping[str, str] | None = None) -> dict:
 # ----------------------------------------------------------------------------------------------
 
 _REQUIRED = ("rr", "rh", "ro", "gr", "tt", "acc", "arrival")
-_MEAN_EXTRAS = ("jerk", "path_length", "arrival_rate", "personal_space_s", "max_speed", "arrival_speed", "walkers")
+_MEAN_EXTRAS = ("jerk", "acc_step", "acc_p99", "path_length", "arrival_rate", "personal_space_s", "max_speed", "arrival_speed", "walkers")
 
 
 def _finite(value) -> bool:
@@ -628,6 +642,10 @@ _COLUMNS = (  # key, header, format
     ("tp", "T_P (s)", "{:.1f}"),
     ("tt", "T_T (s)", "{:.1f}"),
     ("acc", "Acc (m/s^2)", "{:.3f}"),
+    ("acc_step", "Acc/step (m/s)", "{:.3f}"),
+    ("acc_p99", "Acc p99 (m/s^2)", "{:.2f}"),
+    ("jerk", "jerk (m/s^3)", "{:.1f}"),
+    ("max_speed", "v max (m/s)", "{:.2f}"),
     ("arrival", "arrived", "{:.2f}"),
     ("halted", "halted", "{:.2f}"),
     ("rh_full", "R-H full", "{:.2f}"),

@@ -185,6 +185,28 @@ def test_constant_acceleration_gives_acc_a_and_zero_jerk():
     assert not m["arrival"] and m["tt"] == pytest.approx((T - 1) * DT)
 
 
+def test_paper_convention_acc_and_p99_acceleration():
+    # robot 0 drives at constant speed except one 1 m/s velocity jump at step 20; robot 1 is the
+    # constant acceleration of the test above: acc_step = acc * dt (the paper's per-step |dv|),
+    # and the p99 of the pooled |a_t| samples sees robot 0's spike, which the mean dilutes
+    a, t = 0.5, np.arange(T) * DT
+    trial = _quiet_trial()
+    speed = np.where(np.arange(T - 1) < 20, 0.5, 1.5)  # m/s per step
+    x = np.concatenate([[0.0], np.cumsum(speed * DT)]) - 5.0
+    trial["positions"][0] = np.stack([x, np.full(T, -5.0)], axis=1)
+    trial["positions"][1] = np.stack([0.5 * a * t**2 + 2.0, np.full(T, 5.0)], axis=1)
+    m = _metrics(trial)
+    assert m["acc_step"] == pytest.approx(m["acc"] * DT, rel=1e-6)
+    spike = 1.0 / DT  # m/s^2: a 1 m/s jump within one step
+    samples = np.concatenate([np.where(np.arange(1, T - 1) == 20, spike, 0.0), np.full(T - 2, a)])
+    assert m["acc_p99"] == pytest.approx(np.percentile(samples, 99), rel=1e-3)
+    assert m["acc_p99"] > m["acc"]
+    s = summarize([m, m])
+    assert s["acc_step"] == pytest.approx(m["acc_step"]) and s["acc_p99"] == pytest.approx(m["acc_p99"])
+    header = markdown_table(s).splitlines()[0]
+    assert "Acc/step (m/s)" in header and "Acc p99 (m/s^2)" in header and "v max (m/s)" in header
+
+
 def test_final_distance_gives_gr():
     trial = _quiet_trial()
     trial["positions"][0] = _hold((0.0, 0.0))

@@ -51,7 +51,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import shlex
 import subprocess
 import sys
@@ -65,6 +64,7 @@ import numpy as np
 
 import common
 from common import clean, uptime
+from mrrd_jax import jsonl
 from mrrd_jax.config import CBSConfig
 from mrrd_jax.data.eth_ucy import EVAL_SCENES, find_data_root
 from mrrd_jax.evaluation import EvalOptions, eval_plan_config
@@ -261,9 +261,14 @@ def run_chunk(rollout_batch, chunk: dict, args, world, human_slots: dict, data_r
 
 def _append(fh, record: dict) -> None:
     """One record as one whole line, flushed and fsynced (a kill leaves at most a torn last line)."""
-    fh.write((json.dumps(clean(record), allow_nan=False) + "\n").encode())
-    fh.flush()
-    os.fsync(fh.fileno())
+    jsonl.append(fh, clean(record))
+
+
+def _decode(line: bytes) -> dict:
+    record = json.loads(line.decode())
+    if not isinstance(record, dict) or "kind" not in record:
+        raise ValueError("not a soak record (an object with a 'kind')")
+    return record
 
 
 def read_log(path: Path) -> tuple[list[dict], int, str | None]:
@@ -272,23 +277,16 @@ def read_log(path: Path) -> tuple[list[dict], int, str | None]:
     A line counts once it ends in a newline and decodes to an object with a "kind"; the last line
     may be torn (no newline, or undecodable). A damaged line before the last raises SoakError.
     """
-    data = path.read_bytes() if path.exists() else b""
-    *lines, tail = data.split(b"\n")
-    records, offset = [], 0
-    for number, line in enumerate(lines, 1):
-        if line.strip():
-            try:
-                record = json.loads(line.decode())
-                if not isinstance(record, dict) or "kind" not in record:
-                    raise ValueError("not a soak record (an object with a 'kind')")
-            except ValueError as exc:
-                if number == len(lines) and not tail:
-                    return records, offset, f"undecodable last line ({len(line)} bytes: {exc})"
-                raise SoakError(f"{path}: line {number} is damaged ({exc}); only a kill's torn last line is "
-                                "dropped: move the file aside or use another --out") from exc
-            records.append(record)
-        offset += len(line) + 1
-    return records, offset, (f"torn last line ({len(tail)} bytes, no end of line)" if tail else None)
+    try:
+        log = jsonl.read(path, _decode)
+    except jsonl.DamagedLine as exc:
+        raise SoakError(f"{path}: line {exc.number} is damaged ({exc.cause}); only a kill's torn last line is "
+                        "dropped: move the file aside or use another --out") from exc
+    if log.torn is None:
+        return log.records, log.intact, None
+    if log.torn_error is None:
+        return log.records, log.intact, f"torn last line ({len(log.torn)} bytes, no end of line)"
+    return log.records, log.intact, f"undecodable last line ({len(log.torn)} bytes: {log.torn_error})"
 
 
 def _differences(saved, now, prefix="") -> list[str]:
@@ -312,10 +310,7 @@ def open_log(path: Path, identity: dict) -> tuple[list[dict], int]:
     if torn is not None:
         warnings.warn(f"{path}: dropped a {torn}: the soak was killed while writing it; that chunk runs again",
                       stacklevel=2)
-        with path.open("r+b") as fh:
-            fh.truncate(intact)
-            fh.flush()
-            os.fsync(fh.fileno())
+        jsonl.cut(path, intact)
     if not records:
         with path.open("wb") as fh:
             _append(fh, {"kind": "header", "format": LOG_FORMAT, "identity": identity})

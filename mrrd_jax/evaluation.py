@@ -45,6 +45,8 @@ from typing import Callable, NamedTuple
 import jax
 import numpy as np
 
+from mrrd_jax import jsonl
+
 from mrrd_jax.config import CROWDS, MRRD_PLANNERS, PLANNERS, SOLVERS  # JAX-free: the CLI's --help reads them
 
 
@@ -295,13 +297,6 @@ def _write_text_whole(path: Path, text: str) -> None:
     _write_whole(path, lambda fh: fh.write(text.encode()))
 
 
-def _append_record(fh, record: dict) -> None:
-    """Append one trial record to the open ``trials.jsonl`` as a whole line, flushed and fsynced."""
-    fh.write(_json_text(record) + "\n")
-    fh.flush()
-    os.fsync(fh.fileno())
-
-
 class TrialLog(NamedTuple):
     """What ``trials.jsonl`` holds (:func:`read_trial_log`)."""
 
@@ -326,7 +321,7 @@ def _torn_text(path: Path, line: bytes, why: str) -> str:
 
 
 def read_trial_log(path: str | Path) -> TrialLog:
-    """The trial records of a ``trials.jsonl`` (an absent file holds none).
+    """The trial records of a ``trials.jsonl`` (an absent file holds none; :func:`mrrd_jax.jsonl.read`).
 
     A record counts only when its line ends in a newline and decodes to an object with an int
     "trial". The last line may be torn (a kill while it was written: no newline, or undecodable):
@@ -334,31 +329,17 @@ def read_trial_log(path: str | Path) -> TrialLog:
     (a kill cannot cause it); blank lines are skipped.
     """
     path = Path(path)
-    data = path.read_bytes() if path.exists() else b""
-    *lines, tail = data.split(b"\n")  # tail: what follows the last newline (b"" when the file ends on one)
-    records, offset = {}, 0
-    for number, line in enumerate(lines, 1):
-        if line.strip():
-            try:
-                record = _decode_record(line)
-            except ValueError as exc:
-                if number == len(lines) and not tail:
-                    return TrialLog(records, offset, _torn_text(path, line, f"undecodable: {exc}"))
-                raise EvalError(f"{path}: line {number} is not a complete trial record ({exc}); a kill can only "
-                                "tear the last line, so the file was damaged otherwise: move it aside (its trials "
-                                "run again) or use another --out") from exc
-            records[record["trial"]] = record
-        offset += len(line) + 1
-    torn = _torn_text(path, tail, "no end of line") if tail else None
-    return TrialLog(records, offset, torn)
-
-
-def _cut_to(path: Path, size: int) -> None:
-    """Truncate ``path`` to ``size`` bytes, durably (so the next append starts a fresh line)."""
-    with path.open("r+b") as fh:
-        fh.truncate(size)
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        log = jsonl.read(path, _decode_record)
+    except jsonl.DamagedLine as exc:
+        raise EvalError(f"{path}: line {exc.number} is not a complete trial record ({exc.cause}); a kill can only "
+                        "tear the last line, so the file was damaged otherwise: move it aside (its trials "
+                        "run again) or use another --out") from exc
+    torn = None
+    if log.torn is not None:
+        why = "no end of line" if log.torn_error is None else f"undecodable: {log.torn_error}"
+        torn = _torn_text(path, log.torn, why)
+    return TrialLog({record["trial"]: record for record in log.records}, log.intact, torn)
 
 
 class TrialRunner(NamedTuple):
@@ -517,7 +498,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     _record_setting(out, opt, config)
     if previous.torn is not None:
         warnings.warn(previous.torn, stacklevel=2)
-        _cut_to(log, previous.intact)
+        jsonl.cut(log, previous.intact)
     done = {i: rec for i, rec in previous.records.items() if (out / "trials" / f"{i:04d}.npz").exists()}
     t0 = time.perf_counter()
     first = jax.tree.map(lambda a: a[0], scenarios)
@@ -527,7 +508,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     _say(progress, f"compiled in {compile_s:.1f} s")
     resumed = len(done)
     bar = tqdm(total=opt.trials, initial=len(done), desc=f"eval {opt.map} x{opt.robots}", unit="trial", disable=not progress)
-    with log.open("a") as fh:
+    with log.open("ab") as fh:
         for i in range(opt.trials):
             if i in done:
                 continue
@@ -541,7 +522,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
             arrays = trial_arrays(scenario, result, times)
             _write_whole(out / "trials" / f"{i:04d}.npz", lambda f: np.savez_compressed(f, **arrays))
             rec = _trial_record(i, times, metrics)
-            _append_record(fh, rec)  # after the npz: a record always has its arrays
+            jsonl.append(fh, rec)  # after the npz: a record always has its arrays (rec is json_safe)
             done[i] = rec
             bar.update(1)
     bar.close()

@@ -51,7 +51,7 @@ from mrrd_jax.status import (STATUS_AT_GOAL, STATUS_HOLDING, STATUS_INACTIVE, ST
 from mrrd_jax.validation import (InputError, as_array, build_map, check_clear_of_obstacles, check_finite, check_in_map,
                                  check_segment_state, check_speeds, check_start_separation, robot_arrays)
 from mrrd_jax.world.crowds import capacity_bucket as human_capacity  # 16, 32, 48, ... slots, as the crowds
-from mrrd_jax.world.maps import Map
+from mrrd_jax.world.maps import Map, capacity_for
 
 ROBOT_BUCKET_SMALLEST = 4  # robot slots of the smallest bucket; larger buckets double (8, 16, 32, ...)
 
@@ -144,11 +144,8 @@ class SegmentState:
 
 
 def robot_capacity(count: int) -> int:
-    """Robot slots of the bucket that holds ``count`` robots: 4, 8, 16, 32, ..."""
-    capacity = ROBOT_BUCKET_SMALLEST
-    while capacity < count:
-        capacity *= 2
-    return capacity
+    """Robot slots of the bucket that holds ``count`` robots: 4, 8, 16, 32, ... (as the maps' obstacle slots)."""
+    return capacity_for(count, ROBOT_BUCKET_SMALLEST)
 
 
 def _pad_rows(a: jax.Array, rows: int, fill=0) -> jax.Array:

@@ -2,10 +2,11 @@
 
     python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3]
                               [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force]
-                              [--scene eth,hotel,univ,zara1,zara2] [--out eval/results/tables]
+                              [--scene eth,hotel,univ,zara1,zara2] [--motion default|smooth]
+                              [--out eval/results/tables]
 
 Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
-machine_load.json), variant = safety_<on|off>_k<K>_<crowd> for the MRRD planners and <crowd>
+machine_load.json), variant = safety_<on|off>_k<K>_<crowd>[_smooth] for the MRRD planners and <crowd>
 for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_zara1+univ``).
 (The folders directly under <out>/<planner>/<predictor>/ are the earlier runs, before the safety
 layer, --execute and the crowd capacity sized to the scene existed: 24 human slots, which dropped
@@ -29,7 +30,7 @@ import time
 from pathlib import Path
 
 import common
-from mrrd_jax.config import WorldConfig
+from mrrd_jax.config import MOTIONS, WorldConfig
 from mrrd_jax.evaluation import PREDICTOR_FREE_PLANNERS, EvalError, EvalOptions, replay_scenes, run_eval
 
 # the scenes the bundled model trained on (mrrd_jax/assets/model/MODEL_CARD.md): a replay of these is not unseen
@@ -138,12 +139,13 @@ def machine_line(summaries: dict, loads: dict) -> str:
     return "; ".join(f"{desc} ({', '.join(names)})" for desc, names in by_machine.items())
 
 
-def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None) -> str:
+def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
+                 motion: str = "default") -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
-    replay, None for the evaluation mix)."""
+    replay, None for the evaluation mix; ``motion``: the --motion preset, named unless default)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     if planner.startswith("mrrd"):
-        return f"safety_{safety or 'on'}_k{execute}_{crowd}"
+        return f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion == "default" else f"_{motion}")
     return crowd
 
 
@@ -161,7 +163,8 @@ def crowd_description(crowd: str, scene: str | None, planner: str) -> str:
 
 
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
-                  safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None) -> None:
+                  safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
+                  motion: str = "default") -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -183,7 +186,9 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                f"({execute * WorldConfig().dt:.1f} s)." if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
-             + ("bundled model, default PlanConfig." if planner.startswith("mrrd") else
+             + (("bundled model, default PlanConfig." if motion == "default" else
+                 f"bundled model, default PlanConfig with the {motion!r} motion preset (mrrd_jax.config.smooth_motion).")
+                if planner.startswith("mrrd") else
                 "the baseline's default configuration (recorded in each cell's summary.json).") + setting,
              "R-H and SR count robot-human collisions until the last robot arrives (the paper's window); "
              "R-H full and SR full over the full recorded timeline (17.6 s), robots parked at their goals included. "
@@ -231,6 +236,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                   + ". T_P is wall-clock planning time and grows with load.", ""]
     flags = (f" --safety {safety or 'on'} --execute {execute}" if planner.startswith("mrrd") else "") + f" --crowd {crowd}"
     flags += "" if scene is None else f" --scene {','.join(replay_scenes(scene))}"
+    flags += "" if motion == "default" else f" --motion {motion}"
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -247,6 +253,8 @@ def main() -> None:
     ap.add_argument("--crowd", default="ucy", choices=("ucy", "social_force"))
     ap.add_argument("--scene", default=None, help="--crowd ucy: the replayed scenes, comma-separated, from eth, hotel, "
                                                   "univ, zara1, zara2 (default: zara1,zara2,univ)")
+    ap.add_argument("--motion", default="default", choices=MOTIONS,
+                    help="MRRD planners' execution preset (smooth: mrrd_jax.config.smooth_motion)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
@@ -258,11 +266,11 @@ def main() -> None:
     if args.scene is not None and args.crowd != "ucy":
         ap.error(f"--scene picks the recordings of a replay (--crowd ucy); --crowd {args.crowd} replays none")
     try:
-        variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene)
+        variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, args.motion)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
-    report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene)
+    report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=args.motion)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -275,7 +283,8 @@ def main() -> None:
         return
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
-                          planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene)
+                          planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene,
+                          motion=args.motion)
         load_before = common.load_average()
         t0 = time.perf_counter()
         try:

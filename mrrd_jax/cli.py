@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from mrrd_jax.config import SOLVERS  # a light module: no JAX import at start-up
+from mrrd_jax.config import MOTIONS, SOLVERS  # a light module: no JAX import at start-up
 
 
 def _add_train(sub) -> None:
@@ -126,6 +126,10 @@ def _add_eval(sub) -> None:
                    help="the reactive safety layer at every executed step (MRRD planners; default on)")
     p.add_argument("--execute", type=int, default=16, choices=(4, 8, 16),
                    help="K, steps executed per plan before replanning (default 16 = 1.6 s)")
+    p.add_argument("--motion", default="default", choices=MOTIONS,
+                   help="smooth: samples retimed to start at the robot's speed and a gentle return after the "
+                        "safety layer (mrrd_jax.config.smooth_motion; smoother, but measured less safe with "
+                        "constant-velocity prediction); default: neither")
     p.add_argument("--reactive", default=None, choices=("on", "off"),
                    help="social-force humans react to the robots inside the rollout (default: on for "
                         "--crowd social_force with an MRRD planner; off runs the precomputed crowd)")
@@ -148,7 +152,8 @@ def cmd_eval(args) -> int:
     opt = EvalOptions(map=args.map, robots=args.robots, trials=args.trials, crowd=crowd, predictor=args.predictor,
                       planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps,
                       solver=args.solver, safety=args.safety, execute=args.execute,
-                      reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene)
+                      reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene,
+                      motion=args.motion)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")

@@ -183,6 +183,20 @@ class SamplerConfig:
     smoothing_start_boost: float = 0.0  # extra smoothing weight on the second differences next to the pinned
     #                                     start, w_i = 1 + boost * exp(-i / decay) (denoiser.smoothing_matrices)
     smoothing_start_decay: float = 3.0  # waypoints, decay of that extra weight
+    warm_start_weight: float = 0.0  # warm start from the previous plan (soft inpainting in the smoother): the
+    #                                 free waypoint t of every sample is also pulled toward the previous plan's
+    #                                 unexecuted remainder, shifted to the robot's position, with data weight
+    #                                 c_t = weight * exp(-(t - 2) / warm_start_decay), 0 past the remainder;
+    #                                 0 disables. Applies where the segment has a prior (SegmentState.prior_path)
+    warm_start_decay: float = 3.0  # waypoints, decay of that pull. Off by default: on the tuning cells (seeds
+    #                                1000-1002, eval/results/tune_smooth.json) weight 3 cut Acc by ~8 % but
+    #                                lowered all-arrived, and a longer pull (decay 8) made the joins worse
+    start_acceleration: float = 0.0  # m/s^2; every sample that starts faster than the robot moves (from rest, in
+    #                                  the first horizon or after a hold, or after the safety layer slowed it)
+    #                                  is retimed so its speed grows from the robot's to its own at about this
+    #                                  rate (max_speed / this seconds from rest), instead of jumping at the first
+    #                                  free waypoint (:func:`mrrd_jax.sampler.retime_start`); 0: off (default).
+    #                                  2 in the opt-in ``smooth_motion`` preset (see there for its trade-off)
     weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
     weight_human: float = 3.0  # lambda for the human distance cost
     weight_obstacle: float = 3.0  # lambda for the obstacle cost
@@ -197,6 +211,9 @@ class SamplerConfig:
     constraint_slots: int = 8  # C, sphere constraints a robot can hold in one search
     speed_limit: float = 2.5  # m/s; a sample with any step faster than this is infeasible (a robot
     #                           limit; the soak run saw rare 3.3 m/s steps without it)
+    plan_speed_limit: float | None = None  # m/s; a sample with a free step faster than this is infeasible
+    #                                        (None: ``speed_limit``). Below the robot's limit it keeps the
+    #                                        plans at a walking pace and leaves the safety layer the rest
     urgency_lambda: float = 10.0  # waypoints per metre for u_min near the goal
     delta_close: float = 4.0  # m; u_min = lambda * min(|s - g|, delta_close)
     max_speed: float = 1.3  # m/s; u_min is raised to |s - g| / (max_speed * dt) so the fastest sample
@@ -212,6 +229,13 @@ class SamplerConfig:
         if not (self.smoothing_start_boost >= 0.0 and self.smoothing_start_decay > 0.0):
             raise ConfigError("sampler.smoothing_start_boost must be >= 0 and smoothing_start_decay > 0, got "
                               f"{self.smoothing_start_boost}, {self.smoothing_start_decay}")
+        if not (self.warm_start_weight >= 0.0 and self.warm_start_decay > 0.0):
+            raise ConfigError("sampler.warm_start_weight must be >= 0 and warm_start_decay > 0, got "
+                              f"{self.warm_start_weight}, {self.warm_start_decay}")
+        if self.plan_speed_limit is not None and not self.plan_speed_limit > 0.0:
+            raise ConfigError(f"sampler.plan_speed_limit must be None or > 0 m/s, got {self.plan_speed_limit}")
+        if not self.start_acceleration >= 0.0:
+            raise ConfigError(f"sampler.start_acceleration must be >= 0 m/s^2, got {self.start_acceleration}")
         if not self.prediction_margin_rate >= 0.0:
             raise ConfigError(f"sampler.prediction_margin_rate must be >= 0 m/s, got {self.prediction_margin_rate}")
         if not self.escape_distance >= 0.0:
@@ -325,6 +349,11 @@ class SafetyConfig:
     obstacle_neighbours: int = 2  # nearest obstacles given a constraint
     return_speed: float = 0.5  # m/s, once every robot has arrived (nothing is planned) a robot the layer moved
     #                            walks back to its goal at this speed
+    return_time: float | None = None  # s; once the layer has put a robot off its plan, each later step asks
+    #                                   for the plan's own step plus the offset divided by this time (a
+    #                                   proportional return with the plan as feed-forward); None (default):
+    #                                   the whole offset at the next step (the plan's next position itself),
+    #                                   which makes robots dash back at up to 2.5 m/s. 0.5 in ``smooth_motion``
 
     def __post_init__(self):
         if not isinstance(self.enabled, bool):
@@ -335,6 +364,8 @@ class SafetyConfig:
         for name in ("human_margin", "robot_margin", "obstacle_margin"):
             if not float(getattr(self, name)) >= 0.0:
                 raise ConfigError(f"safety.{name} must be >= 0 m, got {getattr(self, name)!r}")
+        if self.return_time is not None and not float(self.return_time) > 0.0:
+            raise ConfigError(f"safety.return_time must be None or > 0 s, got {self.return_time!r}")
         if self.max_speed is not None and not float(self.max_speed) > 0.0:
             raise ConfigError(f"safety.max_speed must be None or > 0 m/s, got {self.max_speed!r}")
         for name in ("human_neighbours", "robot_neighbours", "obstacle_neighbours"):
@@ -368,3 +399,22 @@ class PlanConfig:
     def from_dict(cls, data: dict, where: str = "config") -> "PlanConfig":
         """Inverse of :meth:`to_dict`; missing sections and fields take their defaults."""
         return _sections_from_dict(cls, data, where)
+
+
+MOTIONS = ("default", "smooth")  # the execution presets of ``mrrd-jax eval --motion``
+
+
+def smooth_motion(config: "PlanConfig") -> "PlanConfig":
+    """``config`` with the smooth-motion settings of issue 14: samples retimed to start at the robot's
+    speed (``SamplerConfig.start_acceleration`` = 2 m/s^2) and a gentle return after the safety
+    layer moved a robot (``SafetyConfig.return_time`` = 0.5 s).
+
+    Opt-in, because of its measured trade-off (``eval/results/tables_smooth/COMPARISON_smooth.md``,
+    50 trials per cell, seed 0): mean |acceleration| 0.78-0.95 -> 0.61-0.75 m/s^2, 99th-percentile
+    step acceleration 8 -> 4.5-5.5 m/s^2, peak speed 2.5 -> 2.0-2.3 m/s in every cell, perfect-
+    prediction R-H no worse, but with constant-velocity prediction R-H rose in 5 of the 8 cells
+    (by up to 0.12), and a tuning seed showed both settings contributing.
+    """
+    return dataclasses.replace(
+        config, sampler=dataclasses.replace(config.sampler, start_acceleration=2.0),
+        safety=dataclasses.replace(config.safety, return_time=0.5))

@@ -180,7 +180,8 @@ def second_differences(horizon: int) -> np.ndarray:
 
 
 def smoothing_matrices(horizon: int, pinned: int, lam: float, start_boost: float = 0.0,
-                       start_decay: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+                       start_decay: float = 3.0, prior_weights: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Whittaker smoother with the first ``pinned`` waypoints fixed.
 
     Minimises |x_F - y_F|^2 + lam sum_i w_i (D2 x)_i^2 over the free waypoints F (D2: second
@@ -189,11 +190,16 @@ def smoothing_matrices(horizon: int, pinned: int, lam: float, start_boost: float
     more (measured and not adopted by default, see SamplerConfig.smoothing_start_boost).
     Constants and straight lines pass unchanged (D2 annihilates them), so it commutes with the
     start-offset/scale map. Returns A (F, F) and B (F, P) as float32.
+
+    prior_weights: (H,) data weights c_t >= 0 of a prior path p (the warm start): the objective
+    gains sum_t c_t |x_t - p_t|^2, so x_F = A (y_F + c_F p_F) + B x_P (:func:`prior_smoother`);
+    the weights of the pinned waypoints are ignored.
     """
     d2 = second_differences(horizon)
     w = 1.0 + start_boost * np.exp(-np.arange(horizon - 2) / max(start_decay, 1e-6))
     dp, df = d2[:, :pinned], d2[:, pinned:]
-    a = np.linalg.inv(np.eye(horizon - pinned) + lam * df.T @ (w[:, None] * df))
+    c = np.zeros(horizon - pinned) if prior_weights is None else np.asarray(prior_weights, np.float64)[pinned:]
+    a = np.linalg.inv(np.eye(horizon - pinned) + np.diag(c) + lam * df.T @ (w[:, None] * df))
     b = -lam * a @ df.T @ (w[:, None] * dp)
     return a.astype(np.float32), b.astype(np.float32)
 
@@ -210,6 +216,36 @@ def pinned_smoother(horizon: int, pinned: int, lam: float, start_boost: float = 
     """Smoother of (R, H, 2) paths keeping the leading ``pinned`` waypoints (see :func:`smoothing_matrices`)."""
     a, b = smoothing_matrices(horizon, pinned, lam, start_boost, start_decay)
     return lambda x: smooth_paths(x, a, b)
+
+
+def warm_start_weights(horizon: int, pinned: int, weight: float, decay: float, known: int) -> np.ndarray:
+    """(H,) float64 data weights of the warm start: ``weight * exp(-(t - pinned) / decay)`` on the free
+    waypoints t < ``known`` (the previous plan's unexecuted remainder), 0 on the pins and past it."""
+    t = np.arange(horizon)
+    c = weight * np.exp(-(t - pinned) / max(decay, 1e-6))
+    return np.where((t >= pinned) & (t < known), c, 0.0)
+
+
+def prior_smoother(horizon: int, pinned: int, lam: float, start_boost: float, start_decay: float,
+                   *profiles: np.ndarray) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
+    """``smooth(x (R, H, 2), prior (R, H, 2), which (R,) int32)``: the pinned smoother, with each row
+    where ``which`` = i >= 0 also pulled toward its ``prior`` with the data weights ``profiles[i]``
+    (H,) (see :func:`smoothing_matrices`); rows with ``which`` < 0 get exactly
+    :func:`pinned_smoother`'s result. Soft inpainting of a prior path (the previous plan's rest,
+    or a start from rest): the first free waypoints follow it, later ones the new sample.
+    """
+    a0, b0 = smoothing_matrices(horizon, pinned, lam, start_boost, start_decay)
+    sets = [(smoothing_matrices(horizon, pinned, lam, start_boost, start_decay, c),
+             jnp.asarray(np.asarray(c, np.float32)[pinned:])[None, :, None]) for c in profiles]  # c: (1, F, 1)
+
+    def smooth(x, prior, which):
+        out = smooth_paths(x, a0, b0)
+        for i, ((a, b), c) in enumerate(sets):
+            pulled = smooth_paths(x.at[:, pinned:].add(c * prior[:, pinned:]), a, b)  # y_F + c_F p_F
+            out = jnp.where((which == i)[:, None, None], pulled, out)
+        return out
+
+    return smooth
 
 
 def end_pinned_matrix(horizon: int, lam: float) -> np.ndarray:
@@ -257,6 +293,6 @@ def guided_sample(eps_fn: EpsFn, sched: Schedule, keys: jax.Array, *, pins, n_pi
 
 __all__ = [
     "GuidanceSettings", "GuideFn", "clip_per_waypoint", "denoise", "end_pinned_matrix", "end_pinned_smoother",
-    "guided_sample", "make_guidance", "movable_mask", "pinned_smoother", "row_noise", "second_differences",
-    "smooth_paths", "smoothing_matrices",
+    "guided_sample", "make_guidance", "movable_mask", "pinned_smoother", "prior_smoother", "row_noise",
+    "second_differences", "smooth_paths", "smoothing_matrices", "warm_start_weights",
 ]

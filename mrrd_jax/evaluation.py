@@ -47,7 +47,8 @@ import numpy as np
 
 from mrrd_jax import jsonl
 
-from mrrd_jax.config import CROWDS, MRRD_PLANNERS, PLANNERS, SOLVERS  # JAX-free: the CLI's --help reads them
+from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, SOLVERS,  # JAX-free: the CLI's --help reads them
+                             smooth_motion)
 
 
 def _predictor_names() -> tuple:
@@ -84,6 +85,7 @@ class EvalOptions:
     #                               precomputed, non-reactive crowd; a UCY replay cannot react)
     scene: str | None = None  # --crowd ucy: the replayed ETH/UCY scenes, comma-separated, from REPLAY_SCENES
     #                           (None: the evaluation mix zara1,zara2,univ; recorded explicitly)
+    motion: str = "default"  # "default" | "smooth": the MRRD planners' execution preset (config.smooth_motion)
 
 
 SAFETY_CHOICES = ("on", "off")
@@ -91,7 +93,8 @@ EXECUTE_CHOICES = (4, 8, 16)
 # what a result folder written before an option existed ran with (resume compares against these)
 _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
                    "execute": lambda opts: 16, "reactive": lambda opts: False,
-                   "scene": lambda opts: _default_scene(opts.get("crowd", "ucy"))}
+                   "scene": lambda opts: _default_scene(opts.get("crowd", "ucy")),
+                   "motion": lambda opts: "default"}
 # the planners that use no --predictor (ORCA reads each human's velocity from its last two positions)
 PREDICTOR_FREE_PLANNERS = ("orca",)
 
@@ -170,6 +173,10 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--safety {opt.safety!r}: choose one of {', '.join(SAFETY_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.safety is not None:
         raise EvalError(f"--safety sets the MRRD planners' reactive layer; --planner {opt.planner} has none")
+    if opt.motion not in MOTIONS:
+        raise EvalError(f"--motion {opt.motion!r}: choose one of {', '.join(MOTIONS)}")
+    if opt.planner not in MRRD_PLANNERS and opt.motion != "default":
+        raise EvalError(f"--motion sets the MRRD planners' sampler and safety layer; --planner {opt.planner} has neither")
     if isinstance(opt.execute, bool) or opt.execute not in EXECUTE_CHOICES:
         raise EvalError(f"--execute {opt.execute!r}: choose one of {', '.join(map(str, EXECUTE_CHOICES))}")
     if opt.planner not in MRRD_PLANNERS and opt.execute != 16:
@@ -242,7 +249,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     """The PlanConfig an evaluation of ``opt`` runs by default: ``base`` (None: defaults) with the
     predictor's prediction margin (PREDICTION_MARGIN_RATE, or PREDICTION_MARGIN_RATE_WITH_SAFETY
     with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
-    on unless ``--safety off``, and ``--execute K`` (:func:`execution_world`)."""
+    on unless ``--safety off``, ``--execute K`` (:func:`execution_world`) and ``--motion smooth``
+    (:func:`mrrd_jax.config.smooth_motion`)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -253,7 +261,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     margin = margins.get(opt.predictor, 0.0)
     sampler = dataclasses.replace(base.sampler, prediction_margin_rate=margin, **changes)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
-    return dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
+    config = dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
+    return smooth_motion(config) if opt.motion == "smooth" else config
 
 
 def _baseline_config(name: str) -> dict:

@@ -161,6 +161,14 @@ def _smoothness(positions, robot_mask, arrived, arrival_step, dt):
     return per_robot_then_mean(acc_norm, acc_mask), per_robot_then_mean(_norm(jerk), jerk_mask), p99
 
 
+def smoothness(positions, robot_mask, arrival_step, dt: float):
+    """(acc m/s^2, jerk m/s^3, acc_p99 m/s^2) of one trial as ``trial_metrics_arrays`` computes them
+    (positions (N, T, 2) m, robot_mask (N,) bool, arrival_step (N,) int, -1: never), e.g. to add the
+    percentile to result folders written before it existed."""
+    arrival_step = jnp.asarray(arrival_step)
+    return _smoothness(jnp.asarray(positions), jnp.asarray(robot_mask), arrival_step >= 0, arrival_step, dt)
+
+
 def _dense_gaps(positions, human_positions, substeps):
     """(N, M, Kd) robot-human centre distances at every dense sub-step, presence not applied."""
     robots = densify(positions, substeps)  # (N, Kd, 2)

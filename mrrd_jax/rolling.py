@@ -33,7 +33,8 @@ from flax import struct
 from mrrd_jax.collisions import pairwise_min_distance, robot_human_collision
 from mrrd_jax.config import PlanConfig, SafetyConfig, WorldConfig
 from mrrd_jax.safety import Observation, observe_crowd, safe_step
-from mrrd_jax.segment import SegmentState, check_plan_config, default_planner, make_compiled_planner, plan_segment
+from mrrd_jax.segment import (SegmentState, check_plan_config, continuation, default_planner, make_compiled_planner,
+                              plan_segment)
 from mrrd_jax.status import STATUS_AT_GOAL
 from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.world.crowds import Crowd
@@ -53,6 +54,8 @@ class Carry:
     key: jax.Array  # PRNG key for the next horizon
     crowd_state: object = None  # SocialForceState of a reactive crowd (Scenario.reactive), else None
     crowd_track: object = None  # Crowd (M, S) of a reactive crowd: its positions so far (later steps hold the last)
+    prior_path: jax.Array | None = None  # (N, H, 2) m, the warm start of the next segment (segment.continuation)
+    prior_mask: jax.Array | None = None  # (N,) bool, robot has one (False before the first plan)
 
 
 @struct.dataclass
@@ -90,6 +93,7 @@ PlanFn = Callable[[jax.Array, object], object]
 
 def initial_carry(scenario: Scenario, key: jax.Array, world: WorldConfig) -> Carry:
     at_goal = within_goal(scenario.starts, scenario.goals, world.goal_tolerance) & scenario.robot_mask
+    n = scenario.starts.shape[0]
     state = track = None
     if scenario.reactive is not None:
         state = scenario.reactive.state
@@ -104,6 +108,8 @@ def initial_carry(scenario: Scenario, key: jax.Array, world: WorldConfig) -> Car
         key=key,
         crowd_state=state,
         crowd_track=track,
+        prior_path=jnp.broadcast_to(scenario.starts[:, None], (n, world.horizon, 2)),
+        prior_mask=jnp.zeros((n,), bool),  # the first horizon starts from rest, with no prior
     )
 
 
@@ -136,6 +142,8 @@ def segment_inputs(carry: Carry, scenario: Scenario, iteration, world: WorldConf
         humans=humans,
         human_mask=present,
         world_map=scenario.map,
+        prior_path=carry.prior_path,
+        prior_mask=carry.prior_mask,
     )
 
 
@@ -218,6 +226,8 @@ def execute(carry: Carry, paths: jax.Array, goals: jax.Array, iteration, world: 
         key=carry.key,
         crowd_state=carry.crowd_state,
         crowd_track=carry.crowd_track,
+        prior_path=carry.prior_path,
+        prior_mask=carry.prior_mask,
     )
     return new, executed, jnp.zeros(executed.shape[:2], bool)
 
@@ -251,10 +261,15 @@ def _execute_safely(carry: Carry, nominal: jax.Array, goals: jax.Array, iteratio
                     robot_mask: jax.Array, safety: SafetyConfig, crowd, world_map, reactive):
     """Run the nominal steps (K, N, 2) through the safety layer, one observed step at a time."""
     k, dt = world.execute, world.dt
+    planned_now = jnp.concatenate([carry.position[None], nominal[:-1]], axis=0)  # (K, N, 2) the plan at each step
 
     def step(state, inputs):
         position, velocity, humans = state
-        target, t = inputs
+        target, here, t = inputs
+        if safety.return_time is not None:  # the plan's step, plus a gentle return from where the layer put it
+            off = jnp.any(position != here, axis=-1, keepdims=True)  # on the plan: its next position, exactly
+            target = jnp.where(off, position + (target - here) + (dt / safety.return_time) * (here - position),
+                               target)
         if reactive is None:
             seen = observe_crowd(crowd.positions, crowd.present, iteration * k + t, dt)
         else:  # what the simulated humans are doing now
@@ -266,7 +281,7 @@ def _execute_safely(carry: Carry, nominal: jax.Array, goals: jax.Array, iteratio
         return (nxt, (nxt - position) / dt, humans), (nxt, jnp.any(nxt != target, axis=-1), walked)
 
     (position, velocity, humans), (executed, adjusted, walked) = jax.lax.scan(
-        step, (carry.position, carry.velocity, carry.crowd_state), (nominal, jnp.arange(k)))
+        step, (carry.position, carry.velocity, carry.crowd_state), (nominal, planned_now, jnp.arange(k)))
     if reactive is not None:
         carry = carry.replace(crowd_state=humans, crowd_track=_record_crowd(carry.crowd_track, walked, iteration, k))
     close = within_goal(executed, goals[None], world.goal_tolerance)  # (K, N), where the robots really are
@@ -371,6 +386,8 @@ def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran
     new, executed, adjusted = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask,
                                       scenario.robot_mask, safety=safety,
                                       scene=(scenario.crowd, scenario.map, scenario.reactive))
+    prior, has_prior = continuation(paths, status, new.position, world.execute)
+    new = new.replace(prior_path=prior.astype(new.position.dtype), prior_mask=has_prior & jnp.asarray(ran, bool))
     rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions, solved=solved,
                         planned_flag=jnp.asarray(ran, bool), adjusted=adjusted)
     return new, rec

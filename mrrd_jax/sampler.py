@@ -23,7 +23,8 @@ from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance,
 from mrrd_jax.config import ConfigError, ModelConfig, SamplerConfig, TrainedModelConfig, WorldConfig
 from mrrd_jax.costs import (CostParams, GuidanceWeights, batched_total_cost, constraint_cost, constraint_windows,
                             prepare_scene)
-from mrrd_jax.denoiser import GuidanceSettings, guided_sample, make_guidance, movable_mask, pinned_smoother
+from mrrd_jax.denoiser import (GuidanceSettings, guided_sample, make_guidance, movable_mask, pinned_smoother,
+                               prior_smoother, warm_start_weights)
 from mrrd_jax.diffusion import make_schedule
 from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, robot_arrays
@@ -41,6 +42,9 @@ class RobotQuery:
     c_centres: jax.Array  # (N, C, 2) m, sphere-constraint centres
     c_times: jax.Array  # (N, C) int32, waypoint index of each constraint
     c_mask: jax.Array  # (N, C) bool, slot in use
+    prior_path: jax.Array | None = None  # (N, H, 2) m, the warm start: the previous plan's unexecuted remainder
+    #                                      shifted to start at ``start`` (None: no prior for any robot)
+    prior_mask: jax.Array | None = None  # (N,) bool, robot has a prior (with prior_path)
 
 
 @struct.dataclass
@@ -78,8 +82,8 @@ class SampleBatch:
     urgency: jax.Array  # (N, B) int32 waypoints, the urgency each sample was conditioned on
     human_collision: jax.Array  # (N, B) bool, robot-human collision (steps + sub-steps)
     obstacle_collision: jax.Array  # (N, B) bool, robot-obstacle collision
-    out_of_bounds: jax.Array  # (N, B) bool, some waypoint leaves the workspace or some step exceeds
-    #                          SamplerConfig.speed_limit
+    out_of_bounds: jax.Array  # (N, B) bool, some waypoint leaves the workspace or some free step exceeds
+    #                          SamplerConfig.plan_speed_limit (None: speed_limit)
     constraint_violation: jax.Array  # (N, B) float, remaining constraint cost (0: all spheres honoured)
     feasible: jax.Array  # (N, B) bool, no human or obstacle collision, inside the workspace, within the speed limit
     choice: jax.Array  # (N,) int32, selected sample: feasible -> smallest u; none -> largest human clearance
@@ -142,7 +146,8 @@ def check_samples(flat: jax.Array, scene: SceneInputs, centres: jax.Array, times
         flat, centres, times, cmask)
     oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1)
     step_speed = jnp.linalg.norm(jnp.diff(flat, axis=1), axis=-1) / world.dt  # (R, H-1) m/s
-    too_fast = jnp.any(step_speed[:, pinned - 1 :] > cfg.speed_limit, axis=-1)
+    limit = cfg.speed_limit if cfg.plan_speed_limit is None else cfg.plan_speed_limit
+    too_fast = jnp.any(step_speed[:, pinned - 1 :] > limit, axis=-1)
     oob = oob | too_fast
     clearance = jax.vmap(lambda p: robot_human_min_distance(p, scene.humans, scene.human_mask, world.substeps))(flat)
     clearance = jnp.where(obs | oob, -1.0, clearance)
@@ -200,6 +205,13 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
     movable = movable_mask(horizon, max_pins)
     smoother = (pinned_smoother(horizon, max_pins, cfg.smoothing, cfg.smoothing_start_boost, cfg.smoothing_start_decay)
                 if cfg.smoothing > 0 else None)  # the smoothed path is what gets checked, selected and executed
+    # the warm start's prior covers the previous plan's remainder: waypoints 0 .. H - K - 1 of the new segment
+    warm_weights = warm_start_weights(horizon, max_pins, cfg.warm_start_weight, cfg.warm_start_decay,
+                                      horizon - world.execute)
+    warm_on = cfg.warm_start_weight > 0 and warm_weights.any()
+    prior_smooth = (prior_smoother(horizon, max_pins, cfg.smoothing, cfg.smoothing_start_boost,
+                                   cfg.smoothing_start_decay, warm_weights) if warm_on else None)
+    ramp_steps = (cfg.max_speed / cfg.start_acceleration / world.dt) if cfg.start_acceleration > 0 else 0.0
 
     def generate(params, key, query: RobotQuery, scene: SceneInputs) -> SampleBatch:
         model = nnx.merge(graphdef, params)
@@ -228,8 +240,23 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
 
         guidance = (make_guidance(guidance_gradient(scene, start_r, centres_r, times_r, cmask_r, scale, cfg, world),
                                   movable, scale, sched, settings) if guided else None)
+        smooth = smoother
+        if warm_on and query.prior_path is not None:
+            which = jnp.where(query.prior_mask & query.active & ~escaping, 0, -1)  # an escaping robot heads aside
+            prior_n = (rows(query.prior_path) - start_r[:, None, :]) / scale
+            which_r = rows(which)
+            smooth = lambda x: prior_smooth(x, prior_n, which_r)  # noqa: E731
+        if ramp_steps > 0:
+            retime = rows(query.active & ~at_goal & ~escaping)  # an escaping robot steps aside at once
+            speed_now = rows(jnp.linalg.norm(query.velocity, axis=-1))  # (R,) m/s
+            then = smooth
+
+            def smooth(x):
+                own = jnp.linalg.norm(x[:, 3] - x[:, 1], axis=-1) * scale / (2 * world.dt)  # the sample's speed
+                return retime_start(x, speed_now / jnp.maximum(own, 1e-6), retime, ramp_steps, then)
+
         x = guided_sample(model, sched, keys, pins=pins, n_pins=n_pins, goal=goal_n, urgency=urg.reshape(-1),
-                          horizon=horizon, guidance=guidance, smoother=smoother, clip=x0_clip,
+                          horizon=horizon, guidance=guidance, smoother=smooth, clip=x0_clip,
                           solver=cfg.solver, eta=cfg.ddim_eta)
         paths = (start_r[:, None, :] + scale * x).reshape(n, b, horizon, 2)
 
@@ -249,6 +276,33 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         )
 
     return generate
+
+
+def retime_start(x: jax.Array, ratio: jax.Array, use: jax.Array, ramp_steps: float, smooth=None) -> jax.Array:
+    """Rows of x (R, H, 2) where ``use`` (R,) retimed to start at ``ratio`` (R,) in [0, 1] of their own
+    speed, then ``smooth`` (or None) on all rows.
+
+    Row r is read at the times tau(t) = 1 + q s + s^2 / (2 T) for s = t - 1 <= T (1 - q) and
+    1 + s - T (1 - q)^2 / 2 after (q = ratio[r], T = ``ramp_steps`` waypoints; waypoints 0 and 1
+    are the pins; linear interpolation, the last waypoint held past the end): the same route, its
+    speed growing linearly from q times the sample's to the sample's own, instead of jumping at
+    the first free waypoint. With q the robot's speed over the sample's, the speed is continuous
+    at the join and a robot at rest (q = 0) speeds up at about max_speed / (T dt); q = 1 leaves
+    the row as it is.
+    """
+    h = x.shape[1]
+    s = jnp.arange(h, dtype=x.dtype)[None, :] - 1.0  # (1, H)
+    q = jnp.clip(ratio, 0.0, 1.0)[:, None]  # (R, 1)
+    knee = ramp_steps * (1.0 - q)
+    tau = 1.0 + jnp.where(s <= knee, q * s + s**2 / (2 * ramp_steps), s - ramp_steps * (1.0 - q) ** 2 / 2)
+    tau = jnp.clip(jnp.where(s < 0, 0.0, tau), 0.0, h - 1.0)  # (R, H)
+    lo = jnp.floor(tau).astype(jnp.int32)
+    hi = jnp.minimum(lo + 1, h - 1)
+    frac = (tau - lo)[..., None]
+    at = lambda i: jnp.take_along_axis(x, i[..., None], axis=1)  # noqa: E731
+    retimed = at(lo) * (1 - frac) + at(hi) * frac
+    x = jnp.where(use[:, None, None], retimed, x)
+    return x if smooth is None else smooth(x)
 
 
 def held_paths(chosen: jax.Array, hold: jax.Array, *, at_goal, hold_hit, any_feasible, active) -> jax.Array:

@@ -67,6 +67,9 @@ class SegmentState:
     humans: jax.Array  # (M, H, 2) m, predicted human positions over the horizon (M may be 0)
     human_mask: jax.Array  # (M, H) bool, human present at that step
     world_map: Map  # static obstacles and workspace bounds
+    prior_path: jax.Array | None = None  # (N, H, 2) m, warm start: the previous plan's unexecuted remainder,
+    #                                      shifted to start at ``positions`` (see :func:`continuation`); None: none
+    prior_mask: jax.Array | None = None  # (N,) bool, robot has a prior (given with prior_path)
 
     @property
     def horizon(self) -> int:
@@ -88,6 +91,8 @@ class SegmentState:
         allow_start_collisions: bool = False,
         world: WorldConfig | None = None,
         speed_limit: float | None = None,
+        prior_path=None,
+        prior_mask=None,
     ) -> "SegmentState":
         """Validated state from plain arrays / lists.
 
@@ -100,16 +105,19 @@ class SegmentState:
         fastest current velocity accepted (None: ``SamplerConfig.speed_limit``, 2.5 m/s: a
         faster robot can follow no sample, so it would only hold).
 
+        prior_path: (N, H, 2) m, the warm start of each robot (the unexecuted rest of its previous
+        plan, from :func:`continuation`), with prior_mask (N,) bool (None: every robot given a
+        prior_path has one); used when ``SamplerConfig.warm_start_weight`` > 0.
+
         The state keeps the caller's shapes; :func:`plan_segment` pads it to capacity buckets
         itself (:func:`pad_state`).
 
         Raises InputError naming the field for NaN / inf, wrong shapes, N = 0, a speed above
-        ``speed_limit``, starts or goals
-        outside the map bounds or closer than the robot radius to an obstacle (SDF < r), and
-        starts of two robots closer than the robot-robot collision distance (``world``), unless
-        ``allow_start_collisions=True`` (the search can then not separate them: both end up
-        holding and the plan reports remaining_conflicts > 0). Padding robots
-        (robot_mask False) are only checked for shape and finiteness.
+        ``speed_limit``, starts or goals outside the map bounds or closer than the robot radius
+        to an obstacle (SDF < r), and starts of two robots closer than the robot-robot collision
+        distance (``world``), unless ``allow_start_collisions=True`` (the search can then not
+        separate them: both end up holding and the plan reports remaining_conflicts > 0).
+        Padding robots (robot_mask False) are only checked for shape and finiteness.
         """
         world = world or WorldConfig()
         horizon = world.horizon if horizon is None else horizon
@@ -135,10 +143,18 @@ class SegmentState:
         check_clear_of_obstacles("goals", goal, mask, wmap, world.robot_radius)
         if not allow_start_collisions:
             check_start_separation(pos, mask, world.robot_robot_distance)
+        prior = pmask = None
+        if prior_path is not None:
+            prior = as_array("prior_path", prior_path, (n, hum.shape[1], 2))
+            check_finite("prior_path", prior)
+            pmask = np.ones(n, bool) if prior_mask is None else as_array("prior_mask", prior_mask, (n,), bool)
+            prior, pmask = jnp.asarray(prior), jnp.asarray(pmask)
+        elif prior_mask is not None:
+            raise InputError("prior_mask: given without prior_path")
         return cls(
             positions=jnp.asarray(pos), velocities=jnp.asarray(vel), goals=jnp.asarray(goal),
             robot_mask=jnp.asarray(mask), humans=jnp.asarray(hum), human_mask=jnp.asarray(hmask),
-            world_map=wmap,
+            world_map=wmap, prior_path=prior, prior_mask=pmask,
         )
 
 
@@ -168,16 +184,34 @@ def pad_state(state: SegmentState, robots: int | None = None, humans: int | None
         raise InputError(f"robots: capacity {robots} is smaller than the state's {n} robot slots")
     if humans < m:
         raise InputError(f"humans: capacity {humans} is smaller than the state's {m} human slots")
+    prior = {} if state.prior_path is None else {"prior_path": _pad_rows(state.prior_path, robots),
+                                                   "prior_mask": _pad_rows(state.prior_mask, robots, False)}
     return state.replace(
         positions=_pad_rows(state.positions, robots), velocities=_pad_rows(state.velocities, robots),
         goals=_pad_rows(state.goals, robots), robot_mask=_pad_rows(state.robot_mask, robots, False),
-        humans=_pad_rows(state.humans, humans), human_mask=_pad_rows(state.human_mask, humans, False),
+        humans=_pad_rows(state.humans, humans), human_mask=_pad_rows(state.human_mask, humans, False), **prior,
     )
 
 
 def crop_plan(plan: SegmentPlan, robots: int) -> SegmentPlan:
     """The plan of the first ``robots`` slots (the caller's robots of a padded state)."""
     return plan.replace(paths=plan.paths[:robots], urgency=plan.urgency[:robots], status=plan.status[:robots])
+
+
+def continuation(paths: jax.Array, status: jax.Array, positions: jax.Array, executed: int) -> tuple[jax.Array, jax.Array]:
+    """The warm start of the next segment from this one's plan: ``(prior_path (N, H, 2) m, prior_mask (N,) bool)``.
+
+    paths (N, H, 2) m: the plan; status (N,) int32: its statuses; positions (N, 2) m: where the
+    robots are after executing ``executed`` = K steps of it. The prior is the unexecuted rest,
+    waypoints K .. H-1, moved so that it starts at the robot's actual position (a safety layer
+    or a stop may have put it elsewhere) and padded to H by repeating its last waypoint (the
+    warm start gives those padded waypoints no weight). Only robots that followed a planned,
+    feasible, conflict-free sample (STATUS_OK) get one: a held or least-bad plan is no prior.
+    """
+    rest = paths[:, executed:]
+    pad = jnp.repeat(rest[:, -1:], executed, axis=1)
+    prior = jnp.concatenate([rest, pad], axis=1) - rest[:, :1] + positions[:, None, :]
+    return prior, status == STATUS_OK
 
 
 def state_inputs(state: SegmentState, slots: int) -> tuple[RobotQuery, SceneInputs]:
@@ -188,6 +222,7 @@ def state_inputs(state: SegmentState, slots: int) -> tuple[RobotQuery, SceneInpu
         start=state.positions, velocity=state.velocities, goal=state.goals, active=state.robot_mask,
         robot_id=jnp.arange(n, dtype=jnp.int32), c_centres=jnp.zeros((n, slots, 2), dtype),
         c_times=jnp.zeros((n, slots), jnp.int32), c_mask=jnp.zeros((n, slots), bool),
+        prior_path=state.prior_path, prior_mask=state.prior_mask,
     )
     return query, SceneInputs(humans=state.humans, human_mask=state.human_mask, world_map=state.world_map)
 

@@ -174,3 +174,8 @@ def check_segment_state(state, horizon: int) -> None:
         raise InputError(f"state.humans: horizon {hum.shape[1]} differs from the planner's H = {horizon}")
     check_finite("state.humans", hum)
     as_array("state.human_mask", state.human_mask, hum.shape[:2], bool)
+    if (state.prior_path is None) != (state.prior_mask is None):
+        raise InputError("state.prior_path / state.prior_mask: give both or neither")
+    if state.prior_path is not None:
+        check_finite("state.prior_path", as_array("state.prior_path", state.prior_path, (n, horizon, 2)))
+        as_array("state.prior_mask", state.prior_mask, (n,), bool)

@@ -73,37 +73,65 @@ def test_without_the_layer_the_same_walker_collides():
     assert _min_distance(robots, people) < WORLD.robot_human_distance
 
 
-def test_a_walker_who_enters_after_the_plan_and_crosses_the_path_is_avoided():
-    """The plan (made with nobody around) drives the robot +x at 1 m/s. A walker appears at step 10,
-    1.5 m ahead of the robot and 2.1 m to the side, and walks across the robot's line at 1.4 m/s,
-    timed to meet it at step 25. Executed through the layer (observations only), no collision;
-    executed as planned, one."""
-    k = 30
-    world = WorldConfig(execute=k)
+APPEAR = 10  # step at which the crossing walker appears
+
+
+def _crossing_walker(k: int, horizon: int = WORLD.horizon):
+    """A plan (made with nobody around) driving one robot +x at 1 m/s, and a walker who appears at
+    step APPEAR, 1.5 m ahead of the robot and 2.1 m to the side, and walks across the robot's line
+    at 1.4 m/s, timed to meet it at step 25: (path (1, H, 2), run), run(safety) -> (track (K+1, 2)
+    m, adjusted (K, 1) bool, closest robot-human distance m) of K executed steps."""
+    world = WorldConfig(execute=k, horizon=horizon)
     start = np.zeros((1, 2), np.float32)
     path = start[:, None] + np.array([1.0, 0.0], np.float32) * DT * np.arange(world.horizon, dtype=np.float32)[:, None]
-    steps = 80
-    appear = 10
-    t = np.arange(steps)
-    walker = np.stack([np.full(steps, 2.5), -2.1 + 1.4 * DT * (t - appear)], -1).astype(np.float32)
-    crowd = Crowd(positions=jnp.asarray(walker[None]), present=jnp.asarray((t >= appear)[None]))
+    t = np.arange(80)
+    walker = np.stack([np.full(t.size, 2.5), -2.1 + 1.4 * DT * (t - APPEAR)], -1).astype(np.float32)
+    crowd = Crowd(positions=jnp.asarray(walker[None]), present=jnp.asarray((t >= APPEAR)[None]))
     carry = Carry(position=jnp.asarray(start), velocity=jnp.asarray([[1.0, 0.0]]), arrived=jnp.zeros(1, bool),
                   arrival_step=jnp.full(1, -1, jnp.int32), key=KEY)
     goals = jnp.asarray([[20.0, 0.0]])
-    run = lambda safety: execute(carry, jnp.asarray(path), goals, 0, world, robot_mask=jnp.ones(1, bool),
-                                 safety=safety, scene=(crowd, EMPTY))
-    _, safe, adjusted = run(SAFETY)
-    _, plain, untouched = run(None)
 
-    def closest(executed):
-        track = jnp.concatenate([carry.position[None], executed])  # (K+1, 1, 2)
-        people = crowd.positions[:, : k + 1]
-        return float(robot_human_min_distance(track[:, 0], people, crowd.present[:, : k + 1], WORLD.substeps))
+    def run(safety):
+        _, executed, adjusted = execute(carry, jnp.asarray(path), goals, 0, world, robot_mask=jnp.ones(1, bool),
+                                        safety=safety, scene=(crowd, EMPTY))
+        track = jnp.concatenate([carry.position[None], executed])[:, 0]  # (K+1, 2)
+        closest = float(robot_human_min_distance(track, crowd.positions[:, : k + 1], crowd.present[:, : k + 1],
+                                                 WORLD.substeps))
+        return np.asarray(track), np.asarray(adjusted), closest
 
-    assert closest(plain) < WORLD.robot_human_distance
-    assert closest(safe) >= WORLD.robot_human_distance
-    assert not np.asarray(adjusted)[:appear].any() and np.asarray(adjusted).any()
-    assert not np.asarray(untouched).any()
+    return path, run
+
+
+def test_a_walker_who_enters_after_the_plan_and_crosses_the_path_is_avoided():
+    """The crossing walker of :func:`_crossing_walker`, over 30 steps. Executed through the layer
+    (observations only), no collision; executed as planned, one."""
+    _, run = _crossing_walker(30)
+    _, adjusted, safe = run(SAFETY)
+    _, untouched, plain = run(None)
+    assert plain < WORLD.robot_human_distance
+    assert safe >= WORLD.robot_human_distance
+    assert not adjusted[:APPEAR].any() and adjusted.any()
+    assert not untouched.any()
+
+
+def test_a_gentle_return_avoids_the_same_walker_and_rejoins_the_plan_without_a_dash():
+    """The same walker over 60 steps, with ``return_time``: still no collision, and once the walker
+    has passed the robot steers back with the plan's velocity plus offset / return_time instead of
+    the whole offset in one step, so its top speed stays lower (and its top acceleration no
+    higher); it ends within 0.1 m of its plan."""
+    import dataclasses
+
+    k = 60
+    path, run = _crossing_walker(k, horizon=64)
+    out = {}
+    for name, return_time in (("snap", None), ("gentle", 0.5)):
+        track, _, closest = run(dataclasses.replace(SAFETY, return_time=return_time))
+        assert closest >= WORLD.robot_human_distance, name
+        speed = np.linalg.norm(np.diff(track, axis=0), axis=-1) / DT
+        acc = np.linalg.norm(np.diff(track, 2, axis=0), axis=-1) / DT**2
+        out[name] = (speed.max(), acc.max(), np.linalg.norm(track[-1] - path[0, k]))
+    assert out["gentle"][0] < out["snap"][0] and out["gentle"][1] <= out["snap"][1] + 1e-6, out
+    assert out["gentle"][2] < 0.1, out
 
 
 def test_a_safe_nominal_step_is_left_unchanged_exactly():

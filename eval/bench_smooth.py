@@ -1,0 +1,86 @@
+"""Planning time of the smooth-motion options (issue 14): plan_segment with each, one process.
+
+    python eval/bench_smooth.py [--repeats 15] [--seed 3] [--out eval/results/bench_smooth.json]
+
+States as ``eval/bench_cbs.py`` draws them (empty map, random walkers predicted perfectly, starts
+and goals 7-12 m apart), 6 and 15 robots among 24 humans, every robot moving at 1 m/s toward its
+goal (so the retiming has work to do) and, for the warm-start row, a straight prior. Each
+configuration is compiled first (reported apart), then timed over ``--repeats`` calls with
+different keys; the rows share the states and keys. Configurations: ``default`` (no retiming, no
+warm start: the planner as before issue 14), ``smooth`` (``mrrd_jax.config.smooth_motion``:
+retimed starts), ``smooth + warm start`` (also the prior pulled on with weight 3). Acceptance
+(issue 14): planning time at most 10 % higher. Run it alone on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+
+import common
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--out", default=str(common.RESULTS / "bench_smooth.json"))
+    args = ap.parse_args()
+    machine = common.machine_info()
+
+    import jax
+    import numpy as np
+
+    from bench_cbs import make_trial
+    from mrrd_jax.config import PlanConfig, WorldConfig, smooth_motion
+    from mrrd_jax.segment import default_planner, plan_segment
+
+    world = WorldConfig()
+    planner = default_planner()
+    base = PlanConfig()
+    smooth = smooth_motion(base)
+    configs = {
+        "default": base,
+        "smooth": smooth,
+        "smooth + warm start": dataclasses.replace(smooth, sampler=dataclasses.replace(smooth.sampler,
+                                                                                      warm_start_weight=3.0)),
+    }
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for robots in (6, 15):
+        state = make_trial(rng, robots, 24, world.horizon, world.dt)
+        heading = np.array(state.goals - state.positions)
+        heading /= np.linalg.norm(heading, axis=-1, keepdims=True)
+        velocity = heading.astype(np.float32)  # 1 m/s toward the goal
+        prior = np.asarray(state.positions)[:, None] + velocity[:, None] * world.dt * np.arange(world.horizon)[None, :, None]
+        moving = state.replace(velocities=jax.numpy.asarray(velocity))
+        warm = moving.replace(prior_path=jax.numpy.asarray(prior, np.float32),
+                              prior_mask=jax.numpy.ones(robots, bool))
+        for name, config in configs.items():
+            s = warm if "warm" in name else moving
+            t0 = time.perf_counter()
+            jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(0), config=config).paths)
+            compile_s = time.perf_counter() - t0
+            times = []
+            for i in range(args.repeats):
+                t0 = time.perf_counter()
+                jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(100 + i), config=config).paths)
+                times.append(time.perf_counter() - t0)
+            row = {"robots": robots, "humans": 24, "config": name, "first_call_s": round(compile_s, 3),
+                   "median_s": float(np.median(times)), "mean_s": float(np.mean(times)),
+                   "p90_s": float(np.percentile(times, 90)), "repeats": args.repeats}
+            rows.append(row)
+            print(row, file=sys.stderr, flush=True)
+    ratios = {}
+    for robots in (6, 15):
+        by = {r["config"]: r["median_s"] for r in rows if r["robots"] == robots}
+        ratios[str(robots)] = {k: by[k] / by["default"] for k in by}
+    common.write_json(args.out, {"rows": rows, "median_ratio_to_default": ratios, "command": " ".join(sys.argv),
+                                 "machine": common.machine_with_load(machine)})
+    print(ratios)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""Tuning cells for smooth motion (issue 14) on a tuning seed (never the evaluation seed 0).
+
+    python eval/tune_smooth.py [--seed 1000] [--trials 20] [--robots 10] [--map empty]
+                               [--predictor constant_velocity] [--safety on]
+                               [--variant NAME:SECTION.FIELD=VALUE,... ...] [--keep DIR]
+                               [--out eval/results/tune_smooth.json]
+
+Each variant is a `run_eval` cell (UCY replay) with fields of the evaluation's default
+PlanConfig overridden; SECTION is ``sampler`` (the default when omitted), ``safety`` or
+``world``; VALUE ``none`` sets a field to None. Rows hold the safety figures (R-R, R-H in the paper's window and over the full
+timeline, SR, GR, all-arrived), T_P, and the smoothness figures: Acc (m/s^2), Acc per step in
+the paper's code convention (m/s), p99 per-step |a| (m/s^2), mean jerk (m/s^3) and the mean of
+per-trial maximum speeds (m/s), with the 1-minute load before and after each cell. Rows of the
+same (variant, predictor, robots, map, seed, safety) replace earlier ones in the output file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import common
+import mrrd_jax.evaluation as ev
+from tune_rescue import parse_value
+
+SECTIONS = ("sampler", "safety", "world")
+FIGURES = ("rr", "rh", "rh_full", "ro", "sr", "sr_full", "gr", "arrival", "tp", "acc", "acc_step", "acc_p99",
+           "jerk", "max_speed")
+DEFAULT_VARIANTS = ("default:",)
+
+
+def parse_variant(text: str, base) -> tuple[str, dict]:
+    """'name:[section.]field=value,...' -> (name, {section: {field: value}}), values typed like the defaults."""
+    name, sep, body = text.partition(":")
+    if not sep or not name:
+        raise SystemExit(f"--variant {text}: expected NAME:[SECTION.]FIELD=VALUE,...")
+    overrides: dict = {}
+    for item in filter(None, body.split(",")):
+        key, eq, value = item.partition("=")
+        section, dot, field = key.rpartition(".")
+        section = section if dot else "sampler"
+        if not eq or section not in SECTIONS or not hasattr(getattr(base, section), field):
+            raise SystemExit(f"--variant {text}: {item!r} is not [SECTION.]FIELD=VALUE with SECTION one of "
+                             f"{', '.join(SECTIONS)} and FIELD one of its fields")
+        current = getattr(getattr(base, section), field)
+        if value.lower() == "none":
+            typed = None
+        else:
+            typed = value if isinstance(current, str) else parse_value(field, value, 0.0 if current is None else current)
+        overrides.setdefault(section, {})[field] = typed
+    return name, overrides
+
+
+def apply(base, overrides: dict):
+    return dataclasses.replace(base, **{s: dataclasses.replace(getattr(base, s), **f) for s, f in overrides.items()})
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--robots", type=int, default=10)
+    ap.add_argument("--map", default="empty")
+    ap.add_argument("--predictor", default="constant_velocity", choices=("perfect", "constant_velocity"))
+    ap.add_argument("--safety", default="on", choices=ev.SAFETY_CHOICES)
+    ap.add_argument("--variant", nargs="+", default=list(DEFAULT_VARIANTS))
+    ap.add_argument("--keep", default=None, help="keep (and resume) each cell's run folder under this directory")
+    ap.add_argument("--out", default=str(common.RESULTS / "tune_smooth.json"))
+    args = ap.parse_args()
+    if args.seed == 0:
+        raise SystemExit("seed 0 is the evaluation seed: tune on another one")
+    opt = ev.EvalOptions(map=args.map, robots=args.robots, trials=args.trials, seed=args.seed,
+                         predictor=args.predictor, safety=args.safety)
+    base = ev.eval_plan_config(opt)
+    variants = [parse_variant(v, base) for v in args.variant]
+    out = Path(args.out)
+    machine = common.machine_info()  # at the start: its load average is the load before
+    for name, overrides in variants:
+        config = apply(base, overrides)
+        with tempfile.TemporaryDirectory() as tmp:
+            cell = (Path(args.keep) if args.keep else Path(tmp)) / f"{args.predictor}_{args.map}_{args.robots}_{name}"
+            load_before = common.load_average()
+            s = ev.run_eval(opt, cell, config=config, progress=False)
+            load_after = common.load_average()
+        row = {"variant": name, "overrides": overrides, "robots": args.robots, "predictor": args.predictor,
+               "map": args.map, "seed": args.seed, "trials": args.trials, "safety": args.safety,
+               **{k: s.get(k) for k in FIGURES},
+               "loadavg_start": load_before[0] if load_before else None,
+               "loadavg_end": load_after[0] if load_after else None}
+        print(json.dumps(row), flush=True)
+        # written after every cell, so a killed sweep keeps what it finished
+        previous = json.loads(out.read_text()).get("rows", []) if out.exists() else []
+        ident = lambda r: (r["variant"], r["predictor"], r["robots"], r["map"], r["seed"], r.get("safety"))
+        kept = [r for r in previous if ident(r) != ident(row)]
+        common.write_json(out, {"rows": kept + [row], "command": " ".join(sys.argv),
+                                "machine": common.machine_with_load(machine)})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,245 @@
+"""Warm start from the previous plan (issue 14): the prior smoother, the continuation, the sampler, the rollout.
+
+The prior is the unexecuted rest of the previous plan (``segment.continuation``), pulled on by
+the smoother with weights that decay over the first free waypoints (soft inpainting). The
+sampler-level tests use the bundled model at a small B; the rollout test runs two horizons
+of the host driver, warm and cold, on one shape.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mrrd_jax.config import CBSConfig, PlanConfig, SamplerConfig, WorldConfig
+from mrrd_jax.denoiser import pinned_smoother, prior_smoother, warm_start_weights
+from mrrd_jax.planner import BUNDLED_MODEL, load_planner
+from mrrd_jax.rolling import initial_carry, rollout_host
+from mrrd_jax.sampler import compiled_generate, make_query, make_scene, retime_start
+from mrrd_jax.segment import (STATUS_HOLDING, STATUS_OK, SegmentState, continuation, pad_state, plan_segment)
+from mrrd_jax.validation import InputError
+from mrrd_jax.world.crowds import empty_crowd
+from mrrd_jax.world.maps import get_map
+from mrrd_jax.world.scenarios import Scenario
+
+WORLD = WorldConfig()
+H, K, PINS = WORLD.horizon, WORLD.execute, 2
+WEIGHT, DECAY, LAM = 10.0, 8.0, 10.0
+
+
+def _acc(paths: np.ndarray) -> np.ndarray:
+    """(..., H, 2) m -> (..., H-2) m/s^2, |second difference| / dt^2 centred at waypoints 1 .. H-2."""
+    return np.linalg.norm(paths[..., 2:, :] - 2 * paths[..., 1:-1, :] + paths[..., :-2, :], axis=-1) / WORLD.dt**2
+
+
+# ----------------------------------------------------------------------------------------------
+# The smoother
+# ----------------------------------------------------------------------------------------------
+
+
+def test_warm_start_weights_vanish_on_the_pins_and_past_the_remainder():
+    c = warm_start_weights(H, PINS, WEIGHT, DECAY, H - K)
+    assert c.shape == (H,)
+    assert (c[:PINS] == 0).all() and (c[H - K:] == 0).all()
+    assert c[PINS] == pytest.approx(WEIGHT)
+    assert (np.diff(c[PINS:H - K]) < 0).all()  # decays along the remainder
+
+
+def test_prior_smoother_without_a_prior_is_the_pinned_smoother():
+    x = jax.random.normal(jax.random.PRNGKey(0), (5, H, 2))
+    prior = jax.random.normal(jax.random.PRNGKey(1), (5, H, 2))
+    smooth = prior_smoother(H, PINS, LAM, 0.0, 3.0, warm_start_weights(H, PINS, WEIGHT, DECAY, H - K))
+    out = smooth(x, prior, jnp.full(5, -1, jnp.int32))
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(pinned_smoother(H, PINS, LAM)(x)))
+
+
+def test_a_straight_sample_on_its_own_straight_prior_is_unchanged():
+    t = jnp.arange(H, dtype=jnp.float32)
+    line = jnp.stack([0.1 * t, 0.03 * t], axis=-1)[None]  # (1, H, 2)
+    smooth = prior_smoother(H, PINS, LAM, 0.0, 3.0, warm_start_weights(H, PINS, WEIGHT, DECAY, H - K))
+    np.testing.assert_allclose(np.asarray(smooth(line, line, jnp.zeros(1, jnp.int32))), np.asarray(line), atol=1e-5)
+
+
+def test_the_prior_pulls_the_first_free_waypoints_and_keeps_the_pins():
+    t = jnp.arange(H, dtype=jnp.float32)
+    prior = jnp.stack([0.1 * t, jnp.zeros(H)], axis=-1)[None]  # straight on at 1 m/s (dt 0.1)
+    turning = prior.at[0, PINS:, 1].add(0.05 * (t[PINS:] - 1))  # the new sample veers off from waypoint 2
+    smooth = prior_smoother(H, PINS, LAM, 0.0, 3.0, warm_start_weights(H, PINS, WEIGHT, DECAY, H - K))
+    warm = np.asarray(smooth(turning, prior, jnp.zeros(1, jnp.int32)))[0]
+    cold = np.asarray(pinned_smoother(H, PINS, LAM)(turning))[0]
+    np.testing.assert_array_equal(warm[:PINS], np.asarray(turning)[0, :PINS])
+    off_warm, off_cold = np.abs(warm[PINS:8, 1]), np.abs(cold[PINS:8, 1])
+    assert (off_warm < off_cold).all(), (off_warm, off_cold)
+    assert _acc(warm[None])[0, :3].max() < _acc(cold[None])[0, :3].max()
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.5])
+def test_retiming_keeps_the_route_and_ramps_the_speed_from_the_robots(ratio):
+    t = np.arange(H, dtype=np.float32)
+    v0 = 1.3 * ratio  # m/s, the robot's speed (pinned waypoint 1)
+    walk = np.stack([np.where(t <= 1, v0 * WORLD.dt * t, v0 * WORLD.dt + 0.13 * (t - 1)), np.zeros(H)], axis=-1)
+    x = jnp.asarray(np.stack([walk, walk]))
+    out = np.asarray(retime_start(x, jnp.full(2, ratio), jnp.array([True, False]), 8.0))
+    np.testing.assert_array_equal(out[1], walk)  # a row not retimed is left alone
+    np.testing.assert_allclose(out[0, :PINS], walk[:PINS], atol=1e-6)  # the pins stay
+    assert np.abs(out[0, :, 1]).max() == 0 and (np.diff(out[0, :, 0]) >= -1e-6).all()  # the same route, forward
+    speed = np.diff(out[0, :, 0]) / WORLD.dt
+    assert speed[1] == pytest.approx(v0, abs=0.1)  # continuous at the join
+    assert speed[-1] == pytest.approx(1.3, abs=1e-4)  # then the sample's own
+    assert np.abs(np.diff(speed)).max() / WORLD.dt < 2.5  # m/s^2, against 13 * (1 - ratio) for the raw row
+    same = np.asarray(retime_start(x, jnp.ones(2), jnp.ones(2, bool), 8.0))
+    np.testing.assert_allclose(same, np.asarray(x), atol=1e-6)  # ratio 1: nothing to ramp
+
+
+# ----------------------------------------------------------------------------------------------
+# The continuation and the state
+# ----------------------------------------------------------------------------------------------
+
+
+def test_continuation_moves_the_rest_of_the_plan_to_where_the_robot_is():
+    paths = np.asarray(jax.random.normal(jax.random.PRNGKey(2), (3, H, 2)))
+    positions = paths[:, K] + np.array([[0.0, 0.0], [0.0, 0.0], [0.2, -0.1]], np.float32)  # robot 2 was moved
+    status = jnp.array([STATUS_OK, STATUS_HOLDING, STATUS_OK], jnp.int32)
+    prior, mask = continuation(jnp.asarray(paths), status, jnp.asarray(positions), K)
+    prior = np.asarray(prior)
+    np.testing.assert_allclose(prior[:, : H - K], paths[:, K:] - paths[:, K:K + 1] + positions[:, None], atol=1e-6)
+    np.testing.assert_allclose(prior[:, H - K:], np.repeat(prior[:, H - K - 1:H - K], K, axis=1), atol=1e-6)
+    np.testing.assert_allclose(prior[:, 0], positions, atol=1e-6)
+    assert np.asarray(mask).tolist() == [True, False, True]  # a held plan is no prior
+
+
+def test_state_create_checks_the_prior():
+    pos, goals = [[0.0, 0.0], [2.0, 0.0]], [[5.0, 0.0], [5.0, 2.0]]
+    good = np.zeros((2, H, 2), np.float32)
+    state = SegmentState.create(pos, goals, prior_path=good)
+    assert state.prior_mask.tolist() == [True, True]
+    with pytest.raises(InputError, match="prior_path"):
+        SegmentState.create(pos, goals, prior_path=np.zeros((2, H - 1, 2)))
+    with pytest.raises(InputError, match="prior_path"):
+        SegmentState.create(pos, goals, prior_path=np.full((2, H, 2), np.nan))
+    with pytest.raises(InputError, match="prior_mask"):
+        SegmentState.create(pos, goals, prior_mask=[True, False])
+    padded = pad_state(SegmentState.create(pos, goals, prior_path=good, prior_mask=[True, False]))
+    assert padded.prior_path.shape == (4, H, 2) and padded.prior_mask.tolist() == [True, False, False, False]
+
+
+# ----------------------------------------------------------------------------------------------
+# The sampler with the bundled model
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def bundled():
+    if not (BUNDLED_MODEL / "config.json").exists():
+        pytest.skip(f"the bundled model is not exported ({BUNDLED_MODEL} has no config.json)")
+    return load_planner()
+
+
+SAMPLER = SamplerConfig(samples=6, steps=4, warm_start_weight=0.0, start_acceleration=0.0)  # cold: neither
+WARM = dataclasses.replace(SAMPLER, warm_start_weight=WEIGHT, warm_start_decay=DECAY)
+RETIMED = dataclasses.replace(SAMPLER, start_acceleration=2.0)
+
+
+def _moving_query(with_prior: bool):
+    """Two robots walking at 1 m/s toward goals 12 m ahead, the previous plan straight on at that speed."""
+    start = np.array([[-6.0, 1.0], [-6.0, -1.0]], np.float32)
+    velocity = np.array([[1.0, 0.0], [1.0, 0.0]], np.float32)
+    goal = start + np.array([12.0, 0.0], np.float32)
+    query = make_query(start, goal, velocity)
+    if not with_prior:
+        return query
+    prior = start[:, None] + velocity[:, None] * WORLD.dt * np.arange(H, dtype=np.float32)[None, :, None]
+    return query.replace(prior_path=jnp.asarray(prior), prior_mask=jnp.ones(2, bool))
+
+
+def test_a_straight_run_continues_straight_with_no_spike_at_the_join(bundled):
+    key = jax.random.PRNGKey(4)
+    scene = make_scene(horizon=H)
+    cold = compiled_generate(bundled.graphdef, bundled.config, SAMPLER, WORLD)(bundled.params, key,
+                                                                               _moving_query(False), scene)
+    warm = compiled_generate(bundled.graphdef, bundled.config, WARM, WORLD)(bundled.params, key,
+                                                                            _moving_query(True), scene)
+    join_cold = _acc(np.asarray(cold.paths))[..., :3]  # centred at waypoints 1, 2, 3: the join
+    join_warm = _acc(np.asarray(warm.paths))[..., :3]
+    assert join_warm.mean() < 0.5 * join_cold.mean(), (join_warm.mean(), join_cold.mean())
+    assert join_warm.max() < 2.0, join_warm.max()  # m/s^2
+    lateral = np.abs(np.asarray(warm.paths)[..., :8, 1] - np.array([1.0, -1.0])[:, None, None])
+    assert lateral.max() < 0.1  # m: the first 0.8 s stay near the straight line
+
+
+def test_warm_start_is_deterministic_and_inert_without_a_prior(bundled):
+    key = jax.random.PRNGKey(5)
+    scene = make_scene(horizon=H)
+    warm_fn = compiled_generate(bundled.graphdef, bundled.config, WARM, WORLD)
+    cold_fn = compiled_generate(bundled.graphdef, bundled.config, SAMPLER, WORLD)
+    q = _moving_query(True)
+    a, b = warm_fn(bundled.params, key, q, scene), warm_fn(bundled.params, key, q, scene)
+    np.testing.assert_array_equal(np.asarray(a.paths), np.asarray(b.paths))
+    cold = np.asarray(cold_fn(bundled.params, key, _moving_query(False), scene).paths)
+    masked = warm_fn(bundled.params, key, q.replace(prior_mask=jnp.zeros(2, bool)), scene)
+    np.testing.assert_allclose(np.asarray(masked.paths), cold, atol=1e-6)
+    absent = warm_fn(bundled.params, key, _moving_query(False), scene)
+    np.testing.assert_allclose(np.asarray(absent.paths), cold, atol=1e-6)
+
+
+def test_the_first_horizon_from_rest_is_unaffected_and_the_next_one_continues(bundled):
+    starts = np.array([[-4.0, 1.0], [-4.0, -1.0]], np.float32)
+    scenario = Scenario(starts=jnp.asarray(starts), goals=jnp.asarray(starts + np.array([8.0, 0.0], np.float32)),
+                        robot_mask=jnp.ones(2, bool), map=get_map("empty"), crowd=empty_crowd(16, 208))
+    cbs = CBSConfig(max_expansions=2, node_capacity=8)
+    runs = {}
+    for name, sampler in (("cold", SAMPLER), ("warm", WARM)):
+        config = PlanConfig(sampler=sampler, cbs=cbs, world=WORLD)
+        plan = lambda key, state, config=config: plan_segment(state, bundled, key=key, config=config, pad=False)
+        runs[name], _ = rollout_host(scenario, plan, jax.random.PRNGKey(6), WORLD, max_iterations=2)
+    cold, warm = runs["cold"], runs["warm"]
+    assert not np.asarray(initial_carry(scenario, jax.random.PRNGKey(6), WORLD).prior_mask).any()
+    np.testing.assert_allclose(np.asarray(warm.planned)[0], np.asarray(cold.planned)[0], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(warm.positions)[:, : K + 1], np.asarray(cold.positions)[:, : K + 1],
+                               atol=1e-6)
+    assert np.abs(np.asarray(warm.planned)[1] - np.asarray(cold.planned)[1]).max() > 1e-3  # the prior acted
+    # the second segment's first waypoints follow the first segment's rest
+    first, second = np.asarray(warm.planned)[0], np.asarray(warm.planned)[1]
+    np.testing.assert_allclose(second[:, 2] - second[:, 0], first[:, K + 2] - first[:, K], atol=0.05)
+
+
+def test_a_start_from_rest_speeds_up_gently_along_the_same_route(bundled):
+    key = jax.random.PRNGKey(8)
+    scene = make_scene(horizon=H)
+    start = np.array([[-6.0, 1.0], [-6.0, -1.0]], np.float32)
+    query = make_query(start, start + np.array([10.0, 0.0], np.float32))  # at rest
+    cold = np.asarray(compiled_generate(bundled.graphdef, bundled.config, SAMPLER, WORLD)(
+        bundled.params, key, query, scene).paths)
+    ramp = np.asarray(compiled_generate(bundled.graphdef, bundled.config, RETIMED, WORLD)(
+        bundled.params, key, query, scene).paths)
+    first_cold, first_ramp = _acc(cold)[..., :3], _acc(ramp)[..., :3]  # centred at waypoints 1-3
+    assert first_ramp.mean() < 0.5 * first_cold.mean(), (first_ramp.mean(), first_cold.mean())
+    # the same samples, later: every retimed waypoint lies on its cold sample's route (within smoothing)
+    gap = np.linalg.norm(ramp[..., 8:, None, :] - cold[..., None, :, :], axis=-1).min(axis=-1)
+    assert gap.max() < 0.15, gap.max()
+
+
+# ----------------------------------------------------------------------------------------------
+# The opt-in preset
+# ----------------------------------------------------------------------------------------------
+
+
+def test_the_smooth_motion_preset_sets_only_its_two_settings_and_is_opt_in(tmp_path):
+    from mrrd_jax.config import smooth_motion
+    from mrrd_jax.evaluation import EvalError, EvalOptions, check_options, eval_plan_config
+
+    base = PlanConfig()
+    assert base.sampler.start_acceleration == 0.0 and base.safety.return_time is None  # off by default
+    smooth = smooth_motion(base)
+    assert smooth.sampler.start_acceleration == 2.0 and smooth.safety.return_time == 0.5
+    assert dataclasses.replace(smooth.sampler, start_acceleration=0.0) == base.sampler
+    assert dataclasses.replace(smooth.safety, return_time=None) == base.safety
+    assert eval_plan_config(EvalOptions(motion="smooth")) == smooth_motion(eval_plan_config(EvalOptions()))
+    with pytest.raises(EvalError, match="--motion"):
+        check_options(EvalOptions(motion="fast"), tmp_path / "a")
+    with pytest.raises(EvalError, match="--motion"):
+        check_options(EvalOptions(planner="orca", motion="smooth"), tmp_path / "b")

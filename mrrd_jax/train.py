@@ -144,67 +144,68 @@ def train(
     if extra_config:
         (out_dir / "data.json").write_text(json.dumps(extra_config, indent=2, sort_keys=True))
     tc = cfg.train
-    mngr = checkpoint_manager(out_dir, tc)
-    if resume and mngr.latest_step() is not None:
-        state, history = restore_training_state(mngr, cfg, out_dir)
-    else:
-        # starting over: drop earlier steps, else orbax silently skips every save at a step
-        # <= the old latest one and the directory keeps serving the old run's weights
-        for old_step in mngr.all_steps():
-            mngr.delete(old_step)
-        state, history = init_state(cfg), []
-    start_step = int(state.step)
-    step_fn = make_train_step(cfg)
-    eval_fn = make_eval_loss(cfg) if val_bank is not None else None
-    val_key = jax.random.PRNGKey(tc.seed + 12345)
+    # closed on every exit (finished, interrupted, failed): it owns orbax's background threads and file handles
+    with checkpoint_manager(out_dir, tc) as mngr:
+        if resume and mngr.latest_step() is not None:
+            state, history = restore_training_state(mngr, cfg, out_dir)
+        else:
+            # starting over: drop earlier steps, else orbax silently skips every save at a step
+            # <= the old latest one and the directory keeps serving the old run's weights
+            for old_step in mngr.all_steps():
+                mngr.delete(old_step)
+            state, history = init_state(cfg), []
+        start_step = int(state.step)
+        step_fn = make_train_step(cfg)
+        eval_fn = make_eval_loss(cfg) if val_bank is not None else None
+        val_key = jax.random.PRNGKey(tc.seed + 12345)
 
-    t_compile = time.perf_counter()
-    losses: list[float] = []
-    bar = tqdm(total=tc.steps, initial=start_step, disable=not progress, desc="train", unit="step")
-    t_run = None
-    steps_timed = 0
-    try:
-        while int(state.step) < tc.steps:
-            state, loss = step_fn(state, train_bank)
-            step = int(state.step)
-            if t_run is None:
-                loss.block_until_ready()
-                compile_s = time.perf_counter() - t_compile
-                t_run = time.perf_counter()
-            else:
-                steps_timed += 1
-            losses.append(float(loss))
-            bar.update(1)
-            if step % tc.log_every == 0 or step == tc.steps:
-                entry = {"step": step, "loss": float(np.mean(losses))}
-                losses = []
-                if eval_fn is not None and (step % tc.val_every == 0 or step == tc.steps):
-                    entry["val_loss"] = float(eval_fn(state.ema_params, val_key, val_bank))
-                history.append(entry)
-                bar.set_postfix({k: f"{v:.4f}" for k, v in entry.items() if k != "step"})
-            if step % tc.checkpoint_every == 0 or step == tc.steps:
-                save_training_state(mngr, state, history)
-                write_history(out_dir, history)
-    except KeyboardInterrupt:
+        t_compile = time.perf_counter()
+        losses: list[float] = []
+        bar = tqdm(total=tc.steps, initial=start_step, disable=not progress, desc="train", unit="step")
+        t_run = None
+        steps_timed = 0
+        try:
+            while int(state.step) < tc.steps:
+                state, loss = step_fn(state, train_bank)
+                step = int(state.step)
+                if t_run is None:
+                    loss.block_until_ready()
+                    compile_s = time.perf_counter() - t_compile
+                    t_run = time.perf_counter()
+                else:
+                    steps_timed += 1
+                losses.append(float(loss))
+                bar.update(1)
+                if step % tc.log_every == 0 or step == tc.steps:
+                    entry = {"step": step, "loss": float(np.mean(losses))}
+                    losses = []
+                    if eval_fn is not None and (step % tc.val_every == 0 or step == tc.steps):
+                        entry["val_loss"] = float(eval_fn(state.ema_params, val_key, val_bank))
+                    history.append(entry)
+                    bar.set_postfix({k: f"{v:.4f}" for k, v in entry.items() if k != "step"})
+                if step % tc.checkpoint_every == 0 or step == tc.steps:
+                    save_training_state(mngr, state, history)
+                    write_history(out_dir, history)
+        except KeyboardInterrupt:
+            bar.close()
+            save_training_state(mngr, state, history)
+            write_history(out_dir, history)
+            print(f"\ninterrupted: saved checkpoint at step {int(state.step)} in {out_dir / CHECKPOINT_DIR}; rerun to resume")
+            raise
         bar.close()
         save_training_state(mngr, state, history)
         write_history(out_dir, history)
-        print(f"\ninterrupted: saved checkpoint at step {int(state.step)} in {out_dir / CHECKPOINT_DIR}; rerun to resume")
-        raise
-    bar.close()
-    save_training_state(mngr, state, history)
-    write_history(out_dir, history)
-    plot_history(history, out_dir / "loss.png")
-    run_s = time.perf_counter() - t_run if t_run is not None else 0.0
-    return {
-        "out_dir": str(out_dir),
-        "start_step": start_step,
-        "final_step": int(state.step),
-        "history": history,
-        "compile_s": compile_s if t_run is not None else None,
-        "steps_per_s": steps_timed / run_s if run_s > 0 else None,
-        "state": state,
-    }
+        plot_history(history, out_dir / "loss.png")
+        run_s = time.perf_counter() - t_run if t_run is not None else 0.0
+        return {
+            "out_dir": str(out_dir),
+            "start_step": start_step,
+            "final_step": int(state.step),
+            "history": history,
+            "compile_s": compile_s if t_run is not None else None,
+            "steps_per_s": steps_timed / run_s if run_s > 0 else None,
+            "state": state,
+        }
 
 
 def write_history(out_dir: Path, history: list) -> None:

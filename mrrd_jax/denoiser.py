@@ -227,23 +227,21 @@ def warm_start_weights(horizon: int, pinned: int, weight: float, decay: float, k
 
 
 def prior_smoother(horizon: int, pinned: int, lam: float, start_boost: float, start_decay: float,
-                   *profiles: np.ndarray) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
-    """``smooth(x (R, H, 2), prior (R, H, 2), which (R,) int32)``: the pinned smoother, with each row
-    where ``which`` = i >= 0 also pulled toward its ``prior`` with the data weights ``profiles[i]``
-    (H,) (see :func:`smoothing_matrices`); rows with ``which`` < 0 get exactly
-    :func:`pinned_smoother`'s result. Soft inpainting of a prior path (the previous plan's rest,
-    or a start from rest): the first free waypoints follow it, later ones the new sample.
+                   prior_weights: np.ndarray) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
+    """``smooth(x (R, H, 2), prior (R, H, 2), use (R,) bool)``: the pinned smoother, with the rows where
+    ``use`` also pulled toward ``prior`` with the data weights ``prior_weights`` (H,) (see
+    :func:`smoothing_matrices`); the other rows get exactly :func:`pinned_smoother`'s result. Soft
+    inpainting of a prior path (the previous plan's rest): the first free waypoints follow it, later
+    ones the new sample.
     """
     a0, b0 = smoothing_matrices(horizon, pinned, lam, start_boost, start_decay)
-    sets = [(smoothing_matrices(horizon, pinned, lam, start_boost, start_decay, c),
-             jnp.asarray(np.asarray(c, np.float32)[pinned:])[None, :, None]) for c in profiles]  # c: (1, F, 1)
+    a1, b1 = smoothing_matrices(horizon, pinned, lam, start_boost, start_decay, prior_weights)
+    c = jnp.asarray(np.asarray(prior_weights, np.float32)[pinned:])[None, :, None]  # (1, F, 1)
 
-    def smooth(x, prior, which):
-        out = smooth_paths(x, a0, b0)
-        for i, ((a, b), c) in enumerate(sets):
-            pulled = smooth_paths(x.at[:, pinned:].add(c * prior[:, pinned:]), a, b)  # y_F + c_F p_F
-            out = jnp.where((which == i)[:, None, None], pulled, out)
-        return out
+    def smooth(x, prior, use):
+        cold = smooth_paths(x, a0, b0)
+        pulled = smooth_paths(x.at[:, pinned:].add(c * prior[:, pinned:]), a1, b1)  # y_F + c_F p_F
+        return jnp.where(use[:, None, None], pulled, cold)
 
     return smooth
 

@@ -242,10 +242,9 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
                                   movable, scale, sched, settings) if guided else None)
         smooth = smoother
         if warm_on and query.prior_path is not None:
-            which = jnp.where(query.prior_mask & query.active & ~escaping, 0, -1)  # an escaping robot heads aside
+            use = rows(query.prior_mask & query.active & ~escaping)  # an escaping robot heads aside
             prior_n = (rows(query.prior_path) - start_r[:, None, :]) / scale
-            which_r = rows(which)
-            smooth = lambda x: prior_smooth(x, prior_n, which_r)  # noqa: E731
+            smooth = lambda x: prior_smooth(x, prior_n, use)  # noqa: E731
         if ramp_steps > 0:
             retime = rows(query.active & ~at_goal & ~escaping)  # an escaping robot steps aside at once
             speed_now = rows(jnp.linalg.norm(query.velocity, axis=-1))  # (R,) m/s

@@ -53,7 +53,7 @@ def test_prior_smoother_without_a_prior_is_the_pinned_smoother():
     x = jax.random.normal(jax.random.PRNGKey(0), (5, H, 2))
     prior = jax.random.normal(jax.random.PRNGKey(1), (5, H, 2))
     smooth = prior_smoother(H, PINS, LAM, 0.0, 3.0, warm_start_weights(H, PINS, WEIGHT, DECAY, H - K))
-    out = smooth(x, prior, jnp.full(5, -1, jnp.int32))
+    out = smooth(x, prior, jnp.zeros(5, bool))
     np.testing.assert_array_equal(np.asarray(out), np.asarray(pinned_smoother(H, PINS, LAM)(x)))
 
 
@@ -61,7 +61,7 @@ def test_a_straight_sample_on_its_own_straight_prior_is_unchanged():
     t = jnp.arange(H, dtype=jnp.float32)
     line = jnp.stack([0.1 * t, 0.03 * t], axis=-1)[None]  # (1, H, 2)
     smooth = prior_smoother(H, PINS, LAM, 0.0, 3.0, warm_start_weights(H, PINS, WEIGHT, DECAY, H - K))
-    np.testing.assert_allclose(np.asarray(smooth(line, line, jnp.zeros(1, jnp.int32))), np.asarray(line), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(smooth(line, line, jnp.ones(1, bool))), np.asarray(line), atol=1e-5)
 
 
 def test_the_prior_pulls_the_first_free_waypoints_and_keeps_the_pins():
@@ -69,7 +69,7 @@ def test_the_prior_pulls_the_first_free_waypoints_and_keeps_the_pins():
     prior = jnp.stack([0.1 * t, jnp.zeros(H)], axis=-1)[None]  # straight on at 1 m/s (dt 0.1)
     turning = prior.at[0, PINS:, 1].add(0.05 * (t[PINS:] - 1))  # the new sample veers off from waypoint 2
     smooth = prior_smoother(H, PINS, LAM, 0.0, 3.0, warm_start_weights(H, PINS, WEIGHT, DECAY, H - K))
-    warm = np.asarray(smooth(turning, prior, jnp.zeros(1, jnp.int32)))[0]
+    warm = np.asarray(smooth(turning, prior, jnp.ones(1, bool)))[0]
     cold = np.asarray(pinned_smoother(H, PINS, LAM)(turning))[0]
     np.testing.assert_array_equal(warm[:PINS], np.asarray(turning)[0, :PINS])
     off_warm, off_cold = np.abs(warm[PINS:8, 1]), np.abs(cold[PINS:8, 1])

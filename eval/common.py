@@ -40,6 +40,30 @@ def machine_with_load(info: dict) -> dict:
     return {**info, "loadavg_before": info.get("load_average_at_start"), "loadavg_after": load_average()}
 
 
+def run_cell(opt, folder_name: str, keep: str | None, config=None) -> tuple[dict, list | None, list | None]:
+    """One tuning cell: ``run_eval(opt)`` in ``keep/folder_name`` (kept, resumable) or a temporary
+    folder; returns (summary, 1-minute-load triple before, after)."""
+    import tempfile
+
+    from mrrd_jax.evaluation import run_eval
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cell = (Path(keep) if keep else Path(tmp)) / folder_name
+        before = load_average()
+        summary = run_eval(opt, cell, config=config, progress=False)
+        return summary, before, load_average()
+
+
+def upsert_row(out: str | Path, row: dict, ident: tuple[str, ...], command: str, machine: dict) -> None:
+    """Add ``row`` to the ``rows`` of the JSON file ``out``, replacing a row equal on the ``ident``
+    fields; written whole after every cell, so a killed sweep keeps what it finished."""
+    out = Path(out)
+    previous = json.loads(out.read_text()).get("rows", []) if out.exists() else []
+    key = lambda r: tuple(r.get(f) for f in ident)  # noqa: E731
+    kept = [r for r in previous if key(r) != key(row)]
+    write_json(out, {"rows": kept + [row], "command": command, "machine": machine_with_load(machine)})
+
+
 def describe_machine(info: dict, cpus: int | None = None) -> str:
     """One line naming the machine of a recorded machine block, for reports.
 

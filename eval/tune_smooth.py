@@ -20,7 +20,6 @@ import argparse
 import dataclasses
 import json
 import sys
-import tempfile
 from pathlib import Path
 
 import common
@@ -81,23 +80,16 @@ def main() -> None:
     machine = common.machine_info()  # at the start: its load average is the load before
     for name, overrides in variants:
         config = apply(base, overrides)
-        with tempfile.TemporaryDirectory() as tmp:
-            cell = (Path(args.keep) if args.keep else Path(tmp)) / f"{args.predictor}_{args.map}_{args.robots}_{name}"
-            load_before = common.load_average()
-            s = ev.run_eval(opt, cell, config=config, progress=False)
-            load_after = common.load_average()
+        s, load_before, load_after = common.run_cell(opt, f"{args.predictor}_{args.map}_{args.robots}_{name}",
+                                                     args.keep, config)
         row = {"variant": name, "overrides": overrides, "robots": args.robots, "predictor": args.predictor,
                "map": args.map, "seed": args.seed, "trials": args.trials, "safety": args.safety,
                **{k: s.get(k) for k in FIGURES},
                "loadavg_start": load_before[0] if load_before else None,
                "loadavg_end": load_after[0] if load_after else None}
         print(json.dumps(row), flush=True)
-        # written after every cell, so a killed sweep keeps what it finished
-        previous = json.loads(out.read_text()).get("rows", []) if out.exists() else []
-        ident = lambda r: (r["variant"], r["predictor"], r["robots"], r["map"], r["seed"], r.get("safety"))
-        kept = [r for r in previous if ident(r) != ident(row)]
-        common.write_json(out, {"rows": kept + [row], "command": " ".join(sys.argv),
-                                "machine": common.machine_with_load(machine)})
+        common.upsert_row(out, row, ("variant", "predictor", "robots", "map", "seed", "safety"), " ".join(sys.argv),
+                          machine)
 
 
 if __name__ == "__main__":

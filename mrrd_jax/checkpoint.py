@@ -184,6 +184,15 @@ def export_params(path: str | Path, params: Any, cfg: TrainedModelConfig, card: 
     path = Path(path).resolve()
     check_params_match(cfg, params, str(path))
     write_config(path, cfg)
+    write_weights(path, params, card)
+    return path
+
+
+def write_weights(path: str | Path, params: Any, card: dict | None = None) -> None:
+    """``path/params/`` (an orbax PyTree checkpoint of ``params``, replacing an earlier one), the
+    optional ``model_card.json``, then the manifest: what every exported directory holds beside its
+    config."""
+    path = Path(path)
     target = path / PARAMS_DIR
     if target.exists():
         import shutil
@@ -195,7 +204,6 @@ def export_params(path: str | Path, params: Any, cfg: TrainedModelConfig, card: 
     if card is not None:
         (path / CARD_FILE).write_text(json.dumps(card, indent=2, sort_keys=True))
     write_manifest(path)
-    return path
 
 
 def check_array_store(item_dir: str | Path) -> dict[str, tuple[int, ...]]:
@@ -297,10 +305,14 @@ def save_training_state(mngr: ocp.CheckpointManager, state: TrainState, history:
     mngr.wait_until_finished()
 
 
-def restore_training_state(mngr: ocp.CheckpointManager, cfg: TrainedModelConfig, where: Path) -> tuple[TrainState, list]:
-    """(state, history) of the latest step; CheckpointError naming ``where`` when unreadable."""
+def restore_training_state(mngr: ocp.CheckpointManager, cfg: TrainedModelConfig | None, where: Path,
+                           abstract: Any = None) -> tuple[TrainState, list]:
+    """(state, history) of the latest step; CheckpointError naming ``where`` when unreadable.
+
+    abstract: the shape tree of the stored state (None: the planner trainer's state for ``cfg``;
+    the predictor's trainer passes its own)."""
     step = mngr.latest_step()
-    abstract = jax.eval_shape(lambda: init_state(cfg))
+    abstract = jax.eval_shape(lambda: init_state(cfg)) if abstract is None else abstract
     try:
         stored = check_array_store(Path(mngr.directory) / str(step) / "state")
     except Exception as exc:

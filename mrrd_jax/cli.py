@@ -45,6 +45,40 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _add_train_predictor(sub) -> None:
+    p = sub.add_parser("train-predictor", help="train the learned human motion predictor on ETH/UCY (orbax checkpoints, resumable)")
+    p.add_argument("--data", default=None, help="ETH/UCY data folder laid out like shared/data/eth_ucy (default: MRRD_DATA or ../shared/data/eth_ucy)")
+    p.add_argument("--out", default="runs/predictor", help="run directory (checkpoints, config, loss curve); rerun to resume")
+    p.add_argument("--protocol", default="planner", choices=("planner", "standard"),
+                   help="planner: 0.1 s, 10 observed / 32 predicted, trained on eth, hotel, zara3, uni_examples (the bundled "
+                        "predictor); standard: the ETH/UCY benchmark, 0.4 s, 8 / 12, leave --test-scene out")
+    p.add_argument("--test-scene", default=None, choices=("eth", "hotel", "univ", "zara1", "zara2"),
+                   help="standard protocol: the scene left out of training")
+    p.add_argument("--decoder", default="latent", choices=("latent", "multihead"))
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps (default: PredictorTrainConfig.steps)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--export", default=None, help="also export the final EMA weights as a predictor directory with a model card")
+    p.add_argument("--no-resume", action="store_true", help="start from scratch even if --out holds checkpoints")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def cmd_train_predictor(args) -> int:
+    from mrrd_jax.predictor_train import run_training
+
+    if args.steps is not None and args.steps < 1:
+        raise _usage_error(f"--steps must be >= 1, got {args.steps}")
+    if args.protocol == "standard" and args.test_scene is None:
+        raise _usage_error("--protocol standard needs --test-scene (the scene left out)")
+    if args.protocol == "planner" and args.test_scene is not None:
+        raise _usage_error("--test-scene belongs to --protocol standard")
+    _check_writable(args.out)
+    summary = run_training(args.data, args.out, protocol=args.protocol, test_scene=args.test_scene, decoder=args.decoder,
+                           steps=args.steps, seed=args.seed, export=args.export, resume=not args.no_resume,
+                           progress=not args.no_progress)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def _add_demo(sub) -> None:
     p = sub.add_parser("demo", help="one full trial on the bundled defaults: metrics table, demo.gif, metrics.json")
     p.add_argument("--out", default="mrrd_demo", help="output folder (default ./mrrd_demo)")
@@ -187,6 +221,7 @@ def cmd_plot(args) -> int:
 # the line main prints to stderr before the slow imports of these commands
 _STARTING = {
     "train": "loading JAX and the training data",
+    "train-predictor": "loading JAX and building the ETH/UCY examples",
     "demo": "loading JAX and the planner (then the scene, and compiling: a minute or more on CPU)",
     "bench": "loading JAX (then one compile per measured program)",
     "eval": "loading JAX and the planner (then the scenes, and compiling: a minute or more on CPU)",
@@ -198,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="mrrd-jax", description="JAX Multi-Robot Rolling Diffusion")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
+    _add_train_predictor(sub)
     _add_demo(sub)
     _add_bench(sub)
     _add_eval(sub)
@@ -217,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     from mrrd_jax.eval_plots import EvalFolderError
     from mrrd_jax.evaluation import EvalError
 
-    commands = {"train": cmd_train, "demo": cmd_demo, "bench": cmd_bench, "eval": cmd_eval, "plot": cmd_plot}
+    commands = {"train": cmd_train, "train-predictor": cmd_train_predictor, "demo": cmd_demo, "bench": cmd_bench, "eval": cmd_eval, "plot": cmd_plot}
     try:
         return commands[args.command](args)
     except (DataError, CheckpointError, ConfigError, InputError, CrowdError, MapError, ScenarioError, EvalError,

@@ -22,7 +22,9 @@ PLANNERS = ("mrrd", "mrrd_sequential", "cobl", "orca")  # --planner (baselines: 
 MRRD_PLANNERS = ("mrrd", "mrrd_sequential")  # the planners that run the diffusion model
 CROWDS = ("ucy", "social_force")  # --crowd
 # the predictors mrrd_jax.world.predictors ships (its registry may hold more: register_predictor)
-BUILTIN_PREDICTORS = ("perfect", "constant_velocity")
+# ("learned", "learned_samples": the bundled ETH/UCY predictor of mrrd_jax.world.learned, its point
+# prediction and its 6 hypotheses per human; the weights are loaded on first use)
+BUILTIN_PREDICTORS = ("perfect", "constant_velocity", "learned", "learned_samples")
 # --scene: the ETH/UCY recordings a --crowd ucy replay can use (registered in mrrd_jax.data.eth_ucy.SCENES;
 # the default evaluation mix is its EVAL_SCENES: zara1, zara2, univ)
 REPLAY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
@@ -222,6 +224,11 @@ class SamplerConfig:
     #                         faster than any walker in the training data.
     prediction_margin_rate: float = 0.0  # m/s; feasibility asks for the robot-human distance plus this rate times
     #                                      the look-ahead time (an uncertain prediction: constant_velocity)
+    human_hypotheses: int = 1  # K: the predicted humans are K hypotheses per human, rows sample-major (row s * M + i,
+    #                            the "learned" predictor's layout); used by human_collision_share only
+    human_collision_share: float = 0.0  # with K > 1: a sample collides with a human when MORE than this share of
+    #                                     its K hypotheses come within the collision distance (0: any one, the
+    #                                     union of the hypotheses; 0.5: a majority). Guidance costs every row.
     escape_distance: float = 1.0  # m; a robot at its goal that a predicted human would walk into samples
     #                               toward a point this far aside of the human's line (0: sample toward the goal)
 
@@ -240,6 +247,10 @@ class SamplerConfig:
             raise ConfigError(f"sampler.prediction_margin_rate must be >= 0 m/s, got {self.prediction_margin_rate}")
         if not self.escape_distance >= 0.0:
             raise ConfigError(f"sampler.escape_distance must be >= 0 m, got {self.escape_distance}")
+        if isinstance(self.human_hypotheses, bool) or not isinstance(self.human_hypotheses, int) or self.human_hypotheses < 1:
+            raise ConfigError(f"sampler.human_hypotheses must be an int >= 1, got {self.human_hypotheses!r}")
+        if not 0.0 <= self.human_collision_share < 1.0:
+            raise ConfigError(f"sampler.human_collision_share must be in [0, 1), got {self.human_collision_share!r}")
         if self.samples < 1:
             raise ConfigError(f"sampler.samples must be >= 1, got {self.samples}")
         if self.steps < 1:
@@ -258,16 +269,9 @@ class SamplerConfig:
             raise ConfigError(f"sampler.human_top_m must be >= 1, got {self.human_top_m}")
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainedModelConfig:
-    """Everything needed to rebuild a trained model: stored as JSON next to every checkpoint.
-
-    (Not to be confused with :class:`PlanConfig`, the settings of one planning call.)
-    """
-
-    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
-    diffusion: DiffusionConfig = dataclasses.field(default_factory=DiffusionConfig)
-    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+class _JsonSections:
+    """to_dict / to_json / from_dict / from_json of a config made of config sections (each field a
+    dataclass with a default factory): what is stored as JSON beside trained weights."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -276,16 +280,28 @@ class TrainedModelConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, data: dict, where: str = "config") -> "TrainedModelConfig":
+    def from_dict(cls, data: dict, where: str = "config"):
         return _sections_from_dict(cls, data, where)
 
     @classmethod
-    def from_json(cls, text: str, where: str = "config") -> "TrainedModelConfig":
+    def from_json(cls, text: str, where: str = "config"):
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ConfigError(f"{where}: not valid JSON ({exc})") from exc
         return cls.from_dict(data, where)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainedModelConfig(_JsonSections):
+    """Everything needed to rebuild a trained model: stored as JSON next to every checkpoint.
+
+    (Not to be confused with :class:`PlanConfig`, the settings of one planning call.)
+    """
+
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    diffusion: DiffusionConfig = dataclasses.field(default_factory=DiffusionConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
 
 
 def replace(cfg: T, **changes: Any) -> T:
@@ -399,6 +415,78 @@ class PlanConfig:
     def from_dict(cls, data: dict, where: str = "config") -> "PlanConfig":
         """Inverse of :meth:`to_dict`; missing sections and fields take their defaults."""
         return _sections_from_dict(cls, data, where)
+
+
+PREDICTOR_DECODERS = ("latent", "multihead")  # PredictorModelConfig.decoder
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictorModelConfig:
+    """The learned human motion predictor's network (``mrrd_jax.world.learned``)."""
+
+    obs_steps: int = 10  # observed positions per human (the current one included)
+    pred_steps: int = 32  # predicted positions after the current one
+    dt: float = 0.1  # s, spacing of observed and predicted positions
+    neighbours: int = 8  # nearest other humans (present now, within neighbour_radius) fed to the encoder
+    neighbour_radius: float = 4.0  # m
+    hidden: int = 128  # width of every hidden layer
+    latent: int = 16  # size of the latent z of the "latent" decoder
+    decoder: str = "latent"  # "latent": z ~ N(0, I) decoded with the history (best-of-K loss); "multihead": `heads` fixed hypotheses
+    heads: int = 20  # hypotheses of the "multihead" decoder
+    position_scale: float = 2.0  # m, network inputs and outputs are divided by this
+    heading_speed: float = 0.2  # m/s, below it a human's frame is not rotated to its heading
+
+    def __post_init__(self):
+        for name in ("obs_steps", "pred_steps", "neighbours", "hidden", "latent", "heads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"predictor.model.{name} must be an int >= 1, got {value!r}")
+        if self.obs_steps < 2:
+            raise ConfigError(f"predictor.model.obs_steps must be >= 2 (a velocity needs two), got {self.obs_steps}")
+        for name in ("dt", "neighbour_radius", "position_scale"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+                raise ConfigError(f"predictor.model.{name} must be > 0, got {value!r}")
+        if self.decoder not in PREDICTOR_DECODERS:
+            raise ConfigError(f"predictor.model.decoder must be one of {PREDICTOR_DECODERS}, got {self.decoder!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictorTrainConfig:
+    """Optimisation settings of ``mrrd_jax.predictor_train``."""
+
+    steps: int = 6000
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    warmup_steps: int = 200
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    samples: int = 20  # K of the best-of-K (variety) loss of the latent decoder
+    point_weight: float = 1.0  # weight of the point prediction's displacement loss
+    short_history: float = 0.2  # probability that an example's history is cut to 1 .. obs_steps - 1 steps
+    flip: bool = True  # mirror half of the examples (left-right): walking has no handedness to learn
+    seed: int = 0
+    log_every: int = 100
+    val_every: int = 500
+    checkpoint_every: int = 1000
+    max_to_keep: int = 2
+
+    def __post_init__(self):
+        for name in ("steps", "batch_size", "samples", "log_every", "val_every", "checkpoint_every", "max_to_keep"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"predictor.train.{name} must be an int >= 1, got {value!r}")
+        if not 0.0 <= self.short_history <= 1.0:
+            raise ConfigError(f"predictor.train.short_history must be in [0, 1], got {self.short_history!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictorConfig(_JsonSections):
+    """Everything needed to rebuild a trained predictor: stored as JSON next to its weights."""
+
+    model: PredictorModelConfig = dataclasses.field(default_factory=PredictorModelConfig)
+    train: PredictorTrainConfig = dataclasses.field(default_factory=PredictorTrainConfig)
 
 
 MOTIONS = ("default", "smooth")  # the execution presets of ``mrrd-jax eval --motion``

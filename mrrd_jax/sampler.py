@@ -124,10 +124,25 @@ def sampling_steps(cfg: SamplerConfig, pcfg: TrainedModelConfig) -> int:
 def human_collisions(paths: jax.Array, scene: SceneInputs, cfg: SamplerConfig, world: WorldConfig) -> jax.Array:
     """(R,) bool: each path (R, H, 2) m comes closer to a predicted human than the robot-human
     collision distance plus the growing prediction margin (``cfg.prediction_margin_rate`` m/s of
-    look-ahead), at steps and sub-steps."""
+    look-ahead), at steps and sub-steps. With ``cfg.human_hypotheses`` = K > 1 and a
+    ``cfg.human_collision_share`` above 0, a human counts only when more than that share of its K
+    hypothesis rows are that close."""
     growth = cfg.prediction_margin_rate * world.dt  # m per waypoint step
-    return jax.vmap(lambda p: robot_human_collision(
-        p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth))(paths)
+    k = cfg.human_hypotheses
+    if k == 1 or cfg.human_collision_share == 0.0:  # any row: one prediction per human, or the union of hypotheses
+        return jax.vmap(lambda p: robot_human_collision(
+            p, scene.humans, scene.human_mask, world.robot_human_distance, world.substeps, growth))(paths)
+    rows = scene.humans.shape[0]
+    if rows % k:
+        raise ValueError(f"sampler.human_hypotheses = {k} does not divide the {rows} predicted human rows")
+
+    def collides(p):  # a human counts when more than the share of its hypotheses are hit
+        d = jax.vmap(lambda h, m: robot_human_min_distance(p, h[None], m[None], world.substeps, growth))(
+            scene.humans, scene.human_mask)  # (K*M,) m
+        hit = (d < world.robot_human_distance).reshape(k, rows // k)
+        return jnp.any(jnp.mean(hit.astype(jnp.float32), axis=0) > cfg.human_collision_share)
+
+    return jax.vmap(collides)(paths)
 
 
 def check_samples(flat: jax.Array, scene: SceneInputs, centres: jax.Array, times: jax.Array, cmask: jax.Array,

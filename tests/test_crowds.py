@@ -336,7 +336,7 @@ def test_constant_velocity_entry_and_absence():
 
 def test_get_predictor():
     assert get_predictor("perfect") is predict_perfect
-    assert set(PREDICTORS) == {"perfect", "constant_velocity"}
+    assert set(PREDICTORS) == {"perfect", "constant_velocity", "learned", "learned_samples"}
     with pytest.raises(ValueError, match="unknown predictor 'oracle'"):
         get_predictor("oracle")
     with pytest.raises(ValueError, match="horizon"):

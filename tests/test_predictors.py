@@ -105,7 +105,7 @@ def test_the_rollout_plans_on_exactly_what_the_predictor_returns_and_overwrite_r
 def test_unknown_names_list_the_registered_ones():
     register_predictor("stand_still", stand_still)
     for call in (lambda: get_predictor("nope"), lambda: make_rollout(follow_human_zero, WORLD, "nope")):
-        with pytest.raises(ValueError, match=r"unknown predictor 'nope'; registered: constant_velocity, perfect, "
+        with pytest.raises(ValueError, match=r"unknown predictor 'nope'; registered: constant_velocity, learned, learned_samples, perfect, "
                                              r"stand_still \(add one with"):
             call()
     unregister_predictor("stand_still")
@@ -120,11 +120,19 @@ def test_bad_registrations_are_refused():
         register_predictor("", stand_still)
     with pytest.raises(ValueError, match="must be callable"):
         register_predictor("x", 3)
-    with pytest.raises(ValueError, match=r"must return \(positions \(M, H, 2\) float32, present \(M, H\) bool\)"):
+    with pytest.raises(ValueError, match=r"must return \(positions \(R, H, 2\) float32, present \(R, H\) bool\)"):
         register_predictor("flat", lambda crowd, t0, h: (crowd.positions[:, :h, 0], crowd.present[:, :h]))
+    with pytest.raises(ValueError, match="R = M or K \\* M"):  # rows must be whole hypotheses per human
+        register_predictor("ragged", lambda crowd, t0, h: (crowd.positions[:-1, :h], crowd.present[:-1, :h]))
     with pytest.raises(ValueError, match="with a traced t0 failed"):
         register_predictor("python_int", lambda crowd, t0, h: (crowd.positions[:, int(t0):int(t0) + h],
                                                                crowd.present[:, int(t0):int(t0) + h]))
     with pytest.raises(ValueError, match="built-in"):
         unregister_predictor("constant_velocity")
-    assert set(PREDICTORS) == {"perfect", "constant_velocity"}
+    assert set(PREDICTORS) == {"perfect", "constant_velocity", "learned", "learned_samples"}
+
+
+def test_hypotheses_as_rows_are_accepted():
+    fn = lambda crowd, t0, h: (jnp.tile(crowd.positions[:, :h], (3, 1, 1)), jnp.tile(crowd.present[:, :h], (3, 1)))  # noqa: E731
+    register_predictor("three_hypotheses", fn)
+    assert get_predictor("three_hypotheses") is fn

@@ -2,8 +2,14 @@
 
 Every predictor has the signature ``predict(crowd, t0, horizon) -> (positions, present)``
 with crowd positions (M, T, 2), a current step t0 (may be traced) and a static horizon
-H; it returns positions (M, H, 2) m and present (M, H) bool, where index 0 is the current
-step t0. Only information up to step t0 is used, except by the oracle `predict_perfect`.
+H; it returns positions (R, H, 2) m and present (R, H) bool, where index 0 is the current
+step t0 and R is M, or K * M for a predictor that gives K hypotheses per human (sample-major:
+row s * M + i is hypothesis s of human i; the planner treats every row as a human to avoid).
+Only information up to step t0 is used, except by the oracle `predict_perfect`.
+
+Built in: "perfect" (the oracle), "constant_velocity", "learned" (the point prediction of the
+bundled ETH/UCY predictor of :mod:`mrrd_jax.world.learned`) and "learned_samples" (its 6
+hypotheses per human as rows); the weights are read on first use.
 
 Rollouts look predictors up by name in ``PREDICTORS``; :func:`register_predictor` adds your own
 (pure and jittable, same signature) and :func:`get_predictor` lists the registered names when a
@@ -97,9 +103,25 @@ def predict_constant_velocity(
     return positions, present
 
 
+def predict_learned(crowd: Crowd, t0: jax.Array | int, horizon: int) -> tuple[jax.Array, jax.Array]:
+    """The bundled learned predictor's point prediction (:func:`mrrd_jax.world.learned.predict_learned`)."""
+    from mrrd_jax.world.learned import predict_learned as bundled
+
+    return bundled(crowd, t0, horizon)
+
+
+def predict_learned_samples(crowd: Crowd, t0: jax.Array | int, horizon: int) -> tuple[jax.Array, jax.Array]:
+    """Its 6 hypotheses per human, rows (6 M, H, 2) (:func:`mrrd_jax.world.learned.predict_learned_samples`)."""
+    from mrrd_jax.world.learned import predict_learned_samples as bundled
+
+    return bundled(crowd, t0, horizon)
+
+
 PREDICTORS: dict[str, Predictor] = {
     "perfect": predict_perfect,
     "constant_velocity": predict_constant_velocity,
+    "learned": predict_learned,
+    "learned_samples": predict_learned_samples,
 }
 BUILTIN = tuple(PREDICTORS)  # cannot be replaced ("perfect" also names the reactive crowd's exact forecast)
 
@@ -122,7 +144,8 @@ def register_predictor(name: str, fn: Predictor, *, overwrite: bool = False, che
     horizon H a static Python int; it returns positions (M, H, 2) float32 m and present (M, H)
     bool, index 0 being step t0. Use only steps <= t0 (anything later is the future; only the
     oracle "perfect" reads it). With a reactive crowd (``Scenario.reactive``) the crowd passed is
-    the track recorded so far (steps after t0 hold the last position).
+    the track recorded so far (steps after t0 hold the last position). A predictor may return
+    K hypotheses per human as K * M rows, sample-major (see the module docstring).
 
     overwrite: replace an earlier registration of ``name`` (the built-ins cannot be replaced).
     check: trace ``fn`` once on a small crowd (``jax.eval_shape``: nothing runs) and refuse it
@@ -160,9 +183,11 @@ def _check_predictor(name: str, fn: Predictor, humans: int = 3, steps: int = 8, 
     except Exception as exc:  # noqa: BLE001 - any failure to trace is the user's predictor's
         raise ValueError(f"register_predictor({name!r}): calling fn(crowd, t0, {horizon}) on a crowd of {humans} "
                          f"humans x {steps} steps with a traced t0 failed: {type(exc).__name__}: {exc}") from exc
-    want = (((humans, horizon, 2), jnp.float32), ((humans, horizon), jnp.bool_))
     pair = isinstance(out, (tuple, list)) and len(out) == 2 and all(hasattr(o, "shape") for o in out)
     got = tuple((tuple(o.shape), o.dtype) for o in out) if pair else None
-    if got is None or any(g[0] != w[0] or g[1] != w[1] for g, w in zip(got, want)):
-        raise ValueError(f"register_predictor({name!r}): fn(crowd, t0, H) must return (positions (M, H, 2) float32, "
-                         f"present (M, H) bool); for M = {humans}, H = {horizon} it returned {got or type(out).__name__}")
+    rows = got[0][0][0] if got and len(got[0][0]) == 3 else 0
+    want = (((rows, horizon, 2), jnp.float32), ((rows, horizon), jnp.bool_))
+    if got is None or rows < humans or rows % humans or any(g[0] != w[0] or g[1] != w[1] for g, w in zip(got, want)):
+        raise ValueError(f"register_predictor({name!r}): fn(crowd, t0, H) must return (positions (R, H, 2) float32, "
+                         f"present (R, H) bool) with R = M or K * M; for M = {humans}, H = {horizon} it returned "
+                         f"{got or type(out).__name__}")

@@ -1,0 +1,82 @@
+"""Learned vs constant-velocity prediction (issue 13), cell by cell, at the same safety setting.
+
+    python eval/compare_learned.py [--tables eval/results/tables] [--out eval/results/tables/COMPARISON_learned.md]
+
+Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``):
+``mrrd/<predictor>/safety_<on|off>_k16_ucy/`` for the learned, constant-velocity and perfect
+predictors, and marks for each learned cell whether the issue's planning target holds there (R-H
+lower than with constant velocity and SR not lower). A cell not run yet prints "-".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import common
+from compare_safety import CELLS
+
+COLUMNS = (("rh", "R-H", 2), ("rh_full", "R-H full", 2), ("rh_seen", "R-H seen", 2), ("sr", "SR", 2), ("rr", "R-R", 2),
+           ("ro", "R-O", 2), ("gr", "GR (m)", 2), ("arrival", "arrived", 2), ("tp", "T_P (s)", 2),
+           ("frac_over_budget", "over budget", 2))
+PREDICTORS = ("learned", "constant_velocity", "perfect")
+
+
+def load(tables: Path, predictor: str, safety: str, cell: str) -> dict | None:
+    f = tables / "mrrd" / predictor / f"safety_{safety}_k16_ucy" / cell / "summary.json"
+    return json.loads(f.read_text()) if f.exists() else None
+
+
+def fmt(s, key, nd):
+    return "-" if s is None or s.get(key) is None else f"{s[key]:.{nd}f}"
+
+
+def verdict(learned, cv) -> str:
+    if learned is None or cv is None:
+        return "-"
+    return "yes" if learned["rh"] < cv["rh"] and learned["sr"] >= cv["sr"] else "no"
+
+
+def table(tables: Path, safety: str) -> tuple[list[str], int, int]:
+    lines = ["| cell | predictor | " + " | ".join(c[1] for c in COLUMNS) + " | target met |",
+             "|---|---|" + "---:|" * len(COLUMNS) + "---|"]
+    met = done = 0
+    for cell, label in CELLS:
+        rows = {p: load(tables, p, safety, cell) for p in PREDICTORS}
+        v = verdict(rows["learned"], rows["constant_velocity"])
+        met += v == "yes"
+        done += v != "-"
+        for p in PREDICTORS:
+            lines.append(f"| {label} | {p.replace('_', ' ')} | " + " | ".join(fmt(rows[p], k, nd) for k, _, nd in COLUMNS)
+                         + f" | {v if p == 'learned' else ''} |")
+    return lines, met, done
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tables", default=str(common.RESULTS / "tables"))
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    tables = Path(args.tables)
+    out = Path(args.out) if args.out else tables / "COMPARISON_learned.md"
+    text = ["# Learned vs constant-velocity prediction, cell by cell", "",
+            "50 trials per cell, evaluation seed 0, the paper's Tables I-IV cells, UCY replay (zara1, zara2, univ: "
+            "scenes the bundled predictor never trained on), K = 16 steps executed per plan. learned: "
+            "`--predictor learned` (the bundled predictor's point prediction, mrrd_jax.world.learned; prediction "
+            "margin 0.2 m/s with the safety layer off, 0 with it on, as for constant velocity: "
+            "mrrd_jax.evaluation.PREDICTION_MARGIN_RATE[_WITH_SAFETY]); perfect: the oracle, for reference. R-H / SR in the paper's window (until the "
+            "last robot arrives), R-H full over the whole timeline, R-H seen: collisions with humans seen for more "
+            "than 0.2 s. Target met: R-H lower than with constant velocity and SR not lower (issue 13). T_P grows "
+            "with the machine's load (each folder's machine_load.json).", ""]
+    for safety in ("on", "off"):
+        lines, met, done = table(tables, safety)
+        text += [f"## Safety layer {safety}", "", f"Target met in {met} of {done} cells run.", ""] + lines + [""]
+    text += ["Regenerate: `python eval/compare_learned.py`."]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(text) + "\n")
+    print(out)
+
+
+if __name__ == "__main__":
+    main()

@@ -9,12 +9,13 @@
    ``train/train_predictors.sh``) on every window of the left-out scene with all 20 positions
    recorded. ADE / FDE (m) of: constant velocity (velocity of the last two observed positions);
    constant velocity with sampled noise, best of 20 (the heading turned by N(0, sigma) and the
-   speed scaled by exp(N(0, 0.2)); sigma chosen on the fold's validation split, never the test
-   scene); the learned point prediction; one learned sample (the first of the key's draws); the
+   speed scaled by exp(N(0, 0.2)), no noise at all at sigma 0; sigma chosen on the fold's
+   validation split, never the test scene); the learned point prediction; one learned sample (the first of the key's draws); the
    best of 20 learned samples.
 2. **Planner horizon** (0.1 s, 10 observed / 32 predicted): the bundled predictor on every example
    of the evaluation scenes zara1, zara2, univ (never seen in its training), same columns plus the
-   best of the 6 hypotheses the planner uses.
+   best of the 6 hypotheses the planner uses. On this interpolated grid the inputs carry some
+   recorded future for every predictor alike (see mrrd_jax.world.learned, "Interpolated inputs").
 3. **Cost**: the bundled "learned" predictor (``make_learned_predictor``, jitted, rule "samples")
    on a crowd of 40 humans for K = 6 and 20: median wall time per horizon over 50 calls, compile
    reported apart, the 1-minute load before and after.

@@ -170,26 +170,40 @@ def _pad_rows(a: jax.Array, rows: int, fill=0) -> jax.Array:
     return a if extra == 0 else jnp.concatenate([a, jnp.full((extra,) + a.shape[1:], fill, a.dtype)], axis=0)
 
 
-def pad_state(state: SegmentState, robots: int | None = None, humans: int | None = None) -> SegmentState:
+def pad_state(state: SegmentState, robots: int | None = None, humans: int | None = None,
+              hypotheses: int = 1) -> SegmentState:
     """``state`` padded to ``robots`` robot and ``humans`` human slots (None: the bucket of its count).
 
     Padding robots sit at the origin with robot_mask False; padding humans are absent at every
     step (human_mask False). The real robots keep their slots 0..N-1 and their ids, so their
     samples are unchanged. InputError when a capacity is smaller than what the state holds.
+    hypotheses: K > 1 when the human rows are K hypotheses per human, sample-major
+    (``SamplerConfig.human_hypotheses``): each of the K blocks is padded on its own, so row
+    s * M' + i stays hypothesis s of human i (``humans`` is then the total, K x M').
     """
     n, m = state.positions.shape[0], state.humans.shape[0]
+    k = int(hypotheses)
+    if k < 1 or m % k:
+        raise InputError(f"humans: {m} rows are not {k} hypotheses per human (sampler.human_hypotheses)")
+    if humans is not None and int(humans) % k:
+        raise InputError(f"humans: capacity {humans} is not a multiple of the {k} hypotheses per human")
     robots = robot_capacity(n) if robots is None else int(robots)
-    humans = human_capacity(m) if humans is None else int(humans)
+    per_block = human_capacity(m // k) if humans is None else int(humans) // k
     if robots < n:
         raise InputError(f"robots: capacity {robots} is smaller than the state's {n} robot slots")
-    if humans < m:
-        raise InputError(f"humans: capacity {humans} is smaller than the state's {m} human slots")
+    if per_block * k < m:
+        raise InputError(f"humans: capacity {per_block * k} is smaller than the state's {m} human slots")
     prior = {} if state.prior_path is None else {"prior_path": _pad_rows(state.prior_path, robots),
                                                    "prior_mask": _pad_rows(state.prior_mask, robots, False)}
+
+    def blocks(a, fill=0):  # (K*M, ...) -> (K*M', ...), each hypothesis block padded
+        parts = jnp.split(a, k, axis=0) if k > 1 else [a]
+        return jnp.concatenate([_pad_rows(b, per_block, fill) for b in parts], axis=0)
+
     return state.replace(
         positions=_pad_rows(state.positions, robots), velocities=_pad_rows(state.velocities, robots),
         goals=_pad_rows(state.goals, robots), robot_mask=_pad_rows(state.robot_mask, robots, False),
-        humans=_pad_rows(state.humans, humans), human_mask=_pad_rows(state.human_mask, humans, False), **prior,
+        humans=blocks(state.humans), human_mask=blocks(state.human_mask, False), **prior,
     )
 
 
@@ -322,7 +336,8 @@ def _prepare(state: SegmentState, planner, config, search: SearchFactory | None,
     if sequential_root and search is not None:
         raise ConfigError("sequential_root=True is the conflict-based search's ablation; it takes no search=")
     progs = _programs(planner.graphdef, planner.config, _search_config(config), search)
-    return config, planner, progs, (pad_state(state) if pad else state)
+    k = config.sampler.human_hypotheses if config.sampler.human_collision_share > 0 else 1
+    return config, planner, progs, (pad_state(state, hypotheses=k) if pad else state)
 
 
 def _shape_key(state: SegmentState, sequential_root: bool) -> tuple:

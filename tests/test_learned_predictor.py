@@ -23,7 +23,7 @@ from mrrd_jax.checkpoint import CheckpointError
 from mrrd_jax.config import ConfigError, PredictorConfig, PredictorModelConfig, PredictorTrainConfig
 from mrrd_jax.data.motion import (EVAL_SCENES, STANDARD_SCENES, SceneGrid, build_examples, protocol_splits)
 from mrrd_jax.world.crowds import Crowd
-from mrrd_jax.world.learned import (BUNDLED_DIR, Observation, create_predictor, export_predictor, load_predictor,
+from mrrd_jax.world.learned import (BUNDLED_DIR, create_predictor, export_predictor, load_predictor,
                                     make_learned_predictor, observe, predict, predictor_graphdef)
 from mrrd_jax.world.predictors import PREDICTORS, get_predictor
 
@@ -81,6 +81,27 @@ def test_neighbours_are_the_nearest_present_humans_nearest_first():
     assert not obs.neighbour_mask[3].any()  # an absent human has no neighbours
     far = dataclasses.replace(TINY, neighbour_radius=0.5)
     assert not observe(crowd.positions, crowd.present, 22, far).neighbour_mask.any()
+
+
+def test_neighbour_slots_are_padded_when_there_are_few_humans():
+    crowd = walkers()
+    two = observe(crowd.positions[:2], crowd.present[:2], 22, TINY)  # 2 humans, 3 neighbour slots
+    assert two.neighbours.shape == (2, TINY.neighbours, TINY.obs_steps, 2)
+    np.testing.assert_allclose(two.neighbours[0, 0, -1], crowd.positions[1, 22], atol=1e-6)
+    assert two.neighbour_mask[0, 0].all() and not two.neighbour_mask[0, 1:].any()
+    one = observe(crowd.positions[:1], crowd.present[:1], 22, TINY)
+    assert one.neighbours.shape == (1, TINY.neighbours, TINY.obs_steps, 2) and not one.neighbour_mask.any()
+    none = observe(crowd.positions[:0], crowd.present[:0], 22, TINY)
+    assert none.neighbours.shape == (0, TINY.neighbours, TINY.obs_steps, 2)
+
+
+def test_a_model_on_another_time_step_is_refused_and_typed_keys_work():
+    standard = dataclasses.replace(TINY_CFG, model=dataclasses.replace(TINY, dt=0.4))
+    with pytest.raises(ValueError, match="dt = 0.4 s"):
+        make_learned_predictor(standard, tiny_params(), key=KEY)
+    typed = make_learned_predictor(TINY_CFG, tiny_params(), key=jax.random.key(0), samples=2)
+    raw = make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, samples=2)
+    np.testing.assert_array_equal(np.asarray(typed(walkers(), 22, 8)[0]), np.asarray(raw(walkers(), 22, 8)[0]))
 
 
 def test_examples_hold_the_recorded_future():
@@ -153,6 +174,10 @@ def test_rollout_predictor_rows_are_hypotheses_and_absent_humans_stay_absent():
     assert positions.shape == (12, 12, 2) and present.shape == (12, 12)
     np.testing.assert_array_equal(np.asarray(present[:, 0]), np.tile([True, True, True, False], 3))
     np.testing.assert_allclose(positions[4 * 2 + 0, 0], crowd.positions[0, 22])  # row s * M + i starts at human i
+    obs = observe(crowd.positions, crowd.present, 22, TINY)
+    _, many = predict(predictor_graphdef(TINY), tiny_params(), obs, key=jax.random.fold_in(KEY, 22), samples=3)
+    for s_, i in ((0, 1), (2, 0), (1, 2)):  # row s * M + i holds sample s of human i
+        np.testing.assert_allclose(positions[4 * s_ + i, 1 : TINY.pred_steps + 1], many[s_, i], atol=1e-5)
     point, pp = make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, rule="point")(crowd, 22, 5)
     assert point.shape == (4, 5, 2) and pp.shape == (4, 5)
     with pytest.raises(ValueError, match="rule must be one of"):
@@ -306,8 +331,6 @@ def test_training_reduces_the_error_on_straight_walkers():
         state, _ = step(state, data)
     after = evaluate(state.params, data)
     assert after["point_ade"] < before["point_ade"] and after["best_ade"] < before["best_ade"]
-    assert isinstance(Observation(*[getattr(data, f) for f in ("history", "history_mask", "neighbours", "neighbour_mask")]),
-                      Observation)
 
 
 def test_collision_share_counts_a_human_only_when_enough_hypotheses_are_hit():
@@ -332,6 +355,24 @@ def test_collision_share_counts_a_human_only_when_enough_hypotheses_are_hit():
                          SamplerConfig(human_hypotheses=2, human_collision_share=0.5), world)
     with pytest.raises(ConfigError, match="human_collision_share"):
         SamplerConfig(human_collision_share=1.0)
+
+
+def test_padding_keeps_each_hypothesis_block_together():
+    from mrrd_jax.segment import SegmentState, pad_state
+    from mrrd_jax.validation import InputError
+
+    h = 32
+    k, m = 3, 5  # 15 rows, sample-major
+    humans = np.arange(k * m, dtype=np.float32)[:, None, None] * np.ones((1, h, 2), np.float32)
+    state = SegmentState.create(positions=[[0.0, 0.0]], goals=[[5.0, 0.0]], humans=humans)
+    padded = pad_state(state, hypotheses=k)
+    per = padded.humans.shape[0] // k
+    assert padded.humans.shape[0] == k * 16
+    for s_ in range(k):  # block s holds hypothesis s of humans 0..m-1, then absent padding
+        np.testing.assert_array_equal(np.asarray(padded.humans[s_ * per : s_ * per + m, 0, 0]), np.arange(m) + s_ * m)
+        assert not np.asarray(padded.human_mask[s_ * per + m : (s_ + 1) * per]).any()
+    with pytest.raises(InputError, match="not 2 hypotheses per human"):
+        pad_state(state, hypotheses=2)
 
 
 def test_the_evaluation_plans_each_learned_predictor_with_its_rule():

@@ -7,7 +7,8 @@ human's own frame: origin at its current position, x along its current heading (
 below ``heading_speed``), divided by ``position_scale``.
 
 **What it says.** ``pred_steps`` future positions, as a residual on the constant-velocity
-extrapolation (so a network that outputs zeros is the constant-velocity predictor):
+extrapolation (so a network that outputs zeros is the constant-velocity predictor for humans
+faster than ``heading_speed``, and a standstill for slower ones):
 
 - a *point* prediction (one head, trained on the mean displacement error), the predictor's
   single answer;
@@ -15,6 +16,13 @@ extrapolation (so a network that outputs zeros is the constant-velocity predicto
   with the best-of-K ("variety") loss of Social GAN (Gupta et al., CVPR 2018) without its
   discriminator; with ``decoder="multihead"``, ``heads`` fixed hypotheses trained winner-takes-all
   (the multiple-choice loss of Guzman-Rivera et al., NeurIPS 2012), K of them drawn by the key.
+
+**Interpolated inputs.** On the 0.1 s grid the recordings (2.5 Hz) are a cubic Hermite spline
+whose tangents are central differences, so a position between two samples depends on the next
+recorded sample as well: histories there carry up to 0.4-0.8 s of recorded future, for training
+examples, for the planner-horizon benchmark and for every predictor in a replayed rollout alike
+(constant velocity included). The standard protocol (0.4 s, the recorded samples themselves) has
+no such leak.
 
 **Short history.** The history mask marks the contiguous run of steps a human has been seen up to
 now; steps before it are zeros with the mask False, and training cuts histories to 1 ..
@@ -47,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from mrrd_jax.config import ConfigError, PredictorConfig, PredictorModelConfig
+from mrrd_jax.config import ConfigError, PredictorConfig, PredictorModelConfig, WorldConfig
 from mrrd_jax.world.crowds import Crowd
 
 RULES = ("samples", "point")  # how the planner uses the prediction (make_learned_predictor)
@@ -94,6 +102,10 @@ def observe(positions: jax.Array, present: jax.Array, t0, cfg: PredictorModelCon
 
 def _with_neighbours(hist: jax.Array, mask: jax.Array, cfg: PredictorModelConfig) -> Observation:
     p = hist.shape[0]
+    if p == 0:  # no humans: empty neighbour tables
+        o = hist.shape[1]
+        return Observation(hist, mask, jnp.zeros((0, cfg.neighbours, o, 2), hist.dtype),
+                           jnp.zeros((0, cfg.neighbours, o), bool))
     here = mask[:, -1]
     now = hist[:, -1]
     dist = jnp.linalg.norm(now[:, None] - now[None], axis=-1)  # (P, P)
@@ -119,7 +131,7 @@ def _with_neighbours(hist: jax.Array, mask: jax.Array, cfg: PredictorModelConfig
 class Frame(NamedTuple):
     origin: jax.Array  # (..., 2) m, the current position
     rotation: jax.Array  # (..., 2, 2), world -> own frame
-    speed: jax.Array  # (...,) m/s, current speed (0 with one seen step)
+    speed: jax.Array  # (...,) m/s, current speed along the heading (0 below heading_speed or with one seen step)
 
 
 def own_frame(history: jax.Array, mask: jax.Array, cfg: PredictorModelConfig) -> Frame:
@@ -281,21 +293,27 @@ def _start_backfill(obs: Observation, positions, present, t0, cfg: PredictorMode
 
 
 def make_learned_predictor(cfg: PredictorConfig, params: Any, *, key: jax.Array,
-                           samples: int = DEFAULT_PLAN_SAMPLES, rule: str = "samples"):
+                           samples: int = DEFAULT_PLAN_SAMPLES, rule: str = "samples", dt: float = WorldConfig.dt):
     """A predictor ``predict(crowd, t0, horizon) -> (positions, present)`` (pure, jittable) for the
     rollouts and :func:`mrrd_jax.world.predictors.register_predictor`.
 
     rule "samples": rows (samples * M, H, 2), sample-major, each hypothesis drawn with
     ``fold_in(key, t0)``; rule "point": the point prediction, (M, H, 2). Index 0 is the current
     position; steps past the model's ``pred_steps`` continue at the last predicted velocity.
-    The crowd must be on the model's dt.
+    dt: s, the step of the crowds it will read (the rollouts' ``WorldConfig.dt``); a model trained
+    on another step is refused. key: a raw ``PRNGKey`` or a typed ``jax.random.key``.
     """
     if rule not in RULES:
         raise ValueError(f"make_learned_predictor: rule must be one of {RULES}, got {rule!r}")
     if rule == "samples" and (isinstance(samples, bool) or not isinstance(samples, int) or samples < 1):
         raise ValueError(f"make_learned_predictor: samples must be an int >= 1, got {samples!r}")
     mc = cfg.model
+    if abs(mc.dt - dt) > 1e-9:
+        raise ValueError(f"make_learned_predictor: the model predicts at dt = {mc.dt} s, the crowds are on "
+                         f"dt = {dt} s (a standard-protocol model is for the 0.4 s benchmark, not the planner)")
     graphdef = predictor_graphdef(mc)
+    if jnp.issubdtype(jnp.asarray(key).dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
     # concrete host copies: this may run while a rollout is being traced, and must not capture tracers
     params = jax.tree.map(np.asarray, params)
     key = np.asarray(key)
@@ -382,7 +400,10 @@ def load_predictor(path: str | Path) -> tuple[PredictorConfig, Any]:
     if not (path / PARAMS_DIR).is_dir():
         from mrrd_jax.predictor_train import restore_predictor_ema
 
-        return cfg, restore_predictor_ema(path, cfg)
+        params = restore_predictor_ema(path, cfg)
+        if not all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(params)):
+            raise CheckpointError(f"{path}: predictor weights contain NaN or infinite values")
+        return cfg, params
     try:
         stored = check_array_store(path / PARAMS_DIR)
     except Exception as exc:

@@ -361,14 +361,19 @@ def _stored_shape_mismatches(abstract: Any, stored: dict[str, tuple[int, ...]]) 
     return [f"{n}: expected shape {expected[n]}, found {stored[n]}" for n in sorted(expected) if expected[n] != stored[n]]
 
 
-def restore_ema_params(path: str | Path, cfg: TrainedModelConfig) -> Any:
-    """EMA weights of the latest checkpoint in a training directory."""
+def restore_ema_params(path: str | Path, cfg: TrainedModelConfig, abstract: Any = None,
+                       kinds: tuple[str, str] = ("an exported planner", "a training directory")) -> Any:
+    """EMA weights of the latest checkpoint in a training directory.
+
+    abstract / kinds: for another trainer's directories (the predictor's): the shape tree of its
+    stored state (see :func:`restore_training_state`; ``cfg`` then needs only ``.train``) and the
+    two layouts the error names when neither is found."""
     path = Path(path).resolve()
     ckpt = path / CHECKPOINT_DIR
     if not ckpt.is_dir():
-        raise CheckpointError(f"{path}: neither an exported planner (params/) nor a training directory (checkpoints/)")
+        raise CheckpointError(f"{path}: neither {kinds[0]} (params/) nor {kinds[1]} (checkpoints/)")
     with checkpoint_manager(path, cfg.train) as mngr:
         if mngr.latest_step() is None:
             raise CheckpointError(f"{ckpt}: contains no checkpoint steps")
-        state, _ = restore_training_state(mngr, cfg, path)
+        state, _ = restore_training_state(mngr, cfg, path, abstract=abstract)
     return state.ema_params

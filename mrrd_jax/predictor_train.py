@@ -28,10 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import orbax.checkpoint as ocp
 from flax import nnx, struct
 
-from mrrd_jax.checkpoint import CHECKPOINT_DIR, checkpoint_manager, restore_training_state, save_training_state
+from mrrd_jax.checkpoint import (CHECKPOINT_DIR, checkpoint_manager, restore_ema_params, restore_training_state,
+                                 save_training_state)
 from mrrd_jax.config import PredictorConfig
 from mrrd_jax.data.motion import Examples
 from mrrd_jax.world.learned import CONFIG_FILE, Observation, create_predictor, predictor_graphdef, to_frame
@@ -187,23 +187,13 @@ def make_predictor_eval(cfg: PredictorConfig, chunk: int = 2048) -> Callable[[An
     return evaluate
 
 
-def _restore(mngr: ocp.CheckpointManager, cfg: PredictorConfig, where: Path) -> tuple[PredictorTrainState, list]:
-    abstract = jax.eval_shape(lambda: init_predictor_state(cfg))
-    return restore_training_state(mngr, None, where, abstract=abstract)
+def _abstract_state(cfg: PredictorConfig) -> PredictorTrainState:
+    return jax.eval_shape(lambda: init_predictor_state(cfg))
 
 
 def restore_predictor_ema(path: str | Path, cfg: PredictorConfig):
     """EMA weights of the latest checkpoint of a ``train-predictor`` run directory."""
-    from mrrd_jax.checkpoint import CheckpointError
-
-    path = Path(path).resolve()
-    if not (path / CHECKPOINT_DIR).is_dir():
-        raise CheckpointError(f"{path}: neither an exported predictor (params/) nor a train-predictor run (checkpoints/)")
-    with checkpoint_manager(path, cfg.train) as mngr:
-        if mngr.latest_step() is None:
-            raise CheckpointError(f"{path / CHECKPOINT_DIR}: contains no checkpoint steps")
-        state, _ = _restore(mngr, cfg, path)
-    return state.ema_params
+    return restore_ema_params(path, cfg, _abstract_state(cfg), ("an exported predictor", "a train-predictor run"))
 
 
 def _check_resume_config(out_dir: Path, cfg: PredictorConfig) -> None:
@@ -237,7 +227,7 @@ def train_predictor(cfg: PredictorConfig, train: Examples, val: Examples | None,
     val_data = DeviceExamples.of(val) if val is not None and len(val) else None
     with checkpoint_manager(out_dir, cfg.train) as mngr:
         if resume and mngr.latest_step() is not None:
-            state, history = _restore(mngr, cfg, out_dir)
+            state, history = restore_training_state(mngr, cfg, out_dir, abstract=_abstract_state(cfg))
         else:
             for old in mngr.all_steps():
                 mngr.delete(old)

@@ -9,7 +9,11 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 * ``orca/perfect/ucy/`` (ORCA ignores the predictor; same UCY trials, every walker kept);
 * ``mrrd/perfect/safety_off_k16_ucy/`` (MRRD without the layer on the same trials);
 * ``mrrd/<predictor>/`` (the earlier runs without the layer, 24 human slots: the later walkers of
-  busy windows were dropped, so those trials hold fewer people).
+  busy windows were dropped, so those trials hold fewer people);
+* ``mrrd/<predictor>/safety_on_k16_ucy_walk/`` and ``orca/perfect/ucy_walk/``: the same windows
+  replayed with ``--replay-entry walk`` (walkers walk in from beyond the map's bounds instead of
+  appearing where the recording first saw them), beside the recorded-entry runs, with issue 12's
+  acceptance checked cell by cell.
 
 and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
 R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
@@ -43,6 +47,12 @@ def _fmt(s, key, nd=2):
 def table(tables: Path, crowd: str) -> list[str]:
     runs = [("MRRD + layer, constant velocity", tables / "mrrd" / "constant_velocity" / f"safety_on_k16_{crowd}"),
             ("MRRD + layer, perfect", tables / "mrrd" / "perfect" / f"safety_on_k16_{crowd}")]
+    if crowd == "ucy_walk":
+        runs = [runs[0], ("(recorded entry) MRRD + layer, constant velocity",
+                          tables / "mrrd" / "constant_velocity" / "safety_on_k16_ucy"),
+                runs[1], ("(recorded entry) MRRD + layer, perfect", tables / "mrrd" / "perfect" / "safety_on_k16_ucy"),
+                ("ORCA", tables / "orca" / "perfect" / "ucy_walk"),
+                ("(recorded entry) ORCA", tables / "orca" / "perfect" / "ucy")]
     if crowd == "ucy":
         runs += [("ORCA", tables / "orca" / "perfect" / "ucy"),
                  ("MRRD, no layer, perfect", tables / "mrrd" / "perfect" / "safety_off_k16_ucy"),
@@ -56,6 +66,34 @@ def table(tables: Path, crowd: str) -> list[str]:
             lines.append(f"| {label} | {name} | {_fmt(s, 'rh')} | {_fmt(s, 'rh_full')} | {_fmt(s, 'rh_seen')} | "
                          f"{_fmt(s, 'sr')} | {_fmt(s, 'sr_full')} | {_fmt(s, 'arrival')} | {_fmt(s, 'gr')} | "
                          f"{_fmt(s, 'tp', 1)} | {_fmt(s, 'walkers', 1)} |")
+    return lines
+
+
+def _check(value, ok: bool) -> str:
+    return f"{value} {'yes' if ok else '**no**'}"
+
+
+def acceptance(tables: Path, crowd: str = "ucy_walk") -> list[str]:
+    """Issue 12's targets cell by cell: constant velocity with the layer (R-H <= 0.05 and <= ORCA's on
+    the same trials, SR >= 0.90, R-R = R-O = 0, all arrived >= 0.80); perfect prediction with the
+    layer (R-H full <= 0.05; its R-H / SR within 0.02 of the same predictor's recorded-entry run is
+    not a like-for-like check here, the trials differ, so it is not judged)."""
+    cv = tables / "mrrd" / "constant_velocity" / f"safety_on_k16_{crowd}"
+    perfect = tables / "mrrd" / "perfect" / f"safety_on_k16_{crowd}"
+    orca = tables / "orca" / "perfect" / crowd
+    lines = ["| cell | CV: R-H <= 0.05 | CV: R-H <= ORCA's | CV: SR >= 0.90 | CV: R-R = R-O = 0 | CV: arrived >= 0.80 "
+             "| perfect: R-H full <= 0.05 |", "|---|---|---|---|---|---|---|"]
+    for cell, label in CELLS:
+        c, p, o = _load(cv, cell), _load(perfect, cell), _load(orca, cell)
+        if c is None or p is None or o is None:
+            lines.append(f"| {label} | - | - | - | - | - | - |")
+            continue
+        lines.append(f"| {label} | {_check(_fmt(c, 'rh'), c['rh'] <= 0.05 + 1e-9)} | "
+                     f"{_check(_fmt(c, 'rh') + ' vs ' + _fmt(o, 'rh'), c['rh'] <= o['rh'] + 1e-9)} | "
+                     f"{_check(_fmt(c, 'sr'), c['sr'] >= 0.90 - 1e-9)} | "
+                     f"{_check(_fmt(c, 'rr') + ' / ' + _fmt(c, 'ro'), c['rr'] == 0 and c['ro'] == 0)} | "
+                     f"{_check(_fmt(c, 'arrival'), c['arrival'] >= 0.80 - 1e-9)} | "
+                     f"{_check(_fmt(p, 'rh_full'), p['rh_full'] <= 0.05 + 1e-9)} |")
     return lines
 
 
@@ -77,7 +115,15 @@ def main() -> None:
              "machine_load.json).", "",
              "## UCY replay", ""] + table(tables, "ucy") + [
              "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", ""] + table(
-                 tables, "social_force") + ["", "Regenerate: `python eval/compare_safety.py`.", ""]
+                 tables, "social_force") + [
+             "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
+             "The same windows, robots' starts and goals drawn the same way: every walker is extended at its recorded "
+             "entry (exit) velocity before (after) the recording, from (to) up to 2 m beyond the map's bounds or an "
+             "obstacle, for at most 20 s (mrrd_jax.config.ReplayEntryConfig), instead of appearing where the "
+             "annotation starts. The '(recorded entry)' rows are the sections above, for reference.", ""] + table(
+                 tables, "ucy_walk") + [
+             "", "### Issue 12's acceptance on the walk-in replay", ""] + acceptance(tables) + [
+             "", "Regenerate: `python eval/compare_safety.py`.", ""]
     Path(args.out).write_text("\n".join(lines))
     print(f"wrote {args.out}")
 

@@ -3,11 +3,16 @@
     python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3]
                               [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force]
                               [--scene eth,hotel,univ,zara1,zara2] [--motion default|smooth]
+                              [--replay-entry recorded|walk] [--finish on|off]
                               [--out eval/results/tables]
 
 Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
 machine_load.json), variant = safety_<on|off>_k<K>_<crowd>[_smooth] for the MRRD planners and <crowd>
-for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_zara1+univ``).
+for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_zara1+univ``), and
+``--replay-entry walk`` adds ``_walk`` to it (``ucy_walk``: the replayed walkers walk in and out);
+``--finish off`` (the planner without its final approach) adds ``_finishoff`` to an MRRD variant.
+(The MRRD variant folders without ``_walk`` predate the final approach: they ran without it, and
+a rerun with it on is refused there as another plan configuration.)
 (The folders directly under <out>/<planner>/<predictor>/ are the earlier runs, before the safety
 layer, --execute and the crowd capacity sized to the scene existed: 24 human slots, which dropped
 the later walkers of busy windows.)
@@ -30,7 +35,7 @@ import time
 from pathlib import Path
 
 import common
-from mrrd_jax.config import MOTIONS, WorldConfig
+from mrrd_jax.config import MOTIONS, REPLAY_ENTRIES, WorldConfig
 from mrrd_jax.evaluation import PREDICTOR_FREE_PLANNERS, EvalError, EvalOptions, replay_scenes, run_eval
 
 # the scenes the bundled model trained on (mrrd_jax/assets/model/MODEL_CARD.md): a replay of these is not unseen
@@ -140,17 +145,24 @@ def machine_line(summaries: dict, loads: dict) -> str:
 
 
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
-                 motion: str = "default") -> str:
+                 motion: str = "default", replay_entry: str = "recorded", finish: str = "on") -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
-    replay, None for the evaluation mix; ``motion``: the --motion preset, named unless default)."""
+    replay, None for the evaluation mix; ``motion``: the --motion preset, named unless default;
+    ``replay_entry``: the --replay-entry of a replay, named unless recorded)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
+    crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
-        return f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion == "default" else f"_{motion}")
+        return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion == "default" else f"_{motion}")
+                + ("" if finish == "on" else "_finishoff"))
     return crowd
 
 
-def crowd_description(crowd: str, scene: str | None, planner: str) -> str:
+def crowd_description(crowd: str, scene: str | None, planner: str, replay_entry: str = "recorded") -> str:
     """How RESULTS.md names the crowds of its cells."""
+    if crowd == "ucy" and replay_entry == "walk":
+        return (crowd_description(crowd, scene, planner)[:-1] + "; every walker walks in from beyond the map's "
+                "bounds or from behind an obstacle and out again, at its recorded entry and exit velocity: "
+                "--replay-entry walk)")
     if crowd != "ucy":
         return "social-force crowds (10-20 humans" + (", reacting to the robots inside the rollout)"
                                                      if planner.startswith("mrrd") else ", precomputed, non-reactive)")
@@ -164,7 +176,7 @@ def crowd_description(crowd: str, scene: str | None, planner: str) -> str:
 
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
-                  motion: str = "default") -> None:
+                  motion: str = "default", replay_entry: str = "recorded", finish: str = "on") -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -181,9 +193,9 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
         lines += ["The paper reports perfect prediction only: its rows are shown for reference, not as a like-for-like "
                   f"comparison. The harness sets SamplerConfig.prediction_margin_rate = {rate} m/s for this predictor "
                   f"(mrrd_jax.evaluation.{table}).", ""]
-    crowd_text = crowd_description(crowd, scene, planner)
+    crowd_text = crowd_description(crowd, scene, planner, replay_entry)
     setting = (f" Safety layer {safety or 'on'}, K = {execute} steps executed per plan "
-               f"({execute * WorldConfig().dt:.1f} s)." if planner.startswith("mrrd") else "")
+               f"({execute * WorldConfig().dt:.1f} s), final approach {finish}." if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
              + (("bundled model, default PlanConfig." if motion == "default" else
@@ -237,6 +249,8 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     flags = (f" --safety {safety or 'on'} --execute {execute}" if planner.startswith("mrrd") else "") + f" --crowd {crowd}"
     flags += "" if scene is None else f" --scene {','.join(replay_scenes(scene))}"
     flags += "" if motion == "default" else f" --motion {motion}"
+    flags += "" if replay_entry == "recorded" else f" --replay-entry {replay_entry}"
+    flags += "" if finish == "on" or not planner.startswith("mrrd") else f" --finish {finish}"
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -255,6 +269,11 @@ def main() -> None:
                                                   "univ, zara1, zara2 (default: zara1,zara2,univ)")
     ap.add_argument("--motion", default="default", choices=MOTIONS,
                     help="MRRD planners' execution preset (smooth: mrrd_jax.config.smooth_motion)")
+    ap.add_argument("--replay-entry", default="recorded", choices=REPLAY_ENTRIES,
+                    help="--crowd ucy: recorded (walkers appear where the recording first saw them) or walk "
+                         "(they walk in from beyond the map's bounds); the same windows")
+    ap.add_argument("--finish", default="on", choices=("on", "off"),
+                    help="MRRD planners' final approach (off: SamplerConfig.finish_speed = 0, the planner before it)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
@@ -265,12 +284,16 @@ def main() -> None:
                  f"<out>/{args.planner}/perfect/ only")
     if args.scene is not None and args.crowd != "ucy":
         ap.error(f"--scene picks the recordings of a replay (--crowd ucy); --crowd {args.crowd} replays none")
+    if args.replay_entry != "recorded" and args.crowd != "ucy":
+        ap.error(f"--replay-entry sets how a replay's walkers enter (--crowd ucy); --crowd {args.crowd} replays none")
     try:
-        variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, args.motion)
+        variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, args.motion,
+                               args.replay_entry, args.finish)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
-    report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=args.motion)
+    report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=args.motion,
+                  replay_entry=args.replay_entry, finish=args.finish)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -284,7 +307,7 @@ def main() -> None:
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
                           planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene,
-                          motion=args.motion)
+                          motion=args.motion, replay_entry=args.replay_entry, finish=args.finish)
         load_before = common.load_average()
         t0 = time.perf_counter()
         try:

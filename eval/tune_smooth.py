@@ -1,7 +1,7 @@
 """Tuning cells for smooth motion (issue 14) on a tuning seed (never the evaluation seed 0).
 
     python eval/tune_smooth.py [--seed 1000] [--trials 20] [--robots 10] [--map empty]
-                               [--predictor constant_velocity] [--safety on]
+                               [--predictor constant_velocity] [--safety on] [--replay-entry recorded|walk]
                                [--variant NAME:SECTION.FIELD=VALUE,... ...] [--keep DIR]
                                [--out eval/results/tune_smooth.json]
 
@@ -67,28 +67,33 @@ def main() -> None:
     ap.add_argument("--predictor", default="constant_velocity", choices=("perfect", "constant_velocity"))
     ap.add_argument("--safety", default="on", choices=ev.SAFETY_CHOICES)
     ap.add_argument("--variant", nargs="+", default=list(DEFAULT_VARIANTS))
+    ap.add_argument("--replay-entry", default="recorded", choices=ev.REPLAY_ENTRIES,
+                    help="how the replayed walkers enter (walk: from beyond the map's bounds; rows name it)")
     ap.add_argument("--keep", default=None, help="keep (and resume) each cell's run folder under this directory")
     ap.add_argument("--out", default=str(common.RESULTS / "tune_smooth.json"))
     args = ap.parse_args()
     if args.seed == 0:
         raise SystemExit("seed 0 is the evaluation seed: tune on another one")
     opt = ev.EvalOptions(map=args.map, robots=args.robots, trials=args.trials, seed=args.seed,
-                         predictor=args.predictor, safety=args.safety)
+                         predictor=args.predictor, safety=args.safety, replay_entry=args.replay_entry)
     base = ev.eval_plan_config(opt)
     variants = [parse_variant(v, base) for v in args.variant]
     out = Path(args.out)
     machine = common.machine_info()  # at the start: its load average is the load before
     for name, overrides in variants:
         config = apply(base, overrides)
-        s, load_before, load_after = common.run_cell(opt, f"{args.predictor}_{args.map}_{args.robots}_{name}",
+        entry = "" if args.replay_entry == "recorded" else f"_{args.replay_entry}"
+        s, load_before, load_after = common.run_cell(opt, f"{args.predictor}_{args.map}_{args.robots}_{name}{entry}",
                                                      args.keep, config)
         row = {"variant": name, "overrides": overrides, "robots": args.robots, "predictor": args.predictor,
                "map": args.map, "seed": args.seed, "trials": args.trials, "safety": args.safety,
+               **({} if args.replay_entry == "recorded" else {"replay_entry": args.replay_entry}),  # older rows: recorded
                **{k: s.get(k) for k in FIGURES},
                "loadavg_start": load_before[0] if load_before else None,
                "loadavg_end": load_after[0] if load_after else None}
         print(json.dumps(row), flush=True)
-        common.upsert_row(out, row, ("variant", "predictor", "robots", "map", "seed", "safety"), " ".join(sys.argv),
+        common.upsert_row(out, row, ("variant", "predictor", "robots", "map", "seed", "safety", "replay_entry"),
+                          " ".join(sys.argv),
                           machine)
 
 

@@ -141,7 +141,7 @@ def cmd_bench(args) -> int:
 
 
 def _add_eval(sub) -> None:
-    from mrrd_jax.config import BUILTIN_PREDICTORS as PREDICTORS, CROWDS, PLANNERS, REPLAY_SCENES  # no JAX: --help stays fast
+    from mrrd_jax.config import BUILTIN_PREDICTORS as PREDICTORS, CROWDS, PLANNERS, REPLAY_ENTRIES, REPLAY_SCENES  # no JAX: --help stays fast
 
     p = sub.add_parser("eval", help="evaluate many trials of one setting; writes summary.json, trials.npz, table.md")
     p.add_argument("--map", default="empty", help="empty, simple, spheres, spheres_sparse or a JSON map file")
@@ -164,12 +164,20 @@ def _add_eval(sub) -> None:
                    help="smooth: samples retimed to start at the robot's speed and a gentle return after the "
                         "safety layer (mrrd_jax.config.smooth_motion; smoother, but measured less safe with "
                         "constant-velocity prediction); default: neither")
+    p.add_argument("--finish", default="on", choices=("on", "off"),
+                   help="the final approach: a plan that reaches the goal within its segment is driven at a "
+                        "walking pace along its route and brakes at the goal (default on; off: the plan's own "
+                        "pace, slower and slower near the goal)")
     p.add_argument("--reactive", default=None, choices=("on", "off"),
                    help="social-force humans react to the robots inside the rollout (default: on for "
                         "--crowd social_force with an MRRD planner; off runs the precomputed crowd)")
     p.add_argument("--scene", default=None,
                    help="--crowd ucy only: the replayed recordings, one or several separated by commas, from "
                         f"{', '.join(REPLAY_SCENES)} (default: the evaluation mix zara1,zara2,univ)")
+    p.add_argument("--replay-entry", default="recorded", choices=REPLAY_ENTRIES,
+                   help="--crowd ucy only: recorded (default): walkers appear and vanish where the recording "
+                        "tracked them, often 2-3 m inside the map; walk: they walk in from the map's edge (or "
+                        "an obstacle) and out again at their entry and exit velocities (same windows)")
     p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
     p.add_argument("--no-progress", action="store_true")
 
@@ -187,7 +195,8 @@ def cmd_eval(args) -> int:
                       planner=args.planner, seed=args.seed, data=args.data, samples=args.samples, steps=args.steps,
                       solver=args.solver, safety=args.safety, execute=args.execute,
                       reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene,
-                      motion=args.motion)
+                      motion=args.motion, replay_entry=args.replay_entry,
+                      finish=args.finish)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")

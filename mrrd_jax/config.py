@@ -28,10 +28,31 @@ BUILTIN_PREDICTORS = ("perfect", "constant_velocity", "learned", "learned_sample
 # --scene: the ETH/UCY recordings a --crowd ucy replay can use (registered in mrrd_jax.data.eth_ucy.SCENES;
 # the default evaluation mix is its EVAL_SCENES: zara1, zara2, univ)
 REPLAY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+# --replay-entry: how a replayed walker enters and leaves the scene. "recorded": present exactly while the
+# recording tracked them (they appear and vanish where the annotation starts and stops, often 2-3 m
+# inside the 20 m map); "walk": each track is extended at its entry (exit) velocity before (after) the
+# recording, from (to) beyond the map's bounds or an obstacle, or until ReplayEntryConfig.lead runs out.
+REPLAY_ENTRIES = ("recorded", "walk")
 
 
 class ConfigError(ValueError):
     """A configuration value or file is invalid."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayEntryConfig:
+    """The walk-in / walk-out of ``--replay-entry walk`` (mrrd_jax.world.crowds.walk_in_out)."""
+
+    lead: float = 20.0  # s, longest extension before a track's first recorded position (and after its last)
+    outside: float = 2.0  # m, walkers come in from (and go out to) at most this far beyond the map's bounds
+    velocity_window: float = 0.4  # s, entry (exit) velocity: mean over the first (last) this long of the track
+    max_speed: float = 2.0  # m/s, entry and exit speeds are clipped to this (noisy track ends)
+
+    def __post_init__(self):
+        for name in ("lead", "outside", "velocity_window", "max_speed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0.0:
+                raise ConfigError(f"replay_entry.{name} must be a number >= 0, got {value!r}")
 
 
 def _check_fields(cls: Type[Any], data: dict, where: str) -> None:
@@ -199,6 +220,19 @@ class SamplerConfig:
     #                                  rate (max_speed / this seconds from rest), instead of jumping at the first
     #                                  free waypoint (:func:`mrrd_jax.sampler.retime_start`); 0: off (default).
     #                                  2 in the opt-in ``smooth_motion`` preset (see there for its trade-off)
+    finish_speed: float | None = None  # m/s; a sample that reaches the goal within the segment (urgency H) is also
+    #                            tried driven faster along its own route: from the robot's speed up to this,
+    #                            braking to finish_arrival_speed at the goal tolerance (:func:`mrrd_jax.sampler.
+    #                            retime_finish`), and that copy is taken where it is feasible too. Without it
+    #                            the last metres are slow: urgency cannot go below H, so such a sample takes the
+    #                            whole 3.1 s segment and the robot covers half the remaining distance per
+    #                            executed 1.6 s (0.3 m/s at 1 m). None (default): max_speed; 0: off (the
+    #                            planner before December 2026)
+    finish_acceleration: float = 1.0  # m/s^2, the speed-up and the braking of that faster reading
+    finish_smoothing: bool = True  # the faster reading is smoothed again like every sample (the route's small
+    #                                wiggles cost an acceleration that grows with the square of the pace)
+    finish_arrival_speed: float = 0.3  # m/s, its speed over the last goal-tolerance metres of route (the execution
+    #                                    stops a robot where it comes within the tolerance: a stop from this speed)
     weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
     weight_human: float = 3.0  # lambda for the human distance cost
     weight_obstacle: float = 3.0  # lambda for the obstacle cost
@@ -232,6 +266,11 @@ class SamplerConfig:
     escape_distance: float = 1.0  # m; a robot at its goal that a predicted human would walk into samples
     #                               toward a point this far aside of the human's line (0: sample toward the goal)
 
+    @property
+    def finish_pace(self) -> float:
+        """m/s, the cruise speed of the final approach (finish_speed, None: max_speed; 0: off)."""
+        return self.max_speed if self.finish_speed is None else float(self.finish_speed)
+
     def __post_init__(self):
         if not (self.smoothing_start_boost >= 0.0 and self.smoothing_start_decay > 0.0):
             raise ConfigError("sampler.smoothing_start_boost must be >= 0 and smoothing_start_decay > 0, got "
@@ -241,6 +280,12 @@ class SamplerConfig:
                               f"{self.warm_start_weight}, {self.warm_start_decay}")
         if self.plan_speed_limit is not None and not self.plan_speed_limit > 0.0:
             raise ConfigError(f"sampler.plan_speed_limit must be None or > 0 m/s, got {self.plan_speed_limit}")
+        if self.finish_speed is not None and not self.finish_speed >= 0.0:
+            raise ConfigError(f"sampler.finish_speed must be None or >= 0 m/s, got {self.finish_speed}")
+        if not self.finish_arrival_speed > 0.0:
+            raise ConfigError(f"sampler.finish_arrival_speed must be > 0 m/s, got {self.finish_arrival_speed}")
+        if not self.finish_acceleration > 0.0:
+            raise ConfigError(f"sampler.finish_acceleration must be > 0 m/s^2, got {self.finish_acceleration}")
         if not self.start_acceleration >= 0.0:
             raise ConfigError(f"sampler.start_acceleration must be >= 0 m/s^2, got {self.start_acceleration}")
         if not self.prediction_margin_rate >= 0.0:

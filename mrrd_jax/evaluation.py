@@ -47,7 +47,7 @@ import numpy as np
 
 from mrrd_jax import jsonl
 
-from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, SOLVERS,  # JAX-free: the CLI's --help reads them
+from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SOLVERS,  # JAX-free: the CLI's --help reads them
                              smooth_motion)
 
 
@@ -86,15 +86,21 @@ class EvalOptions:
     scene: str | None = None  # --crowd ucy: the replayed ETH/UCY scenes, comma-separated, from REPLAY_SCENES
     #                           (None: the evaluation mix zara1,zara2,univ; recorded explicitly)
     motion: str = "default"  # "default" | "smooth": the MRRD planners' execution preset (config.smooth_motion)
+    replay_entry: str = "recorded"  # --crowd ucy: "recorded" | "walk", how replayed walkers enter and leave
+    #                                 (config.REPLAY_ENTRIES, crowds.ucy_catalogue)
+    finish: str = "on"  # "on" | "off": the MRRD planners' final approach (SamplerConfig.finish_speed; off = 0,
+    #                     the planner before December 2026)
 
 
 SAFETY_CHOICES = ("on", "off")
+FINISH_CHOICES = ("on", "off")
 EXECUTE_CHOICES = (4, 8, 16)
 # what a result folder written before an option existed ran with (resume compares against these)
 _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
                    "execute": lambda opts: 16, "reactive": lambda opts: False,
                    "scene": lambda opts: _default_scene(opts.get("crowd", "ucy")),
-                   "motion": lambda opts: "default"}
+                   "motion": lambda opts: "default", "replay_entry": lambda opts: "recorded",
+                   "finish": lambda opts: "off"}
 # the planners that use no --predictor (ORCA reads each human's velocity from its last two positions)
 PREDICTOR_FREE_PLANNERS = ("orca",)
 
@@ -175,6 +181,10 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--safety sets the MRRD planners' reactive layer; --planner {opt.planner} has none")
     if opt.motion not in MOTIONS:
         raise EvalError(f"--motion {opt.motion!r}: choose one of {', '.join(MOTIONS)}")
+    if opt.finish not in FINISH_CHOICES:
+        raise EvalError(f"--finish {opt.finish!r}: choose one of {', '.join(FINISH_CHOICES)}")
+    if opt.planner not in MRRD_PLANNERS and opt.finish != "on":
+        raise EvalError(f"--finish sets the MRRD planners' final approach; --planner {opt.planner} has none")
     if opt.planner not in MRRD_PLANNERS and opt.motion != "default":
         raise EvalError(f"--motion sets the MRRD planners' sampler and safety layer; --planner {opt.planner} has neither")
     if isinstance(opt.execute, bool) or opt.execute not in EXECUTE_CHOICES:
@@ -200,6 +210,11 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--scene {opt.scene!r} picks the recordings of a UCY replay (--crowd ucy); "
                         f"--crowd {opt.crowd} replays none")
     scenes = replay_scenes(opt.scene)
+    if opt.replay_entry not in REPLAY_ENTRIES:
+        raise EvalError(f"--replay-entry {opt.replay_entry!r}: choose one of {', '.join(REPLAY_ENTRIES)}")
+    if opt.replay_entry != "recorded" and opt.crowd != "ucy":
+        raise EvalError(f"--replay-entry {opt.replay_entry} sets how a UCY replay's walkers enter (--crowd ucy); "
+                        f"--crowd {opt.crowd} replays none")
     if opt.robots < 1 or opt.trials < 1:
         raise EvalError(f"--robots and --trials must be >= 1 (got {opt.robots}, {opt.trials})")
     try:
@@ -255,8 +270,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     """The PlanConfig an evaluation of ``opt`` runs by default: ``base`` (None: defaults) with the
     predictor's prediction margin (PREDICTION_MARGIN_RATE, or PREDICTION_MARGIN_RATE_WITH_SAFETY
     with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
-    on unless ``--safety off``, ``--execute K`` (:func:`execution_world`) and ``--motion smooth``
-    (:func:`mrrd_jax.config.smooth_motion`)."""
+    on unless ``--safety off``, ``--execute K`` (:func:`execution_world`), ``--motion smooth``
+    (:func:`mrrd_jax.config.smooth_motion`) and ``--finish off`` (``SamplerConfig.finish_speed`` = 0)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -268,6 +283,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     sampler = dataclasses.replace(base.sampler, prediction_margin_rate=margin,
                                   human_hypotheses=PREDICTION_HYPOTHESES.get(opt.predictor, base.sampler.human_hypotheses),
                                   **changes)
+    if opt.finish == "off":
+        sampler = dataclasses.replace(sampler, finish_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
     config = dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
     return smooth_motion(config) if opt.motion == "smooth" else config
@@ -385,7 +402,7 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
     opt = resolved_options(opt)
     scenes = replay_scenes(opt.scene) if opt.crowd == "ucy" else None
     scenarios = make_scenarios(opt.seed, opt.trials, opt.robots, opt.map, opt.crowd, data_root=data_root,
-                               reactive=bool(opt.reactive), scenes=scenes)
+                               reactive=bool(opt.reactive), scenes=scenes, replay_entry=opt.replay_entry)
     keys = jax.random.split(jax.random.PRNGKey(opt.seed), opt.trials)
     if opt.planner in MRRD_PLANNERS:
         config = eval_plan_config(opt) if config is None else config
@@ -436,10 +453,14 @@ def _read_plan_config(path: Path):
 
 
 def _saved_plan_config(path: Path):
-    """The PlanConfig recorded in ``path``; one written before the safety layer existed ran without it."""
+    """The PlanConfig recorded in ``path``; one written before the safety layer existed ran without it,
+    and one written before the final approach (``SamplerConfig.finish_speed``) without that."""
     config = _read_plan_config(path)
-    if "safety" not in json.loads(path.read_text()):
+    saved = json.loads(path.read_text())
+    if "safety" not in saved:
         config = dataclasses.replace(config, safety=dataclasses.replace(config.safety, enabled=False))
+    if "finish_speed" not in saved.get("sampler", {}):
+        config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, finish_speed=0.0))
     return config
 
 
@@ -551,6 +572,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "trials_run": opt.trials - resumed,  # computed by this call (the rest were resumed from the folder)
         "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
         "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive, "scene": opt.scene,
+        "replay_entry": opt.replay_entry, "finish": opt.finish,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
                    if config is not None else
@@ -580,7 +602,7 @@ def _record_setting(out: Path, opt: EvalOptions, config) -> None:
 def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str | Path, crowd: str = "ucy",  # noqa: A002
              predictor: str = "perfect", planner: str = "mrrd", seed: int = 0, data: str | None = None,
              config=None, model=None, progress: bool = True, safety: str | None = None, execute: int = 16,
-             scene: str | None = None) -> dict:
+             scene: str | None = None, replay_entry: str = "recorded") -> dict:
     """The function behind ``mrrd-jax eval``: run (or resume) one evaluation, return its summary.
 
     map: a built-in map name or a JSON map file; robots, trials: per cell; out: result folder
@@ -591,12 +613,14 @@ def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str 
     predictor's margin, :func:`eval_plan_config`); model: a Planner (None: the bundled model);
     safety: "on" | "off" (None: on for MRRD; the reactive layer, :mod:`mrrd_jax.safety`); execute:
     K steps executed per plan (4, 8, 16); scene: the replayed scenes of ``crowd="ucy"``, comma-separated
-    names or a sequence of them from eth, hotel, univ, zara1, zara2 (None: zara1, zara2, univ).
+    names or a sequence of them from eth, hotel, univ, zara1, zara2 (None: zara1, zara2, univ);
+    replay_entry: "recorded" | "walk", how the replayed walkers enter and leave (``crowds.ucy_catalogue``).
     """
     if isinstance(scene, (list, tuple)):
         scene = ",".join(str(name) for name in scene)  # (``map`` is an argument here)
     opt = EvalOptions(map=str(map), robots=robots, trials=trials, crowd=crowd, predictor=predictor, planner=planner,
-                      seed=seed, data=data, safety=safety, execute=execute, scene=scene)
+                      seed=seed, data=data, safety=safety, execute=execute, scene=scene,
+                      replay_entry=replay_entry)
     return run_eval(opt, out, config=config, progress=progress, planner=model)
 
 

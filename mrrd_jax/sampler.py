@@ -276,6 +276,19 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
 
         flat = paths.reshape(n * b, horizon, 2)
         checks = check_samples(flat, scene, centres_r, times_r, cmask_r, cfg, world, max_pins)
+        if cfg.finish_pace > 0:  # the faster reading of a sample that reaches the goal, where it is feasible too
+            ends_at_goal = within_goal(flat[:, -1], goal_r, world.goal_tolerance)
+            finishing = (urg.reshape(-1) <= horizon) & ends_at_goal & rows(query.active & ~at_goal & ~escaping)
+            quick, faster = retime_finish(flat, finishing, cfg.finish_pace, cfg.finish_acceleration, world.dt,
+                                          cfg.finish_arrival_speed, world.goal_tolerance)
+            if smoother is not None and cfg.finish_smoothing:  # a route's wiggles grow with the square of the pace
+                again = start_r[:, None, :] + scale * smoother((quick - start_r[:, None, :]) / scale)
+                quick = jnp.where(faster[:, None, None], again, quick)
+            quick_checks = check_samples(quick, scene, centres_r, times_r, cmask_r, cfg, world, max_pins)
+            take = finishing & quick_checks.feasible
+            flat = jnp.where(take[:, None, None], quick, flat)
+            checks = jax.tree.map(lambda q, c: jnp.where(take, q, c), quick_checks, checks)
+            paths = flat.reshape(n, b, horizon, 2)
         checks = jax.tree.map(lambda a: a.reshape(n, b), checks)
         feasible = checks.feasible
         choice, any_ok = choose_samples(feasible, checks.constraint_violation, urg, checks.clearance)
@@ -317,6 +330,69 @@ def retime_start(x: jax.Array, ratio: jax.Array, use: jax.Array, ramp_steps: flo
     retimed = at(lo) * (1 - frac) + at(hi) * frac
     x = jnp.where(use[:, None, None], retimed, x)
     return x if smooth is None else smooth(x)
+
+
+def retime_finish(paths: jax.Array, use: jax.Array, speed: float, acceleration: float, dt: float,
+                  arrival_speed: float = 0.0, arrival_distance: float = 0.0) -> jax.Array:
+    """Rows of paths (R, H, 2) m where ``use`` (R,) driven along their own route to their last
+    waypoint with a speed profile of their own, then held there.
+
+    Waypoints 0 and 1 (the pins: the robot's position and velocity) stay. From waypoint 1 on, the
+    row's route (its polyline, by arc length) is followed at a speed that starts at the robot's
+    (the pinned step's), changes at ``acceleration`` m/s^2 toward ``speed`` m/s, cruises, and
+    brakes at the same rate to ``arrival_speed`` m/s at ``arrival_distance`` m (of route) before
+    the end, which it then covers at that speed (a trapezoid; a triangle on a short route; a robot
+    already faster than ``speed`` cruises at its own speed and brakes, harder if it must). The
+    execution stops a robot where it comes within the goal tolerance, so with that tolerance as
+    ``arrival_distance`` the stop is from ``arrival_speed``. A row is only changed where the
+    profile reaches the end sooner than the row itself (at waypoint H - 1): the same route, only
+    sooner.
+
+    Returns (paths (R, H, 2) m, changed (R,) bool: the rows driven faster).
+    """
+    h = paths.shape[1]
+    seg = jnp.linalg.norm(jnp.diff(paths, axis=1), axis=-1)  # (R, H-1) m
+    cum = jnp.concatenate([jnp.zeros_like(seg[:, :1]), jnp.cumsum(seg, axis=1)], axis=1)  # (R, H) arc length
+    rest = jnp.maximum(cum[:, -1] - cum[:, 1], 0.0)  # m from waypoint 1 to the end
+    creep = jnp.minimum(arrival_distance, rest)  # m covered at the arrival speed
+    ve = jnp.where(creep > 0, jnp.maximum(arrival_speed, 1e-3), 0.0)
+    main = rest - creep  # m of the trapezoid
+    v0 = seg[:, 0] / dt  # m/s, the pinned step
+    a = acceleration
+    top = jnp.maximum(v0, speed)
+    peak = jnp.minimum(top, jnp.sqrt(a * main + (v0**2 + ve**2) / 2.0))  # a triangle where the route is short
+    peak = jnp.maximum(peak, jnp.maximum(v0, ve))  # too fast to speed up at all: brake only
+    up_t = (peak - v0) / a
+    up_d = (v0 + peak) / 2.0 * up_t
+    down_d = jnp.minimum((peak**2 - ve**2) / (2.0 * a), jnp.maximum(main - up_d, 0.0))  # harder if it must
+    decel = (peak**2 - ve**2) / (2.0 * jnp.maximum(down_d, 1e-9))
+    cruise_d = jnp.maximum(main - up_d - down_d, 0.0)
+    cruise_t = cruise_d / jnp.maximum(peak, 1e-9)
+    down_t = jnp.where(down_d > 0, (peak - ve) / jnp.maximum(decel, 1e-9), 0.0)
+    main_t = up_t + cruise_t + down_t
+    total_t = main_t + jnp.where(creep > 0, creep / jnp.maximum(ve, 1e-9), 0.0)  # s from waypoint 1 to the end
+    tau = (jnp.arange(h, dtype=paths.dtype)[None, :] - 1.0) * dt  # (1, H) s after waypoint 1
+    c = lambda v: v[:, None]  # noqa: E731
+    u = tau - c(up_t + cruise_t)  # s into the braking
+    travelled = jnp.where(
+        tau <= c(up_t), c(v0) * tau + a * tau**2 / 2.0,
+        jnp.where(tau <= c(up_t + cruise_t), c(up_d) + c(peak) * (tau - c(up_t)),
+                  jnp.where(tau <= c(main_t), c(up_d + cruise_d) + c(peak) * u - c(decel) * u**2 / 2.0,
+                            c(main) + c(ve) * (tau - c(main_t)))))
+    travelled = jnp.where(tau >= c(total_t), c(rest), jnp.clip(travelled, 0.0, c(rest)))
+    arc = jnp.where(tau < 0, 0.0, c(cum[:, 1]) + travelled)  # (R, H) arc length of each new waypoint
+
+    def along(route_cum, route, targets):  # a point at each target arc length on one route
+        i = jnp.clip(jnp.searchsorted(route_cum, targets, side="right") - 1, 0, h - 2)
+        span = jnp.maximum(route_cum[i + 1] - route_cum[i], 1e-9)
+        frac = jnp.clip((targets - route_cum[i]) / span, 0.0, 1.0)[:, None]
+        return route[i] * (1 - frac) + route[i + 1] * frac
+
+    quick = jax.vmap(along)(cum, paths, arc)
+    quick = quick.at[:, :2].set(paths[:, :2])  # the pins, exactly
+    sooner = total_t < (h - 2) * dt - 1e-6
+    changed = use & sooner
+    return jnp.where(changed[:, None, None], quick, paths), changed
 
 
 def held_paths(chosen: jax.Array, hold: jax.Array, *, at_goal, hold_hit, any_feasible, active) -> jax.Array:

@@ -15,13 +15,16 @@ from mrrd_jax.data.eth_ucy import Track
 from mrrd_jax.world.crowds import (
     Crowd,
     CrowdError,
+    SceneTimeline,
     build_timelines,
     empty_crowd,
+    walk_in_out,
     CAPACITY_BUCKET,
     ucy_catalogue,
     ucy_windows,
 )
-from mrrd_jax.world.maps import get_map, sdf
+from mrrd_jax.config import ReplayEntryConfig
+from mrrd_jax.world.maps import get_map, make_map, sdf
 from mrrd_jax.world.predictors import (
     PREDICTORS,
     get_predictor,
@@ -91,6 +94,72 @@ def test_build_timelines_merges_split_pieces_into_one_row():
     (tl,) = build_timelines([p1, p2], dt)
     np.testing.assert_array_equal(tl.present[0], [True, True, False, False, True, True])
     np.testing.assert_allclose(tl.positions[0, 2:4, 0], [1.0 - 2.5, 1.0 - 2.5])  # held across the gap
+
+
+# ---------------------------------------------------------------------------------------
+# Walk-in / walk-out replay entry (no data needed)
+# ---------------------------------------------------------------------------------------
+
+
+def _line_timeline(rows, n_steps: int = 100, dt: float = 0.1) -> SceneTimeline:
+    """One row per (first, last, start_xy, velocity): a straight walker recorded over steps
+    first..last of an n_steps clock (placeholders hold the nearest recorded position)."""
+    pos = np.zeros((len(rows), n_steps, 2))
+    present = np.zeros((len(rows), n_steps), bool)
+    for i, (first, last, start, vel) in enumerate(rows):
+        k = np.arange(first, last + 1)
+        pos[i, k] = np.asarray(start, float) + np.outer(k - first, vel) * dt
+        present[i, k] = True
+        pos[i, :first] = pos[i, first]
+        pos[i, last + 1:] = pos[i, last]
+    return SceneTimeline(scene="s", ped_ids=np.arange(len(rows)), positions=pos, present=present, first_step=0)
+
+
+def test_walk_in_out_extends_a_straight_walker_and_keeps_the_recording():
+    tl = _line_timeline([(30, 60, (-2.0, 0.0), (1.0, 0.0))])
+    out = walk_in_out(tl, get_map("empty"), config=ReplayEntryConfig(lead=2.0))
+    np.testing.assert_array_equal(out.recorded, tl.present)
+    np.testing.assert_array_equal(out.recorded_present, tl.present)
+    np.testing.assert_array_equal(out.present[0], (np.arange(100) >= 10) & (np.arange(100) <= 80))  # 2 s each way
+    np.testing.assert_allclose(out.positions[0, 10:81, 0], -2.0 + (np.arange(10, 81) - 30) * 0.1, atol=1e-9)
+    np.testing.assert_allclose(out.positions[0, :, 1], 0.0)
+    np.testing.assert_array_equal(out.positions[0, 30:61], tl.positions[0, 30:61])  # recorded steps untouched
+    np.testing.assert_allclose(out.positions[0, :10], np.broadcast_to(out.positions[0, 10], (10, 2)))  # placeholders hold the nearest
+
+
+def test_walk_in_out_stops_at_the_bounds_the_clock_and_obstacles():
+    m = make_map(circles=[[0.0, 5.0, 1.0]])
+    tl = _line_timeline([
+        (5, 40, (0.0, 0.0), (1.0, 0.0)),  # entry cut by the clock's first step (5 steps back)
+        (10, 20, (8.0, -3.0), (1.0, 0.0)),  # exit at x = 9.0 m: walks out to 1 m beyond the bounds
+        (50, 60, (0.0, 2.5), (0.0, 0.5)),  # comes from behind the circle (edge at y = 4.0, +0.3 m radius)
+        (40, 45, (1.0, 1.0), (0.0, 0.0)),  # a standing walker stands there for the whole lead
+    ], n_steps=120)
+    out = walk_in_out(tl, m, config=ReplayEntryConfig(lead=3.0, outside=1.0))
+    assert out.present[0].argmax() == 0 and out.present[0, 41:71].all() and not out.present[0, 71:].any()
+    exit_x = out.positions[1, out.present[1]][:, 0]
+    assert exit_x.max() <= 11.0 + 1e-9 and exit_x.max() > 11.0 - 0.1 - 1e-9
+    assert out.present[2].argmax() == 20  # 3 s of walk-in from y = 1.0 m (clear of the circle)
+    np.testing.assert_allclose(out.positions[2, 20], [0.0, 1.0], atol=1e-9)
+    exit_y = out.positions[2, out.present[2]][:, 1]
+    assert exit_y.max() <= 4.0 - 0.3 + 1e-9 and exit_y.max() > 4.0 - 0.3 - 0.05 - 1e-9  # stops before the circle
+    np.testing.assert_array_equal(out.present[3], (np.arange(120) >= 10) & (np.arange(120) <= 75))
+    np.testing.assert_allclose(out.positions[3, out.present[3]], 1.0)
+    clear = np.asarray(sdf(m, jnp.asarray(out.positions[out.present], jnp.float32)))
+    assert clear.min() >= 0.3 - 1e-6  # no extended place within a human radius of the obstacle
+
+
+def test_walk_in_out_clips_the_speed_and_refuses_split_tracks():
+    tl = _line_timeline([(20, 30, (0.0, 0.0), (6.0, 0.0))])  # a 6 m/s track end (noise)
+    out = walk_in_out(tl, None, config=ReplayEntryConfig(lead=1.0, max_speed=2.0))
+    steps = np.diff(out.positions[0, 10:21, 0])
+    np.testing.assert_allclose(steps, 0.2, atol=1e-9)  # 2 m/s walk-in
+    split = _line_timeline([(10, 20, (0.0, 0.0), (1.0, 0.0))])
+    split.present[0, 15] = False
+    with pytest.raises(CrowdError, match="one contiguous recorded run"):
+        walk_in_out(split, None)
+    with pytest.raises(CrowdError, match="entry='jump'"):
+        ucy_catalogue(None, 2, entry="jump")
 
 
 # ---------------------------------------------------------------------------------------
@@ -197,6 +266,34 @@ def test_catalogue_keeps_every_walker_or_refuses(spheres_catalogue):
     assert walkers.max() > 24
     with pytest.raises(CrowdError, match="people walk through the window"):
         ucy_catalogue(root, 12, m=get_map("spheres"), seed=3, capacity=24)
+
+
+@needs_data
+def test_walk_in_replay_picks_the_same_windows_with_every_recorded_walker():
+    """--replay-entry walk changes how walkers enter, not which windows are replayed: the same
+    candidates (scene, start, humans at the first step) and every recorded walker still there;
+    a walker who enters after the first step comes in from beyond the map's bounds or from behind
+    an obstacle (or after the whole lead), never out of nowhere in the middle."""
+    root = _data_root()
+    m = get_map("spheres")
+    kw = dict(steps=120, stride=40, scenes=("zara1",), m=m)
+    _, recorded = ucy_windows(root, **kw)
+    timelines, walking = ucy_windows(root, entry="walk", **kw)
+    assert [(w.scene, w.start_step, w.n_initial) for w in recorded] == [(w.scene, w.start_step, w.n_initial) for w in walking]
+    assert all(set(a.humans) <= set(b.humans) for a, b in zip(recorded, walking))
+    assert sum(b.humans.size for b in walking) > sum(a.humans.size for a in recorded)  # walkers passing by, too
+    (tl,) = timelines
+    entered = tl.present[:, 1:] & ~tl.present[:, :-1]
+    rows, steps = np.nonzero(entered)
+    walked = tl.recorded[rows, steps + 1] == False  # noqa: E712 -- entries the walk-in made
+    lead = int(round(ReplayEntryConfig().lead / 0.1))
+    first = np.argmax(tl.recorded, axis=1)
+    cut_by_lead = first[rows] - (steps + 1) == lead
+    edge = np.asarray(sdf(m, jnp.asarray(tl.positions[rows, steps + 1], jnp.float32)))
+    near_bounds = np.abs(tl.positions[rows, steps + 1]).max(axis=1) > 10.0 + ReplayEntryConfig().outside - 0.25
+    assert walked.sum() > 0.5 * rows.size
+    # recorded entries too: one that is not walked in begins next to an obstacle (its first step back is not clear)
+    assert np.all(cut_by_lead | near_bounds | (edge < 0.3 + 0.25))
 
 
 # ---------------------------------------------------------------------------------------

@@ -77,6 +77,10 @@ def test_other_options_in_same_folder_are_refused(small_run):
         (EvalOptions(crowd="ucy", scene="zara1,atlantis"),
          r"--scene 'zara1,atlantis': unknown scene 'atlantis'; choose from eth, hotel, univ, zara1, zara2"),
         (EvalOptions(crowd="ucy", scene="univ,univ"), "univ named more than once"),
+        (EvalOptions(crowd="ucy", replay_entry="teleport"), "--replay-entry 'teleport': choose one of recorded, walk"),
+        (EvalOptions(crowd="social_force", replay_entry="walk"), "--replay-entry walk sets how a UCY replay's walkers"),
+        (EvalOptions(crowd="social_force", finish="maybe"), "--finish 'maybe': choose one of on, off"),
+        (EvalOptions(planner="orca", crowd="social_force", finish="off"), "--finish sets the MRRD planners' final"),
     ],
 )
 def test_bad_options_fail_before_work(opt, match, tmp_path):
@@ -193,6 +197,31 @@ def test_scene_names_resolve_and_old_folders_resume_as_they_ran(tmp_path):
     _check_resume(tmp_path, old, None)  # a folder from before --scene replayed the mix
     with pytest.raises(EvalError, match="other options"):
         _check_resume(tmp_path, resolved_options(replace(old, scene="eth")), None)
+    # a folder from before --replay-entry replayed the recorded entries, and resumes as such
+    _check_resume(tmp_path, replace(old, replay_entry="recorded"), None)
+    with pytest.raises(EvalError, match="other options"):
+        _check_resume(tmp_path, replace(old, replay_entry="walk"), None)
+
+
+def test_finish_off_is_the_planner_before_it_and_old_folders_resume_as_such(tmp_path):
+    """--finish off sets SamplerConfig.finish_speed = 0; a folder written before the final approach
+    (options without "finish", a plan configuration without finish_speed) ran without it: it resumes
+    with --finish off and refuses the default, instead of mixing trials of two planners."""
+    from dataclasses import asdict
+
+    from mrrd_jax.evaluation import _check_resume, eval_plan_config, resolved_options
+
+    on, off = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", finish="off")
+    assert eval_plan_config(on).sampler.finish_speed is None and eval_plan_config(on).sampler.finish_pace > 0
+    assert eval_plan_config(off).sampler.finish_speed == 0.0
+    old_opt = resolved_options(off)
+    (tmp_path / "options.json").write_text(json.dumps({k: v for k, v in asdict(old_opt).items() if k != "finish"}))
+    saved = eval_plan_config(off).to_dict()
+    del saved["sampler"]["finish_speed"]
+    (tmp_path / "plan_config.json").write_text(json.dumps(saved))
+    _check_resume(tmp_path, old_opt, eval_plan_config(off))
+    with pytest.raises(EvalError, match="other options|another plan configuration"):
+        _check_resume(tmp_path, resolved_options(on), eval_plan_config(on))
 
 
 def test_evaluate_takes_a_sequence_of_scenes(tmp_path):
@@ -257,6 +286,30 @@ def test_cli_scene_replays_that_recording_and_records_it(tmp_path):
     np.testing.assert_allclose(got["human_positions"][0][present], np.asarray(want.positions[0, :, :steps])[present])
 
 
+@needs_data
+def test_cli_replay_entry_walk_replays_walking_entrants_and_records_it(tmp_path):
+    pytest.importorskip("pyrvo")
+    from mrrd_jax import cli
+    from mrrd_jax.world.crowds import ucy_catalogue
+    from mrrd_jax.world.maps import get_map
+
+    out = tmp_path / "walk"
+    rc = cli.main(["eval", "--crowd", "ucy", "--scene", "zara1", "--replay-entry", "walk", "--planner", "orca",
+                   "--robots", "1", "--trials", "1", "--seed", "2", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    assert json.loads((out / "options.json").read_text())["replay_entry"] == "walk"
+    assert json.loads((out / "summary.json").read_text())["replay_entry"] == "walk"
+    kw = dict(scenes=("zara1",), m=get_map("empty"), seed=2)
+    want = ucy_catalogue(_data_root(), 1, entry="walk", **kw)
+    recorded = ucy_catalogue(_data_root(), 1, **kw)
+    got = np.load(out / "trials.npz")
+    steps = got["human_present"].shape[-1]
+    present = np.asarray(want.present[0, :, :steps])
+    np.testing.assert_array_equal(got["human_present"][0], present)
+    np.testing.assert_allclose(got["human_positions"][0][present], np.asarray(want.positions[0, :, :steps])[present])
+    assert present.sum() > np.asarray(recorded.present[0, :, :steps]).sum()  # the same window, walked in and out
+
+
 def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
     import os
     import subprocess
@@ -270,6 +323,11 @@ def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
     assert run_tables.variant_name("mrrd", "on", 16, "ucy") == "safety_on_k16_ucy"  # the existing folders
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", "zara1, univ") == "safety_on_k16_ucy_zara1+univ"
     assert run_tables.variant_name("orca", None, 16, "ucy", "eth") == "ucy_eth"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk"
+    assert run_tables.variant_name("orca", None, 16, "ucy", "zara1", replay_entry="walk") == "ucy_zara1_walk"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", finish="off") == \
+        "safety_on_k16_ucy_walk_finishoff"
+    assert "walks in from beyond the map's bounds" in run_tables.crowd_description("ucy", None, "orca", "walk")
     with pytest.raises(EvalError, match="unknown scene 'atlantis'"):
         run_tables.variant_name("mrrd", "on", 16, "ucy", "atlantis")
     assert "eth in the bundled model's training data" in run_tables.crowd_description("ucy", "eth,zara1", "mrrd")

@@ -12,7 +12,12 @@ sentinels were avoided on purpose: they blow up normalisations and squared dista
 
 The UCY replay (`ucy_catalogue`) cuts windows of the evaluation scenes' real
 trajectories, resampled to 0.1 s, as in the paper's evaluation ("10-20 humans replayed
-from UCY").
+from UCY"). A recorded walker is present exactly while its annotation lasts: it appears where the
+recording first saw it, usually at the edge of the recorded area (about 15 x 14 m, centred in
+the 20 m maps, so 2-3 m inside them) and sometimes in the middle, and no robot could have seen
+it coming. With ``entry="walk"`` (`walk_in_out`, ``--replay-entry walk``) every track is extended
+at its entry and exit velocity, so walkers come in from beyond the map's bounds (or from behind
+an obstacle) and leave the same way; the windows, and so the trials, are the same.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrrd_jax.config import WorldConfig
+from mrrd_jax.config import REPLAY_ENTRIES, ReplayEntryConfig, WorldConfig
 from mrrd_jax.data.eth_ucy import EVAL_SCENES, DataError, find_data_root, load_scene
 from mrrd_jax.data.resample import resample_tracks
 from mrrd_jax.world.maps import Map, sdf
@@ -81,6 +86,13 @@ class SceneTimeline:
     positions: np.ndarray  # (P, K, 2) float64, m; hold-nearest where absent
     present: np.ndarray  # (P, K) bool
     first_step: int  # absolute step index (t / dt) of column 0
+    recorded: np.ndarray | None = None  # (P, K) bool, the recording's own presence where `present` was
+    #                                     extended by `walk_in_out` (None: `present` is the recording's)
+
+    @property
+    def recorded_present(self) -> np.ndarray:
+        """(P, K) bool, the steps the recording itself tracked each pedestrian."""
+        return self.present if self.recorded is None else self.recorded
 
 
 def _track_steps(t: np.ndarray, dt: float, where: str) -> np.ndarray:
@@ -155,17 +167,104 @@ def build_timelines(tracks: Sequence, dt: float = DT) -> list[SceneTimeline]:
 _jit_sdf = jax.jit(sdf)
 
 
-def _unsafe_steps(tl: SceneTimeline, m: Map | None, human_radius: float) -> np.ndarray:
-    """(P, K) bool: present steps where a human is within human_radius of an obstacle of
-    map m or of its bounds (all False when m is None)."""
+def _clear_of_map(points: np.ndarray, m: Map | None, human_radius: float, outside: float) -> np.ndarray:
+    """(...,) bool: points at least human_radius from every obstacle of m and no more than
+    `outside` m beyond its bounds (all True when m is None). points (..., 2) m."""
     if m is None:
-        return np.zeros_like(tl.present)
-    dist = np.full(tl.present.shape, np.inf)
-    dist[tl.present] = np.asarray(_jit_sdf(m, jnp.asarray(tl.positions[tl.present], jnp.float32)))
+        return np.ones(points.shape[:-1], bool)
+    flat = points.reshape(-1, 2)
+    dist = np.asarray(_jit_sdf(m, jnp.asarray(flat, jnp.float32))).reshape(points.shape[:-1])
+    xmin, ymin, xmax, ymax = (float(v) for v in np.asarray(m.bounds))
+    x, y = points[..., 0], points[..., 1]
+    near = (x >= xmin - outside) & (x <= xmax + outside) & (y >= ymin - outside) & (y <= ymax + outside)
+    return near & (dist >= human_radius)
+
+
+def _mean_velocity(positions: np.ndarray, start: np.ndarray, stop: np.ndarray, max_speed: float, dt: float) -> np.ndarray:
+    """(P, 2) m/s: each row's mean velocity from step start (P,) to step stop (P,) >= start,
+    clipped to max_speed; 0 where start == stop (a single recorded position)."""
+    rows = np.arange(positions.shape[0])
+    span = stop - start
+    disp = positions[rows, stop] - positions[rows, start]
+    vel = np.where(span[:, None] > 0, disp / (np.maximum(span, 1)[:, None] * dt), 0.0)
+    speed = np.linalg.norm(vel, axis=1, keepdims=True)
+    return vel * np.minimum(1.0, max_speed / np.maximum(speed, 1e-12))
+
+
+def walk_in_out(
+    tl: SceneTimeline,
+    m: Map | None,
+    *,
+    human_radius: float = WorldConfig.human_radius,
+    config: ReplayEntryConfig = ReplayEntryConfig(),
+    dt: float = DT,
+) -> SceneTimeline:
+    """The timeline with each walker walking into and out of the recording instead of appearing
+    and vanishing where its annotation starts and stops.
+
+    Before a track's first recorded position p0 the walker is placed at p0 - v_in (k0 - k) dt,
+    v_in its mean velocity over the first ``config.velocity_window`` of the track (clipped to
+    ``config.max_speed``; a standing walker stands there), for at most ``config.lead`` seconds and
+    only while that place is clear of m (``human_radius`` from every obstacle, at most
+    ``config.outside`` m beyond its bounds): the walker comes in from outside the map, where a
+    robot near the edge already sees it, or from behind an obstacle. After its last recorded
+    position the same at the exit velocity. Nothing before the
+    recording's first step or after its last is added (the clock, and so every window, is
+    unchanged), and recorded steps are untouched. Needs one contiguous run per pedestrian
+    (true of every ETH/UCY recording; CrowdError otherwise).
+
+    Returns the timeline with ``present`` extended and ``recorded`` holding the original presence.
+    """
+    present = tl.recorded_present
+    n_rows, n_steps = present.shape
+    runs = (present[:, 1:] & ~present[:, :-1]).sum(axis=1) + present[:, 0]
+    if np.any(runs > 1):
+        bad = int(tl.ped_ids[np.argmax(runs > 1)])
+        raise CrowdError(f"{tl.scene} ped {bad}: walk_in_out needs one contiguous recorded run per pedestrian")
+    live = runs == 1
+    first = np.argmax(present, axis=1)
+    last = n_steps - 1 - np.argmax(present[:, ::-1], axis=1)
+    window = max(1, int(round(config.velocity_window / dt)))
+    lead = int(round(config.lead / dt))
+    v_in = _mean_velocity(tl.positions, first, np.minimum(first + window, last), config.max_speed, dt)
+    v_out = _mean_velocity(tl.positions, np.maximum(last - window, first), last, config.max_speed, dt)
+    j = np.arange(1, lead + 1)  # steps before the first (after the last) recorded one
+    rows = np.arange(n_rows)
+    before = tl.positions[rows, first][:, None, :] - v_in[:, None, :] * (j[None, :, None] * dt)  # (P, L, 2)
+    after = tl.positions[rows, last][:, None, :] + v_out[:, None, :] * (j[None, :, None] * dt)
+    clear = _clear_of_map(np.stack([before, after]), m, human_radius, config.outside)  # (2, P, L)
+    # a walker is extended up to the first place that is not clear (the map's edge, an obstacle)
+    reach = np.cumprod(clear, axis=2).sum(axis=2)  # (2, P) steps
+    reach[0] = np.minimum(reach[0], first)
+    reach[1] = np.minimum(reach[1], n_steps - 1 - last)
+    reach[:, ~live] = 0
+    positions = tl.positions.copy()
+    extended = present.copy()
+    for p in np.flatnonzero(reach.sum(axis=0) > 0):
+        nb, na = int(reach[0, p]), int(reach[1, p])
+        steps_before = first[p] - np.arange(1, nb + 1)
+        steps_after = last[p] + np.arange(1, na + 1)
+        positions[p, steps_before] = before[p, :nb]
+        positions[p, steps_after] = after[p, :na]
+        extended[p, steps_before] = True
+        extended[p, steps_after] = True
+    positions = _hold_nearest(positions, extended)
+    return dataclasses.replace(tl, positions=positions, present=extended, recorded=present.copy())
+
+
+def _unsafe_steps(tl: SceneTimeline, m: Map | None, human_radius: float) -> np.ndarray:
+    """(P, K) bool: recorded steps where a human is within human_radius of an obstacle of
+    map m or of its bounds (all False when m is None). The steps `walk_in_out` added are clear of
+    the obstacles by construction and may lie beyond the bounds on purpose, so they are not judged."""
+    present = tl.recorded_present
+    if m is None:
+        return np.zeros_like(present)
+    dist = np.full(present.shape, np.inf)
+    dist[present] = np.asarray(_jit_sdf(m, jnp.asarray(tl.positions[present], jnp.float32)))
     xmin, ymin, xmax, ymax = (float(v) for v in np.asarray(m.bounds))
     x, y = tl.positions[..., 0], tl.positions[..., 1]
     outside = (x < xmin + human_radius) | (x > xmax - human_radius) | (y < ymin + human_radius) | (y > ymax - human_radius)
-    return tl.present & ((dist < human_radius) | outside)
+    return present & ((dist < human_radius) | outside)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,7 +293,8 @@ def _scan_windows(
         seg_present = tl.present[:, k : k + steps]
         in_window = seg_present.any(axis=1)
         kept = in_window & ~unsafe[:, k : k + steps].any(axis=1)
-        n_initial = int((kept & seg_present[:, 0]).sum())
+        # counted on the recording's own presence, so a walk-in replay picks the windows a recorded one does
+        n_initial = int((kept & tl.recorded_present[:, k]).sum())
         if not min_humans <= n_initial <= max_humans:
             continue
         rows = np.flatnonzero(kept)
@@ -264,13 +364,17 @@ def ucy_windows(
     scenes: Sequence[str] = EVAL_SCENES,
     m: Map | None = None,
     human_radius: float = WorldConfig.human_radius,
+    entry: str = "recorded",
+    entry_config: ReplayEntryConfig = ReplayEntryConfig(),
 ) -> tuple[list[SceneTimeline], list[WindowInfo]]:
     """All candidate replay windows, in a deterministic order (scene, recording, start).
 
     See `ucy_catalogue` for the selection rules. Returns the timelines and the windows.
     """
-    _check_window_args(steps, stride, capacity, min_humans, max_humans)
+    _check_window_args(steps, stride, capacity, min_humans, max_humans, entry)
     timelines = _load_timelines(data_root, scenes, DT)
+    if entry == "walk":
+        timelines = [walk_in_out(tl, m, human_radius=human_radius, config=entry_config) for tl in timelines]
     windows = []
     for tl in timelines:
         unsafe = _unsafe_steps(tl, m, human_radius)
@@ -278,7 +382,9 @@ def ucy_windows(
     return timelines, windows
 
 
-def _check_window_args(steps, stride, capacity, min_humans, max_humans) -> None:
+def _check_window_args(steps, stride, capacity, min_humans, max_humans, entry="recorded") -> None:
+    if entry not in REPLAY_ENTRIES:
+        raise CrowdError(f"UCY replay: entry={entry!r}; choose one of {', '.join(REPLAY_ENTRIES)}")
     named = (("steps", steps), ("stride", stride)) + ((("capacity", capacity),) if capacity is not None else ())
     for name, value in named:
         if not isinstance(value, (int, np.integer)) or value < 1:
@@ -303,6 +409,8 @@ def ucy_catalogue(
     seed: int = 0,
     stride: int = 10,
     allow_repeats: bool = False,
+    entry: str = "recorded",
+    entry_config: ReplayEntryConfig = ReplayEntryConfig(),
 ) -> Crowd:
     """`n_windows` replay windows of real UCY crowds, reproducible under `seed`.
 
@@ -319,6 +427,14 @@ def ucy_catalogue(
     picked windows, rounded up to a multiple of CAPACITY_BUCKET (16); an explicit ``capacity``
     that some picked window does not fit raises CrowdError (nobody is dropped silently; the
     former fixed 24 slots dropped about 30 walkers per univ window).
+
+    `entry` (REPLAY_ENTRIES): "recorded" (default) keeps each walker present exactly while the
+    recording tracked it, so walkers appear and vanish where their annotation starts and stops,
+    mostly at the recorded area's edge 2-3 m inside the map, sometimes next to a robot; "walk"
+    extends every track at its entry and exit velocity (`walk_in_out`, `entry_config`) so they
+    walk in from the map's edge or from behind an obstacle. The candidate windows are the same
+    for both (the humans at a window's first step are counted on the recording's presence), so
+    the two replays of a seed pick the same windows.
 
     `n_windows` windows are taken, in order, from a permutation of all candidates drawn
     with numpy's default_rng(seed). When there are fewer candidates, raise CrowdError
@@ -337,7 +453,7 @@ def ucy_catalogue(
     """
     if not isinstance(n_windows, (int, np.integer)) or n_windows < 1:
         raise CrowdError(f"UCY replay: n_windows must be a positive int, got {n_windows!r}")
-    _check_window_args(steps, stride, capacity, min_humans, max_humans)
+    _check_window_args(steps, stride, capacity, min_humans, max_humans, entry)
     timelines, windows = ucy_windows(
         data_root,
         steps=steps,
@@ -348,6 +464,8 @@ def ucy_catalogue(
         scenes=scenes,
         m=m,
         human_radius=human_radius,
+        entry=entry,
+        entry_config=entry_config,
     )
     if not windows:
         raise CrowdError(

@@ -227,6 +227,7 @@ def make_scenarios(
     max_tries: int = 2000,
     reactive: bool = False,
     scenes: Sequence[str] | None = None,
+    replay_entry: str = "recorded",
 ) -> Scenario:
     """A batch of `n_trials` trials, deterministic in `seed`.
 
@@ -250,6 +251,9 @@ def make_scenarios(
         pushed by the robots' actual positions (``Scenario.reactive``; robot repulsion
         REACTIVE_ROBOT_STRENGTH unless ``social_force_params`` sets one). The same humans start
         in the same places as the non-reactive crowd of the same seed.
+      replay_entry: "ucy" only: "recorded" (walkers appear and vanish where the recording tracked
+        them) or "walk" (they walk in and out at their entry and exit velocities; see
+        ``crowds.ucy_catalogue``). The same windows either way.
       scenes: "ucy" only: the ETH/UCY recordings the windows are cut from (names of
         ``mrrd_jax.data.eth_ucy.SCENES``; None: EVAL_SCENES, zara1, zara2, univ).
       capacity: M, human slots. None: for "ucy", sized to hold every walker of the picked windows
@@ -268,6 +272,9 @@ def make_scenarios(
         raise ScenarioError(f"unknown crowd_kind {crowd_kind!r}; choose one of {list(CROWD_KINDS)}")
     if reactive and crowd_kind != "social_force":
         raise ScenarioError(f"reactive=True needs crowd_kind 'social_force' (a replay cannot react), got {crowd_kind!r}")
+    if replay_entry != "recorded" and crowd_kind != "ucy":
+        raise ScenarioError(f"replay_entry={replay_entry!r} sets how a UCY replay's walkers enter; crowd_kind "
+                            f"{crowd_kind!r} replays none")
     if scenes is not None and crowd_kind != "ucy":
         raise ScenarioError(f"scenes={list(scenes)} picks the recordings of crowd_kind 'ucy', got {crowd_kind!r}")
     if not isinstance(n_trials, (int, np.integer)) or n_trials < 1:
@@ -297,6 +304,7 @@ def make_scenarios(
             m=m,
             seed=seed,
             scenes=EVAL_SCENES if scenes is None else tuple(scenes),
+            entry=replay_entry,
         )
     else:
         params = SocialForceParams() if social_force_params is None else social_force_params

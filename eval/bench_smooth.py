@@ -1,6 +1,7 @@
 """Planning time of the smooth-motion options (issue 14): plan_segment with each, one process.
 
-    python eval/bench_smooth.py [--repeats 15] [--seed 3] [--out eval/results/bench_smooth.json]
+    python eval/bench_smooth.py [--repeats 15] [--seed 3] [--configs NAME ...] [--states moving near]
+                                [--out eval/results/bench_smooth.json]
 
 States as ``eval/bench_cbs.py`` draws them (empty map, random walkers predicted perfectly, starts
 and goals 7-12 m apart), 6 and 15 robots among 24 humans, every robot moving at 1 m/s toward its
@@ -9,7 +10,12 @@ configuration is compiled first (reported apart), then timed over ``--repeats`` 
 different keys; the rows share the states and keys. Configurations: ``default`` (no retiming, no
 warm start: the planner as before issue 14), ``smooth`` (``mrrd_jax.config.smooth_motion``:
 retimed starts), ``smooth + warm start`` (also the prior pulled on with weight 3). Acceptance
-(issue 14): planning time at most 10 % higher. Run it alone on the machine.
+(issue 14): planning time at most 10 % higher. ``finish off`` is the default with the final approach
+off (``SamplerConfig.finish_speed`` = 0; ``default`` has it on since December 2026), and the state
+``near`` puts every robot 1.5 m short of its goal, walking toward it at 0.5 m/s, where the final
+approach has work to do (``moving``: the states above). The final approach's cost:
+``python eval/bench_smooth.py --configs default "finish off" --states moving near --out
+eval/results/bench_finish.json``. Run it alone on the machine.
 """
 
 from __future__ import annotations
@@ -26,6 +32,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--configs", nargs="+", default=["default", "smooth", "smooth + warm start"],
+                    help="rows to time: default, smooth, smooth + warm start, finish off")
+    ap.add_argument("--states", nargs="+", default=["moving"], choices=("moving", "near"))
     ap.add_argument("--out", default=str(common.RESULTS / "bench_smooth.json"))
     args = ap.parse_args()
     machine = common.machine_info()
@@ -46,14 +55,22 @@ def main() -> None:
         "smooth": smooth,
         "smooth + warm start": dataclasses.replace(smooth, sampler=dataclasses.replace(smooth.sampler,
                                                                                       warm_start_weight=3.0)),
+        "finish off": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, finish_speed=0.0)),
     }
+    unknown = [name for name in args.configs if name not in configs]
+    if unknown or "default" not in args.configs:
+        raise SystemExit(f"--configs: {unknown or 'default missing'}; choose from {', '.join(configs)} (default needed)")
+    configs = {name: configs[name] for name in args.configs}
     rng = np.random.default_rng(args.seed)
     rows = []
-    for robots in (6, 15):
+    for robots, kind in ((n, k) for n in (6, 15) for k in args.states):
         state = make_trial(rng, robots, 24, world.horizon, world.dt)
         heading = np.array(state.goals - state.positions)
         heading /= np.linalg.norm(heading, axis=-1, keepdims=True)
         velocity = heading.astype(np.float32)  # 1 m/s toward the goal
+        if kind == "near":  # 1.5 m short of the goal, at 0.5 m/s
+            state = state.replace(positions=jax.numpy.asarray(np.asarray(state.goals) - 1.5 * heading, np.float32))
+            velocity = 0.5 * velocity
         prior = np.asarray(state.positions)[:, None] + velocity[:, None] * world.dt * np.arange(world.horizon)[None, :, None]
         moving = state.replace(velocities=jax.numpy.asarray(velocity))
         warm = moving.replace(prior_path=jax.numpy.asarray(prior, np.float32),
@@ -68,15 +85,15 @@ def main() -> None:
                 t0 = time.perf_counter()
                 jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(100 + i), config=config).paths)
                 times.append(time.perf_counter() - t0)
-            row = {"robots": robots, "humans": 24, "config": name, "first_call_s": round(compile_s, 3),
+            row = {"robots": robots, "humans": 24, "state": kind, "config": name, "first_call_s": round(compile_s, 3),
                    "median_s": float(np.median(times)), "mean_s": float(np.mean(times)),
                    "p90_s": float(np.percentile(times, 90)), "repeats": args.repeats}
             rows.append(row)
             print(row, file=sys.stderr, flush=True)
     ratios = {}
-    for robots in (6, 15):
-        by = {r["config"]: r["median_s"] for r in rows if r["robots"] == robots}
-        ratios[str(robots)] = {k: by[k] / by["default"] for k in by}
+    for robots, kind in ((n, k) for n in (6, 15) for k in args.states):
+        by = {r["config"]: r["median_s"] for r in rows if r["robots"] == robots and r["state"] == kind}
+        ratios[str(robots) if args.states == ["moving"] else f"{robots} {kind}"] = {k: by[k] / by["default"] for k in by}
     common.write_json(args.out, {"rows": rows, "median_ratio_to_default": ratios, "command": " ".join(sys.argv),
                                  "machine": common.machine_with_load(machine)})
     print(ratios)

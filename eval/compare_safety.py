@@ -5,7 +5,8 @@
 Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``):
 
 * ``mrrd/<predictor>/safety_on_k16_<crowd>/`` for perfect and constant-velocity prediction, UCY
-  replay and the reactive social-force crowd;
+  replay and the reactive social-force crowd (the UCY ones, with the recorded entry, ran before
+  the final approach existed; the social-force ones beside ``..._finishoff``, the same without it);
 * ``orca/perfect/ucy/`` (ORCA ignores the predictor; same UCY trials, every walker kept);
 * ``mrrd/perfect/safety_off_k16_ucy/`` (MRRD without the layer on the same trials);
 * ``mrrd/<predictor>/`` (the earlier runs without the layer, 24 human slots: the later walkers of
@@ -48,11 +49,19 @@ def table(tables: Path, crowd: str) -> list[str]:
     runs = [("MRRD + layer, constant velocity", tables / "mrrd" / "constant_velocity" / f"safety_on_k16_{crowd}"),
             ("MRRD + layer, perfect", tables / "mrrd" / "perfect" / f"safety_on_k16_{crowd}")]
     if crowd == "ucy_walk":
-        runs = [runs[0], ("(recorded entry) MRRD + layer, constant velocity",
-                          tables / "mrrd" / "constant_velocity" / "safety_on_k16_ucy"),
-                runs[1], ("(recorded entry) MRRD + layer, perfect", tables / "mrrd" / "perfect" / "safety_on_k16_ucy"),
-                ("ORCA", tables / "orca" / "perfect" / "ucy_walk"),
-                ("(recorded entry) ORCA", tables / "orca" / "perfect" / "ucy")]
+        runs = []
+        for predictor in ("constant_velocity", "perfect"):
+            name = predictor.replace("_", " ")
+            runs += [(f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk"),
+                     (f"(final approach off) MRRD + layer, {name}",
+                      tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_finishoff"),
+                     (f"(recorded entry, final approach off) MRRD + layer, {name}",
+                      tables / "mrrd" / predictor / "safety_on_k16_ucy")]
+        runs += [("ORCA", tables / "orca" / "perfect" / "ucy_walk"),
+                 ("(recorded entry) ORCA", tables / "orca" / "perfect" / "ucy")]
+    if crowd == "social_force":
+        runs += [(f"(final approach off) MRRD + layer, {p.replace('_', ' ')}",
+                  tables / "mrrd" / p / "safety_on_k16_social_force_finishoff") for p in ("constant_velocity", "perfect")]
     if crowd == "ucy":
         runs += [("ORCA", tables / "orca" / "perfect" / "ucy"),
                  ("MRRD, no layer, perfect", tables / "mrrd" / "perfect" / "safety_off_k16_ucy"),
@@ -73,13 +82,13 @@ def _check(value, ok: bool) -> str:
     return f"{value} {'yes' if ok else '**no**'}"
 
 
-def acceptance(tables: Path, crowd: str = "ucy_walk") -> list[str]:
+def acceptance(tables: Path, crowd: str = "ucy_walk", suffix: str = "") -> list[str]:
     """Issue 12's targets cell by cell: constant velocity with the layer (R-H <= 0.05 and <= ORCA's on
     the same trials, SR >= 0.90, R-R = R-O = 0, all arrived >= 0.80); perfect prediction with the
     layer (R-H full <= 0.05; its R-H / SR within 0.02 of the same predictor's recorded-entry run is
     not a like-for-like check here, the trials differ, so it is not judged)."""
-    cv = tables / "mrrd" / "constant_velocity" / f"safety_on_k16_{crowd}"
-    perfect = tables / "mrrd" / "perfect" / f"safety_on_k16_{crowd}"
+    cv = tables / "mrrd" / "constant_velocity" / f"safety_on_k16_{crowd}{suffix}"
+    perfect = tables / "mrrd" / "perfect" / f"safety_on_k16_{crowd}{suffix}"
     orca = tables / "orca" / "perfect" / crowd
     lines = ["| cell | CV: R-H <= 0.05 | CV: R-H <= ORCA's | CV: SR >= 0.90 | CV: R-R = R-O = 0 | CV: arrived >= 0.80 "
              "| perfect: R-H full <= 0.05 |", "|---|---|---|---|---|---|---|"]
@@ -114,15 +123,20 @@ def main() -> None:
              "T_P is wall-clock planning time per trial and grows with the machine's load (each folder's "
              "machine_load.json).", "",
              "## UCY replay", ""] + table(tables, "ucy") + [
-             "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", ""] + table(
+             "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", "",
+             "The first two rows run the planner as it is (final approach on); '(final approach off)' is "
+             "`--finish off`.", ""] + table(
                  tables, "social_force") + [
              "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
              "The same windows, robots' starts and goals drawn the same way: every walker is extended at its recorded "
              "entry (exit) velocity before (after) the recording, from (to) up to 2 m beyond the map's bounds or an "
              "obstacle, for at most 20 s (mrrd_jax.config.ReplayEntryConfig), instead of appearing where the "
-             "annotation starts. The '(recorded entry)' rows are the sections above, for reference.", ""] + table(
-                 tables, "ucy_walk") + [
-             "", "### Issue 12's acceptance on the walk-in replay", ""] + acceptance(tables) + [
+             "annotation starts. The '(recorded entry, final approach off)' rows are the sections above, for "
+             "reference; 'final approach off' is `--finish off` (SamplerConfig.finish_speed = 0), the planner before "
+             "the final approach existed.", ""] + table(tables, "ucy_walk") + [
+             "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: final approach on)",
+             ""] + acceptance(tables) + [
+             "", "### The same, final approach off", ""] + acceptance(tables, suffix="_finishoff") + [
              "", "Regenerate: `python eval/compare_safety.py`.", ""]
     Path(args.out).write_text("\n".join(lines))
     print(f"wrote {args.out}")

@@ -11,8 +11,9 @@ machine_load.json), variant = safety_<on|off>_k<K>_<crowd>[_smooth] for the MRRD
 for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_zara1+univ``), and
 ``--replay-entry walk`` adds ``_walk`` to it (``ucy_walk``: the replayed walkers walk in and out);
 ``--finish off`` (the planner without its final approach) adds ``_finishoff`` to an MRRD variant.
-(The MRRD variant folders without ``_walk`` predate the final approach: they ran without it, and
-a rerun with it on is refused there as another plan configuration.)
+(The MRRD variant folders of the recorded-entry UCY replay, ``safety_{on,off}_k16_ucy[_smooth]``
+and the learned predictor's, predate the final approach: they ran without it, and a rerun with it
+on is refused there as another plan configuration; ``--finish off`` names a new folder.)
 (The folders directly under <out>/<planner>/<predictor>/ are the earlier runs, before the safety
 layer, --execute and the crowd capacity sized to the scene existed: 24 human slots, which dropped
 the later walkers of busy windows.)

@@ -333,7 +333,7 @@ def retime_start(x: jax.Array, ratio: jax.Array, use: jax.Array, ramp_steps: flo
 
 
 def retime_finish(paths: jax.Array, use: jax.Array, speed: float, acceleration: float, dt: float,
-                  arrival_speed: float = 0.0, arrival_distance: float = 0.0) -> jax.Array:
+                  arrival_speed: float = 0.0, arrival_distance: float = 0.0) -> tuple[jax.Array, jax.Array]:
     """Rows of paths (R, H, 2) m where ``use`` (R,) driven along their own route to their last
     waypoint with a speed profile of their own, then held there.
 

@@ -128,7 +128,9 @@ def main() -> None:
              "`--finish off`.", ""] + table(
                  tables, "social_force") + [
              "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
-             "The same windows, robots' starts and goals drawn the same way: every walker is extended at its recorded "
+             "The same windows, robots' starts and goals drawn the same way (against the humans present at the first "
+             "step, walkers walking in included, so some trials' starts and goals differ): every walker is extended "
+             "at its recorded "
              "entry (exit) velocity before (after) the recording, from (to) up to 2 m beyond the map's bounds or an "
              "obstacle, for at most 20 s (mrrd_jax.config.ReplayEntryConfig), instead of appearing where the "
              "annotation starts. The '(recorded entry, final approach off)' rows are the sections above, for "

@@ -149,7 +149,8 @@ def variant_name(planner: str, safety: str | None, execute: int, crowd: str, sce
                  motion: str = "default", replay_entry: str = "recorded", finish: str = "on") -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
     replay, None for the evaluation mix; ``motion``: the --motion preset, named unless default;
-    ``replay_entry``: the --replay-entry of a replay, named unless recorded)."""
+    ``replay_entry``: the --replay-entry of a replay, named unless recorded; ``finish``: the MRRD
+    planners' --finish, named when off)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
@@ -160,19 +161,17 @@ def variant_name(planner: str, safety: str | None, execute: int, crowd: str, sce
 
 def crowd_description(crowd: str, scene: str | None, planner: str, replay_entry: str = "recorded") -> str:
     """How RESULTS.md names the crowds of its cells."""
-    if crowd == "ucy" and replay_entry == "walk":
-        return (crowd_description(crowd, scene, planner)[:-1] + "; every walker walks in from beyond the map's "
-                "bounds or from behind an obstacle and out again, at its recorded entry and exit velocity: "
-                "--replay-entry walk)")
+    entry = ("" if replay_entry == "recorded" else "; every walker walks in from beyond the map's bounds or from "
+             "behind an obstacle and out again, at its recorded entry and exit velocity: --replay-entry walk")
     if crowd != "ucy":
         return "social-force crowds (10-20 humans" + (", reacting to the robots inside the rollout)"
                                                      if planner.startswith("mrrd") else ", precomputed, non-reactive)")
     if scene is None:
-        return "UCY crowds replayed (zara1, zara2, univ; every walker of a window kept)"
+        return f"UCY crowds replayed (zara1, zara2, univ; every walker of a window kept{entry})"
     scenes = replay_scenes(scene)
     seen = [name for name in scenes if name in TRAINING_SCENES]
     note = f"; {', '.join(seen)} in the bundled model's training data" if seen and planner.startswith("mrrd") else ""
-    return f"ETH/UCY crowds replayed ({', '.join(scenes)}; every walker of a window kept{note})"
+    return f"ETH/UCY crowds replayed ({', '.join(scenes)}; every walker of a window kept{note}{entry})"
 
 
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",

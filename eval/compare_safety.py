@@ -14,7 +14,9 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 * ``mrrd/<predictor>/safety_on_k16_ucy_walk/`` and ``orca/perfect/ucy_walk/``: the same windows
   replayed with ``--replay-entry walk`` (walkers walk in from beyond the map's bounds instead of
   appearing where the recording first saw them), beside the recorded-entry runs, with issue 12's
-  acceptance checked cell by cell.
+  acceptance checked cell by cell; the planner as it is (the layer's side step and the final
+  approach on), ``..._sidestepoff`` (the layer before its side step) and ``..._finishoff``
+  (before both).
 
 and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
 R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
@@ -53,7 +55,9 @@ def table(tables: Path, crowd: str) -> list[str]:
         for predictor in ("constant_velocity", "perfect"):
             name = predictor.replace("_", " ")
             runs += [(f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk"),
-                     (f"(final approach off) MRRD + layer, {name}",
+                     (f"(side step off) MRRD + layer, {name}",
+                      tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_sidestepoff"),
+                     (f"(final approach off, side step off) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_finishoff"),
                      (f"(recorded entry, final approach off) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy")]
@@ -75,6 +79,29 @@ def table(tables: Path, crowd: str) -> list[str]:
             lines.append(f"| {label} | {name} | {_fmt(s, 'rh')} | {_fmt(s, 'rh_full')} | {_fmt(s, 'rh_seen')} | "
                          f"{_fmt(s, 'sr')} | {_fmt(s, 'sr_full')} | {_fmt(s, 'arrival')} | {_fmt(s, 'gr')} | "
                          f"{_fmt(s, 'tp', 1)} | {_fmt(s, 'walkers', 1)} |")
+    return lines
+
+
+def missed(tables: Path) -> list[str]:
+    """Why robots did not arrive, walk-in replay, constant velocity: the robots that never arrived
+    in each cell sorted by ``eval/diagnose.py arrivals`` (goal taken by a human standing on it at
+    the end / walked away, ending more than 1 m further from the goal than its closest approach /
+    still on its way), with and without the side step."""
+    from diagnose import ARRIVAL_KINDS, missed_arrivals
+
+    runs = (("side step on", "safety_on_k16_ucy_walk"), ("side step off", "safety_on_k16_ucy_walk_sidestepoff"))
+    lines = ["| cell | run | all arrived | robots not arrived | " + " | ".join(ARRIVAL_KINDS) + " |",
+             "|---|---|---:|---:|" + "---:|" * len(ARRIVAL_KINDS)]
+    for cell, label in CELLS:
+        for name, variant in runs:
+            folder = tables / "mrrd" / "constant_velocity" / variant
+            s = _load(folder, cell)
+            if s is None or not (folder / cell / "trials.npz").exists():
+                lines.append(f"| {label} | {name} | - | - | " + " | ".join("-" for _ in ARRIVAL_KINDS) + " |")
+                continue
+            rows, _ = missed_arrivals(folder / cell)
+            lines.append(f"| {label} | {name} | {_fmt(s, 'arrival')} | {len(rows)} | "
+                         + " | ".join(str(sum(r["kind"] == k for r in rows)) for k in ARRIVAL_KINDS) + " |")
     return lines
 
 
@@ -122,10 +149,11 @@ def main() -> None:
              "mrrd_jax.evaluation.PREDICTION_MARGIN_RATE_WITH_SAFETY); every run with the layer keeps all walkers. "
              "T_P is wall-clock planning time per trial and grows with the machine's load (each folder's "
              "machine_load.json).", "",
-             "## UCY replay", ""] + table(tables, "ucy") + [
+             "## UCY replay", "", "These runs predate the final approach and the layer's side step.", ""] + table(
+                 tables, "ucy") + [
              "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", "",
-             "The first two rows run the planner as it is (final approach on); '(final approach off)' is "
-             "`--finish off`.", ""] + table(
+             "The first two rows ran with the final approach, before the layer's side step existed; '(final "
+             "approach off)' is `--finish off`.", ""] + table(
                  tables, "social_force") + [
              "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
              "The same windows, robots' starts and goals drawn the same way (against the humans present at the first "
@@ -134,11 +162,20 @@ def main() -> None:
              "entry (exit) velocity before (after) the recording, from (to) up to 2 m beyond the map's bounds or an "
              "obstacle, for at most 20 s (mrrd_jax.config.ReplayEntryConfig), instead of appearing where the "
              "annotation starts. The '(recorded entry, final approach off)' rows are the sections above, for "
-             "reference; 'final approach off' is `--finish off` (SamplerConfig.finish_speed = 0), the planner before "
-             "the final approach existed.", ""] + table(tables, "ucy_walk") + [
-             "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: final approach on)",
-             ""] + acceptance(tables) + [
-             "", "### The same, final approach off", ""] + acceptance(tables, suffix="_finishoff") + [
+             "reference (they ran before the side step too); 'side step off' is `--side-step off` "
+             "(SafetyConfig.side_step_speed = 0, the layer before it), 'final approach off' is `--finish off` "
+             "(SamplerConfig.finish_speed = 0, the planner before the final approach existed).", ""] + table(
+                 tables, "ucy_walk") + [
+             "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: side step and final approach "
+             "on)", ""] + acceptance(tables) + [
+             "", "### The same, side step off", ""] + acceptance(tables, suffix="_sidestepoff") + [
+             "", "### Why robots did not arrive (walk-in replay, constant velocity)", "",
+             "`python eval/diagnose.py arrivals CELL` per cell: 'goal taken': at the last step a human stands "
+             "closer to the goal than the clearance the layer keeps (0.55 m) minus the goal tolerance (0.2 m), so no "
+             "place within the tolerance can be reached; 'walked away': the robot ended more than 1 m further from its "
+             "goal than its closest approach (before the side step: pushed ahead of walkers coming at it); 'on its "
+             "way': neither.", ""] + missed(tables) + [
+             "", "### The same, final approach and side step off", ""] + acceptance(tables, suffix="_finishoff") + [
              "", "Regenerate: `python eval/compare_safety.py`.", ""]
     Path(args.out).write_text("\n".join(lines))
     print(f"wrote {args.out}")

@@ -2,6 +2,7 @@
 
     python eval/diagnose.py collisions CELL       # first robot-human collision of every R-H trial
     python eval/diagnose.py acceleration CELL     # mean |acc| by step within the 16-step execution
+    python eval/diagnose.py arrivals CELL         # why each robot that never arrived did not
     python eval/diagnose.py sample-acceleration   # |acc| along fresh samples of the bundled model
 
 ``collisions`` prints, per trial with a robot-human collision, the first colliding (robot, human,
@@ -9,7 +10,12 @@ step) at the waypoints (sub-step-only contacts are reported as such), the horizo
 segment status then, whether the human was present when that segment was planned, and (for the
 constant-velocity predictor) how far the human was from its straight-line extrapolation at the
 contact. ``acceleration`` groups |second difference| / dt^2 of the executed positions (up to
-each robot's arrival) by the step's phase t mod K. ``sample-acceleration`` draws 12 robots x B
+each robot's arrival) by the step's phase t mod K. ``arrivals`` sorts every robot that never
+arrived into: goal taken (at the last step a present human stands closer to the goal than the
+clearance the robot keeps from humans, minus the goal tolerance, so no place within the tolerance
+is reachable), walked away (it ended more than 1 m further from its goal than its closest
+approach), or on its way; with the robot's no-feasible horizons, and the trials whose only
+missing robots had their goal taken. ``sample-acceleration`` draws 12 robots x B
 samples with random start velocities (1 m/s, heading within ~0.5 rad of the goal direction),
 with and without the smoother, and prints |acc| at the first waypoints.
 """
@@ -24,7 +30,7 @@ import numpy as np
 
 from mrrd_jax.config import WorldConfig
 from mrrd_jax.evaluation import recorded_world
-from mrrd_jax.status import STATUS_NAMES
+from mrrd_jax.status import STATUS_NAMES, STATUS_NO_FEASIBLE
 
 WORLD = WorldConfig()  # sample-acceleration only; the cell commands use the world the cell recorded
 
@@ -87,6 +93,55 @@ def acceleration(cell: Path) -> None:
         print(f"{p:2d} | {x.mean():.3f} | {np.median(x):.3f} | {np.percentile(x, 99):.2f}")
 
 
+ARRIVAL_KINDS = ("goal taken", "walked away", "on its way")
+
+
+def missed_arrivals(cell: Path) -> tuple[list[dict], float]:
+    """Every robot of a finished eval folder that never arrived, sorted into ARRIVAL_KINDS (see the
+    module docstring): a list of dicts (trial, robot, kind, final / closest distance to the goal m,
+    nearest human to the goal at the last step m, no-feasible horizons), and the "goal taken"
+    distance used (m)."""
+    world = recorded_world(cell)
+    safety = json.loads((cell / "summary.json").read_text())["config"].get("safety", {})
+    keep = world.robot_human_distance + (safety.get("human_margin", 0.0) if safety.get("enabled", False) else 0.0)
+    taken_within = keep - world.goal_tolerance  # m: a human this close to the goal leaves no reachable place
+    d = np.load(cell / "trials.npz")
+    pos, goals, mask, arrival = d["positions"], d["goals"], d["robot_mask"], d["arrival_step"]
+    hp, present, status = d["human_positions"], d["human_present"], d["status"]
+    last = pos.shape[2] - 1
+    rows = []
+    for t, i in zip(*np.nonzero(mask & (arrival < 0))):
+        to_goal = np.linalg.norm(pos[t, i] - goals[t, i], axis=-1)  # (S,) m
+        near = np.linalg.norm(hp[t, :, last] - goals[t, i], axis=-1)
+        near = float(np.where(present[t, :, last], near, np.inf).min())
+        kind = ("goal taken" if near < taken_within else
+                "walked away" if to_goal[-1] > to_goal.min() + 1.0 else "on its way")
+        rows.append({"trial": int(t), "robot": int(i), "kind": kind, "final_m": float(to_goal[-1]),
+                     "closest_m": float(to_goal.min()), "human_to_goal_m": near,
+                     "no_feasible_horizons": int(np.sum(status[t, :, i] == STATUS_NO_FEASIBLE))})
+    return rows, taken_within
+
+
+def arrivals(cell: Path) -> None:
+    world = recorded_world(cell)
+    rows, taken_within = missed_arrivals(cell)
+    print(f"goal taken: a present human within {taken_within:.2f} m of the goal at the last step "
+          f"(the clearance the robot keeps from humans minus the goal tolerance {world.goal_tolerance:.2f} m)")
+    for r in rows:
+        print(f"trial {r['trial']}: robot {r['robot']} {r['kind']}: final {r['final_m']:.2f} m from its goal "
+              f"(closest {r['closest_m']:.2f} m), nearest human to the goal {r['human_to_goal_m']:.2f} m, "
+              f"no-feasible horizons {r['no_feasible_horizons']}")
+    trials = {}
+    for r in rows:
+        trials.setdefault(r["trial"], []).append(r["kind"])
+    n_trials = len(np.load(cell / "trials.npz")["arrival_step"])
+    counts = {k: sum(r["kind"] == k for r in rows) for k in ARRIVAL_KINDS}
+    print(f"{len(rows)} robots never arrived, in {len(trials)} of {n_trials} trials: "
+          + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    print(f"trials whose only missing robots had their goal taken: "
+          f"{sum(all(k == 'goal taken' for k in kinds) for kinds in trials.values())}")
+
+
 def sample_acceleration(seed: int = 0) -> None:
     import dataclasses
 
@@ -122,7 +177,7 @@ def sample_acceleration(seed: int = 0) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("collisions", "acceleration", "sample-acceleration"))
+    ap.add_argument("what", choices=("collisions", "acceleration", "arrivals", "sample-acceleration"))
     ap.add_argument("cell", nargs="?", help="a finished eval folder (trials.jsonl and trials.npz)")
     args = ap.parse_args()
     if args.what == "sample-acceleration":
@@ -133,7 +188,7 @@ def main() -> None:
     cell = Path(args.cell)
     if not (cell / "trials.npz").exists():
         ap.error(f"{cell}: no trials.npz (not a finished eval folder)")
-    (collisions if args.what == "collisions" else acceleration)(cell)
+    {"collisions": collisions, "acceleration": acceleration, "arrivals": arrivals}[args.what](cell)
 
 
 if __name__ == "__main__":

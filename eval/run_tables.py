@@ -3,14 +3,19 @@
     python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3]
                               [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force]
                               [--scene eth,hotel,univ,zara1,zara2] [--motion default|smooth]
-                              [--replay-entry recorded|walk] [--finish on|off]
+                              [--replay-entry recorded|walk] [--finish on|off] [--side-step on|off]
                               [--out eval/results/tables]
 
 Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
 machine_load.json), variant = safety_<on|off>_k<K>_<crowd>[_smooth] for the MRRD planners and <crowd>
 for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_zara1+univ``), and
 ``--replay-entry walk`` adds ``_walk`` to it (``ucy_walk``: the replayed walkers walk in and out);
-``--finish off`` (the planner without its final approach) adds ``_finishoff`` to an MRRD variant.
+``--finish off`` (the planner without its final approach) adds ``_finishoff`` to an MRRD variant,
+``--side-step off`` (the safety layer without its side step) ``_sidestepoff``.
+(Every MRRD safety-on folder but ``safety_on_k16_ucy_walk`` (perfect and constant-velocity
+prediction) predates the side step: a rerun of one with the default is refused as another plan
+configuration. The walk-in tables made before it are ``safety_on_k16_ucy_walk_sidestepoff`` and
+``safety_on_k16_ucy_walk_finishoff``, the latter also without the final approach.)
 (The MRRD variant folders of the recorded-entry UCY replay, ``safety_{on,off}_k16_ucy[_smooth]``
 and the learned predictor's, predate the final approach: they ran without it, and a rerun with it
 on is refused there as another plan configuration; ``--finish off`` names a new folder.)
@@ -146,16 +151,17 @@ def machine_line(summaries: dict, loads: dict) -> str:
 
 
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
-                 motion: str = "default", replay_entry: str = "recorded", finish: str = "on") -> str:
+                 motion: str = "default", replay_entry: str = "recorded", finish: str = "on",
+                 side_step: str = "on") -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
     replay, None for the evaluation mix; ``motion``: the --motion preset, named unless default;
     ``replay_entry``: the --replay-entry of a replay, named unless recorded; ``finish``: the MRRD
-    planners' --finish, named when off)."""
+    planners' --finish, named when off; ``side_step``: their --side-step, named when off)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
         return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion == "default" else f"_{motion}")
-                + ("" if finish == "on" else "_finishoff"))
+                + ("" if finish == "on" else "_finishoff") + ("" if side_step == "on" else "_sidestepoff"))
     return crowd
 
 
@@ -176,7 +182,8 @@ def crowd_description(crowd: str, scene: str | None, planner: str, replay_entry:
 
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
-                  motion: str = "default", replay_entry: str = "recorded", finish: str = "on") -> None:
+                  motion: str = "default", replay_entry: str = "recorded", finish: str = "on",
+                  side_step: str = "on") -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -195,7 +202,8 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                   f"(mrrd_jax.evaluation.{table}).", ""]
     crowd_text = crowd_description(crowd, scene, planner, replay_entry)
     setting = (f" Safety layer {safety or 'on'}, K = {execute} steps executed per plan "
-               f"({execute * WorldConfig().dt:.1f} s), final approach {finish}." if planner.startswith("mrrd") else "")
+               f"({execute * WorldConfig().dt:.1f} s), final approach {finish}"
+               + (f", side step {side_step}." if (safety or "on") == "on" else ".") if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
              + (("bundled model, default PlanConfig." if motion == "default" else
@@ -251,6 +259,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     flags += "" if motion == "default" else f" --motion {motion}"
     flags += "" if replay_entry == "recorded" else f" --replay-entry {replay_entry}"
     flags += "" if finish == "on" or not planner.startswith("mrrd") else f" --finish {finish}"
+    flags += "" if side_step == "on" or not planner.startswith("mrrd") else f" --side-step {side_step}"
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -274,6 +283,9 @@ def main() -> None:
                          "(they walk in from beyond the map's bounds); the same windows")
     ap.add_argument("--finish", default="on", choices=("on", "off"),
                     help="MRRD planners' final approach (off: SamplerConfig.finish_speed = 0, the planner before it)")
+    ap.add_argument("--side-step", default=None, choices=("on", "off"),
+                    help="MRRD planners' safety-layer side step (off: SafetyConfig.side_step_speed = 0, the layer "
+                         "before it)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
@@ -288,12 +300,12 @@ def main() -> None:
         ap.error(f"--replay-entry sets how a replay's walkers enter (--crowd ucy); --crowd {args.crowd} replays none")
     try:
         variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, args.motion,
-                               args.replay_entry, args.finish)
+                               args.replay_entry, args.finish, args.side_step or "on")
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
     report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=args.motion,
-                  replay_entry=args.replay_entry, finish=args.finish)
+                  replay_entry=args.replay_entry, finish=args.finish, side_step=args.side_step or "on")
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -307,7 +319,8 @@ def main() -> None:
     for name, m, n in cells(args.tables):
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
                           planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene,
-                          motion=args.motion, replay_entry=args.replay_entry, finish=args.finish)
+                          motion=args.motion, replay_entry=args.replay_entry, finish=args.finish,
+                          side_step=args.side_step)
         load_before = common.load_average()
         t0 = time.perf_counter()
         try:

@@ -408,6 +408,14 @@ class SafetyConfig:
     human_neighbours: int = 8  # nearest observed humans given a constraint
     robot_neighbours: int = 4  # nearest other robots given a constraint
     obstacle_neighbours: int = 2  # nearest obstacles given a constraint
+    side_step_speed: float = 1.0  # m/s; where the plan's next step runs against an observed walker's constraint
+    #                               while he comes at the robot, the nominal becomes the robot's motion along
+    #                               his heading plus this much out of his path (:func:`mrrd_jax.safety.side_step`),
+    #                               so the robot slips out of his way instead of being pushed ahead of him
+    #                               (ORCA alone backs it off at his speed, step after step). 1.0 on tuning seeds
+    #                               1000-1002 (12-15 robots, walk-in UCY, constant velocity, 70 trials;
+    #                               eval/results/tune_side_step.json): R-H 0.10/0.05/0.03 -> 0.00 in all three,
+    #                               all arrived 0.75/0.85/0.67 -> 0.80/0.75/0.60. 0: off (--side-step off)
     return_speed: float = 0.5  # m/s, once every robot has arrived (nothing is planned) a robot the layer moved
     #                            walks back to its goal at this speed
     return_time: float | None = None  # s; once the layer has put a robot off its plan, each later step asks
@@ -422,7 +430,7 @@ class SafetyConfig:
         for name in ("look_ahead", "obstacle_time", "max_acceleration", "return_speed"):
             if not float(getattr(self, name)) > 0.0:
                 raise ConfigError(f"safety.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("human_margin", "robot_margin", "obstacle_margin"):
+        for name in ("human_margin", "robot_margin", "obstacle_margin", "side_step_speed"):
             if not float(getattr(self, name)) >= 0.0:
                 raise ConfigError(f"safety.{name} must be >= 0 m, got {getattr(self, name)!r}")
         if self.return_time is not None and not float(self.return_time) > 0.0:

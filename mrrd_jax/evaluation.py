@@ -90,17 +90,23 @@ class EvalOptions:
     #                                 (config.REPLAY_ENTRIES, crowds.ucy_catalogue)
     finish: str = "on"  # "on" | "off": the MRRD planners' final approach (SamplerConfig.finish_speed; off = 0,
     #                     the planner before December 2026)
+    side_step: str | None = None  # "on" | "off": the safety layer's side step out of an oncoming walker's path
+    #                               (SafetyConfig.side_step_speed; off = 0, the layer before it). None: on for an
+    #                               MRRD planner with the layer on; recorded as None where there is no layer
 
 
 SAFETY_CHOICES = ("on", "off")
 FINISH_CHOICES = ("on", "off")
+SIDE_STEP_CHOICES = ("on", "off")
 EXECUTE_CHOICES = (4, 8, 16)
 # what a result folder written before an option existed ran with (resume compares against these)
 _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
                    "execute": lambda opts: 16, "reactive": lambda opts: False,
                    "scene": lambda opts: _default_scene(opts.get("crowd", "ucy")),
                    "motion": lambda opts: "default", "replay_entry": lambda opts: "recorded",
-                   "finish": lambda opts: "off"}
+                   "finish": lambda opts: "off",
+                   "side_step": lambda opts: ("off" if opts.get("planner", "mrrd") in MRRD_PLANNERS
+                                              and opts.get("safety") == "on" else None)}
 # the planners that use no --predictor (ORCA reads each human's velocity from its last two positions)
 PREDICTOR_FREE_PLANNERS = ("orca",)
 
@@ -136,11 +142,14 @@ def replay_scenes(scene: str | None) -> tuple:
 
 def resolved_options(opt: EvalOptions) -> EvalOptions:
     """``opt`` with its defaults made explicit: ``safety`` None -> "on" for the MRRD planners;
+    ``side_step`` None -> "on" for them with the layer on (None where there is no layer);
     ``reactive`` None -> True for ``--crowd social_force`` with an MRRD planner, else False;
     ``scene`` of ``--crowd ucy`` -> its scene names joined by commas (None: "zara1,zara2,univ")."""
     mrrd = opt.planner in MRRD_PLANNERS
     if opt.safety is None and mrrd:
         opt = dataclasses.replace(opt, safety="on")
+    if opt.side_step is None and mrrd and opt.safety == "on":
+        opt = dataclasses.replace(opt, side_step="on")
     if opt.reactive is None:
         opt = dataclasses.replace(opt, reactive=mrrd and opt.crowd == "social_force")
     if opt.crowd == "ucy":
@@ -185,6 +194,12 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--finish {opt.finish!r}: choose one of {', '.join(FINISH_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.finish != "on":
         raise EvalError(f"--finish sets the MRRD planners' final approach; --planner {opt.planner} has none")
+    if opt.side_step is not None and opt.side_step not in SIDE_STEP_CHOICES:
+        raise EvalError(f"--side-step {opt.side_step!r}: choose one of {', '.join(SIDE_STEP_CHOICES)}")
+    if opt.side_step is not None and (opt.planner not in MRRD_PLANNERS or opt.safety == "off"):
+        raise EvalError("--side-step sets the MRRD planners' safety layer; "
+                        + (f"--planner {opt.planner} has none" if opt.planner not in MRRD_PLANNERS
+                           else "--safety off runs without it"))
     if opt.planner not in MRRD_PLANNERS and opt.motion != "default":
         raise EvalError(f"--motion sets the MRRD planners' sampler and safety layer; --planner {opt.planner} has neither")
     if isinstance(opt.execute, bool) or opt.execute not in EXECUTE_CHOICES:
@@ -271,7 +286,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     predictor's prediction margin (PREDICTION_MARGIN_RATE, or PREDICTION_MARGIN_RATE_WITH_SAFETY
     with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
     on unless ``--safety off``, ``--execute K`` (:func:`execution_world`), ``--motion smooth``
-    (:func:`mrrd_jax.config.smooth_motion`) and ``--finish off`` (``SamplerConfig.finish_speed`` = 0)."""
+    (:func:`mrrd_jax.config.smooth_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0) and
+    ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -285,6 +301,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
                                   **changes)
     if opt.finish == "off":
         sampler = dataclasses.replace(sampler, finish_speed=0.0)
+    if opt.side_step == "off":
+        safety = dataclasses.replace(safety, side_step_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
     config = dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
     return smooth_motion(config) if opt.motion == "smooth" else config
@@ -454,11 +472,14 @@ def _read_plan_config(path: Path):
 
 def _saved_plan_config(path: Path):
     """The PlanConfig recorded in ``path``; one written before the safety layer existed ran without it,
-    and one written before the final approach (``SamplerConfig.finish_speed``) without that."""
+    one written before the final approach (``SamplerConfig.finish_speed``) without that, and one
+    written before the layer's side step (``SafetyConfig.side_step_speed``) without the side step."""
     config = _read_plan_config(path)
     saved = json.loads(path.read_text())
     if "safety" not in saved:
         config = dataclasses.replace(config, safety=dataclasses.replace(config.safety, enabled=False))
+    elif "side_step_speed" not in saved["safety"]:
+        config = dataclasses.replace(config, safety=dataclasses.replace(config.safety, side_step_speed=0.0))
     if "finish_speed" not in saved.get("sampler", {}):
         config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, finish_speed=0.0))
     return config
@@ -572,7 +593,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "trials_run": opt.trials - resumed,  # computed by this call (the rest were resumed from the folder)
         "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
         "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive, "scene": opt.scene,
-        "replay_entry": opt.replay_entry, "finish": opt.finish,
+        "replay_entry": opt.replay_entry, "finish": opt.finish, "side_step": opt.side_step,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
                    if config is not None else

@@ -28,6 +28,15 @@ next position is ``p_i + v dt``)::
   closer than R, the half-plane asks to get out within one step dt (ORCA's rule). R is the
   collision distance plus a margin: 0.45 m + ``human_margin`` for humans, 0.30 m +
   ``robot_margin`` for robots.
+* Side step (``side_step_speed`` > 0, :func:`side_step`): ORCA picks the admissible velocity
+  nearest the plan, and against a walker who does not yield that is to back off along his
+  path at his speed, step after step: a robot caught in front of a pair walking side by side
+  was pushed 15 m, out of the map, in the replayed crowds. Where the plan's step violates a
+  human's half-plane against its normal, the nominal is turned into a step out of that
+  walker's path (perpendicular to his heading, on the side the robot already drifts to), with
+  the robot's motion along his heading kept, so the projection slips the robot out of the way
+  (this project's rule, not from a paper: it changes only the objective, never a constraint,
+  so every guarantee above is kept).
 * Obstacles: a discrete-time control-barrier condition (A. Agrawal, K. Sreenath,
   "Discrete control barrier functions for safety-critical control of discrete systems with
   application to bipedal robot navigation", RSS 2017) on the signed distance, linearised at the
@@ -61,7 +70,7 @@ from mrrd_jax.world.crowds import Crowd
 from mrrd_jax.world.maps import Map, box_sdf, circle_sdf
 from mrrd_jax.world.predictors import observed_now
 
-__all__ = ["Observation", "observe_crowd", "orca_half_plane", "safe_step", "safe_velocity"]
+__all__ = ["Observation", "observe_crowd", "orca_half_plane", "safe_step", "safe_velocity", "side_step"]
 
 _EPS = 1e-9
 _TOL = 1e-4  # m/s: a constraint violated by less than this counts as met (float32 round-off)
@@ -71,6 +80,7 @@ _BIG = 1e6  # m/s: stands in for an invalid candidate's violation
 # forever; turned, the escape slides onto a leg and the robot steps aside to the walker's right
 # (2 cm of bearing at 1 m, inside the margin)
 _TIE_BREAK = -0.02
+_COMING = 0.2  # m/s: a human closing in on the robot faster than this can push it (side_step)
 
 
 @struct.dataclass
@@ -241,6 +251,46 @@ def _lexicographic_best(levels, distance, valid):
     return jnp.argmin(jnp.where(keep, distance, jnp.inf))
 
 
+def side_step(v_nom, v_now, human_lines, to_human, human_vel, speed):
+    """(velocity (2,) m/s, stepped () bool): the nominal, turned into a side step where a human's line
+    opposes it.
+
+    human_lines: (n (k, 2), b (k,), valid (k,)) the k nearest humans' half-planes; to_human (k, 2)
+    m, their bearings; human_vel (k, 2) m/s, their observed velocities; v_now (2,) m/s, the
+    robot's; speed: m/s, the sideways part. The human whose line ``v_nom`` violates most decides.
+    Where he walks toward the robot (closing faster than 0.2 m/s: a standing human is waited for
+    or planned around, not side-stepped) and the nominal points against that line's normal
+    (cosine c < 0; a robot standing or barely moving counts as c = -1), the nominal becomes
+    ``(1 + c) v_nom - c (v_along + speed s)``: the robot's velocity along the walker's heading
+    kept (v_along) and ``speed`` m/s out of his path (replacing its sideways motion, so it does
+    not build up), s the unit vector perpendicular to his heading on the side the robot already
+    drifts to relative to him, else the side of his path it is on, exactly on it his right. The
+    projection then picks the admissible velocity nearest that: the robot slips out of the
+    walker's way (around the front of a neighbour of his if it must) instead of being pushed
+    ahead of him at his speed, which is all ORCA's nearest-to-the-plan rule gives against a
+    walker who does not yield. A nominal that violates no human line is returned as it is.
+    """
+    n_h, b_h, ok_h = human_lines
+    if n_h.shape[0] == 0:
+        return v_nom, jnp.zeros((), bool)
+    short = jnp.where(ok_h, b_h - n_h @ v_nom, -jnp.inf)  # (k,) m/s the nominal falls short of each line
+    w = jnp.argmax(short)
+    speed_nom = _norm(v_nom)
+    against = jnp.where(speed_nom > 0.1, jnp.clip(-(n_h[w] @ v_nom) / speed_nom, 0.0, 1.0), 1.0)
+    vh = human_vel[w]
+    heading = vh / _norm(vh)
+    away = -to_human[w] / _norm(to_human[w])  # unit, human -> robot
+    coming = vh @ away > _COMING  # he walks toward the robot: a standing or receding human pushes nobody
+    left = jnp.stack([-heading[1], heading[0]])
+    drift = (v_now - vh) @ left  # m/s, the robot's sideways motion relative to him
+    offset = -to_human[w] @ left  # m, the robot's side of his path
+    lean = jnp.where(jnp.abs(drift) > 0.1, drift, jnp.where(jnp.abs(offset) > 1e-3, offset, -1.0))
+    side = jnp.where(lean > 0, left, -left)
+    amount = jnp.where((short[w] > _TOL) & coming, against, 0.0)
+    keep = (v_now @ heading) * heading  # the robot's motion along his heading (the backing off), kept
+    return (1.0 - amount) * v_nom + amount * (keep + speed * side), amount > 0.0
+
+
 def safe_velocity(v_nom, v_now, human_lines, robot_lines, obstacle_lines, v_max, a_max, dt):
     """The QP's solution for one robot: (2,) m/s, (3,) the violations (limits, robots+obstacles, humans)
     and () bool, the solution is not v_nom itself.
@@ -287,9 +337,12 @@ def safe_step(positions: jax.Array, velocities: jax.Array, nominal: jax.Array, r
         # humans: full responsibility; like ORCA, the half-planes are built at the current velocities
         to_h = observation.positions - p  # (M, 2)
         idx, ok = _nearest(_norm(to_h), observation.present, k_h)
-        u, nrm = orca_half_plane(_turn(to_h[idx], _TIE_BREAK), vc[None] - observation.velocities[idx],
-                                 world.robot_human_distance + cfg.human_margin, cfg.look_ahead, dt)
+        bearing, rel = _turn(to_h[idx], _TIE_BREAK), vc[None] - observation.velocities[idx]
+        u, nrm = orca_half_plane(bearing, rel, world.robot_human_distance + cfg.human_margin, cfg.look_ahead, dt)
         human = (nrm, jnp.sum((vc[None] + u) * nrm, -1), ok)
+        stepped = jnp.zeros((), bool)
+        if cfg.side_step_speed > 0:
+            vn, stepped = side_step(vn, vc, human, to_h[idx], observation.velocities[idx], cfg.side_step_speed)
         # robots: half responsibility (each robot runs this layer with the same current velocities)
         to_r = positions - p
         others = robot_mask & (jnp.arange(n) != i)
@@ -301,7 +354,8 @@ def safe_step(positions: jax.Array, velocities: jax.Array, nominal: jax.Array, r
         else:
             robots = (jnp.zeros((0, 2)), jnp.zeros((0,)), jnp.zeros((0,), bool))
         obstacles = _obstacle_lines(world_map, p, cfg, world, cfg.obstacle_neighbours)
-        return safe_velocity(vn, vc, human, robots, obstacles, v_max, cfg.max_acceleration, dt)
+        v, viol, changed = safe_velocity(vn, vc, human, robots, obstacles, v_max, cfg.max_acceleration, dt)
+        return v, viol, changed | stepped  # a side step is a change even where the stepped nominal is admissible
 
     v, viol, changed = jax.vmap(per_robot)(jnp.arange(n))
     # the nominal itself when it was admissible: exactly the plan's position, no round trip through v

@@ -203,25 +203,61 @@ def test_scene_names_resolve_and_old_folders_resume_as_they_ran(tmp_path):
         _check_resume(tmp_path, replace(old, replay_entry="walk"), None)
 
 
-def test_finish_off_is_the_planner_before_it_and_old_folders_resume_as_such(tmp_path):
-    """--finish off sets SamplerConfig.finish_speed = 0; a folder written before the final approach
-    (options without "finish", a plan configuration without finish_speed) ran without it: it resumes
-    with --finish off and refuses the default, instead of mixing trials of two planners."""
+def _legacy_folder_resumes_only_as_before(folder, on: EvalOptions, off: EvalOptions, option: str, section: str,
+                                         field: str) -> None:
+    """A folder written before ``option`` existed (options.json without it, plan_config.json without
+    ``section.field``), run as ``off`` is today: it resumes with ``off`` and refuses ``on``."""
     from dataclasses import asdict
 
     from mrrd_jax.evaluation import _check_resume, eval_plan_config, resolved_options
 
+    old_opt = resolved_options(off)
+    (folder / "options.json").write_text(json.dumps({k: v for k, v in asdict(old_opt).items() if k != option}))
+    saved = eval_plan_config(off).to_dict()
+    del saved[section][field]
+    (folder / "plan_config.json").write_text(json.dumps(saved))
+    _check_resume(folder, old_opt, eval_plan_config(off))
+    with pytest.raises(EvalError, match="other options|another plan configuration"):
+        _check_resume(folder, resolved_options(on), eval_plan_config(on))
+
+
+def test_finish_off_is_the_planner_before_it_and_old_folders_resume_as_such(tmp_path):
+    """--finish off sets SamplerConfig.finish_speed = 0; a folder written before the final approach
+    (options without "finish", a plan configuration without finish_speed) ran without it: it resumes
+    with --finish off and refuses the default, instead of mixing trials of two planners."""
+    from mrrd_jax.evaluation import eval_plan_config
+
     on, off = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", finish="off")
     assert eval_plan_config(on).sampler.finish_speed is None and eval_plan_config(on).sampler.finish_pace > 0
     assert eval_plan_config(off).sampler.finish_speed == 0.0
-    old_opt = resolved_options(off)
-    (tmp_path / "options.json").write_text(json.dumps({k: v for k, v in asdict(old_opt).items() if k != "finish"}))
-    saved = eval_plan_config(off).to_dict()
-    del saved["sampler"]["finish_speed"]
-    (tmp_path / "plan_config.json").write_text(json.dumps(saved))
-    _check_resume(tmp_path, old_opt, eval_plan_config(off))
-    with pytest.raises(EvalError, match="other options|another plan configuration"):
-        _check_resume(tmp_path, resolved_options(on), eval_plan_config(on))
+    _legacy_folder_resumes_only_as_before(tmp_path, on, off, "finish", "sampler", "finish_speed")
+
+
+def test_side_step_off_is_the_layer_before_it_and_old_folders_resume_as_such(tmp_path):
+    """--side-step off sets SafetyConfig.side_step_speed = 0; an MRRD safety-on folder written before
+    the side step (options without "side_step", a plan configuration without side_step_speed) ran
+    without it: it resumes with --side-step off and refuses the default. Where there is no layer
+    (--safety off, a baseline) the option is None, refused when given, and old folders resume."""
+    from dataclasses import asdict
+
+    from mrrd_jax.evaluation import _check_resume, eval_plan_config, resolved_options
+
+    on, off = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", side_step="off")
+    assert resolved_options(on).side_step == "on" and eval_plan_config(on).safety.side_step_speed > 0
+    assert eval_plan_config(off).safety.side_step_speed == 0.0
+    assert resolved_options(EvalOptions(crowd="social_force", safety="off")).side_step is None
+    assert resolved_options(EvalOptions(crowd="social_force", planner="orca")).side_step is None
+    for bad, match in ((dict(side_step="sideways"), "choose one of on, off"),
+                       (dict(side_step="off", safety="off"), "--safety off runs without it"),
+                       (dict(side_step="on", planner="orca"), "--planner orca has none")):
+        with pytest.raises(EvalError, match=match):
+            check_options(EvalOptions(crowd="social_force", **bad), tmp_path / "x")
+    _legacy_folder_resumes_only_as_before(tmp_path, on, off, "side_step", "safety", "side_step_speed")
+    orca = tmp_path / "orca"
+    orca.mkdir()
+    orca_opt = resolved_options(EvalOptions(crowd="social_force", planner="orca"))
+    (orca / "options.json").write_text(json.dumps({k: v for k, v in asdict(orca_opt).items() if k != "side_step"}))
+    _check_resume(orca, orca_opt, None)
 
 
 def test_evaluate_takes_a_sequence_of_scenes(tmp_path):
@@ -327,6 +363,8 @@ def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
     assert run_tables.variant_name("orca", None, 16, "ucy", "zara1", replay_entry="walk") == "ucy_zara1_walk"
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", finish="off") == \
         "safety_on_k16_ucy_walk_finishoff"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", side_step="off") == \
+        "safety_on_k16_ucy_walk_sidestepoff"
     assert "walks in from beyond the map's bounds" in run_tables.crowd_description("ucy", None, "orca", "walk")
     with pytest.raises(EvalError, match="unknown scene 'atlantis'"):
         run_tables.variant_name("mrrd", "on", 16, "ucy", "atlantis")
@@ -336,3 +374,39 @@ def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
                          timeout=120, env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert run.returncode == 2 and "--planner orca uses no predictor" in run.stderr, run.stderr[-1000:]
     assert not (tmp_path / "t").exists()  # refused before any folder was made
+
+
+def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):
+    """eval/diagnose.py's missed_arrivals on a hand-made folder: robot 0 arrived, robot 1 ends 0.5 m
+    short with a human standing 0.1 m from its goal (goal taken), robot 2 came within 1 m and ended
+    5 m away (walked away), robot 3 is short with nobody near its goal (on its way); a padding slot
+    is ignored."""
+    import dataclasses
+    from pathlib import Path
+
+    from mrrd_jax.config import WorldConfig
+    from mrrd_jax.status import STATUS_NO_FEASIBLE, STATUS_OK
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    from diagnose import missed_arrivals
+
+    steps = 20
+    goals = np.array([[[0.0, 0.0], [5.0, 0.0], [0.0, 5.0], [-5.0, 0.0], [9.0, 9.0]]], np.float32)
+    pos = np.repeat(goals[:, :, None], steps, axis=2).copy()  # everyone sits on its goal ...
+    pos[0, 1] += [0.5, 0.0]  # ... but robot 1, 0.5 m short
+    pos[0, 2, :10] += [0.0, 0.8]
+    pos[0, 2, 10:] += [0.0, 5.0]  # robot 2: 0.8 m, then 5 m away
+    pos[0, 3] += [0.0, 2.0]  # robot 3: 2 m short throughout
+    humans = np.full((1, 2, steps, 2), 50.0, np.float32)
+    humans[0, 0] = [5.1, 0.0]  # standing on robot 1's goal
+    status = np.full((1, 3, 5), STATUS_OK, np.int32)
+    status[0, 1:, 2] = STATUS_NO_FEASIBLE
+    np.savez(tmp_path / "trials.npz", positions=pos, goals=goals, robot_mask=np.array([[True] * 4 + [False]]),
+             arrival_step=np.array([[3, -1, -1, -1, -1]], np.int32), human_positions=humans,
+             human_present=np.ones((1, 2, steps), bool), status=status)
+    (tmp_path / "summary.json").write_text(json.dumps({"config": {
+        "world": dataclasses.asdict(WorldConfig()), "safety": {"enabled": True, "human_margin": 0.1}}}))
+    rows, taken_within = missed_arrivals(tmp_path)
+    assert taken_within == pytest.approx(0.45 + 0.1 - 0.2)
+    assert [(r["robot"], r["kind"]) for r in rows] == [(1, "goal taken"), (2, "walked away"), (3, "on its way")]
+    assert rows[1]["no_feasible_horizons"] == 2 and rows[1]["closest_m"] == pytest.approx(0.8, abs=1e-5)

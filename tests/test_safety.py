@@ -134,6 +134,46 @@ def test_a_gentle_return_avoids_the_same_walker_and_rejoins_the_plan_without_a_d
     assert out["gentle"][2] < 0.1, out
 
 
+def _between_two_walkers(cfg):
+    """A robot whose plan heads +x at 1.3 m/s, straight between two walkers side by side (0.9 m
+    apart, 3 m ahead) coming at it at 1.5 m/s: (robot track (T, 2), closest robot-human distance)."""
+    robots, people = _run_layer(jnp.zeros((1, 2)), lambda t, p: p + jnp.asarray([[1.3 * DT, 0.0]]),
+                                [[3.0, 0.45], [3.0, -0.45]], jnp.asarray([[-1.5, 0.0], [-1.5, 0.0]]), 100, cfg=cfg)
+    return np.asarray(robots[:, 0]), _min_distance(robots, people)
+
+
+def test_a_robot_between_two_oncoming_walkers_slips_out_instead_of_being_pushed_ahead():
+    """The pair leaves no gap and does not yield. With the side step the robot gets out of their
+    way (never backing off more than 0.6 m) and goes on along its plan; without it, ORCA's nearest
+    admissible velocity backs it off at the walkers' speed for as long as they walk (12 m in 10 s).
+    No collision either way."""
+    import dataclasses
+
+    track, closest = _between_two_walkers(dataclasses.replace(SAFETY, side_step_speed=1.0))
+    assert closest >= WORLD.robot_human_distance
+    assert track[:, 0].min() > -0.6 and track[-1, 0] > 10.0, track[[0, 50, -1]]
+    pushed, closest_off = _between_two_walkers(dataclasses.replace(SAFETY, side_step_speed=0.0))
+    assert closest_off >= WORLD.robot_human_distance
+    assert pushed[:, 0].min() < -10.0
+
+
+def test_side_step_leaves_a_nominal_that_meets_every_human_line_alone_and_steps_to_the_walkers_right():
+    from mrrd_jax.safety import side_step
+
+    lines = (jnp.asarray([[-1.0, 0.0]]), jnp.asarray([-2.0]), jnp.asarray([True]))  # v_x <= 2
+    v_nom = jnp.asarray([1.0, 0.3])
+    out, stepped = side_step(v_nom, v_nom, lines, jnp.asarray([[3.0, 0.0]]), jnp.asarray([[-1.4, 0.0]]), 1.0)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(v_nom))
+    assert not bool(stepped)
+    # a parked robot, a walker exactly head-on (walking -x): the line asks it to back off; the step
+    # is 1 m/s to his right (-x heading: his right is +y), the backing off along his heading kept
+    lines = (jnp.asarray([[-1.0, 0.0]]), jnp.asarray([0.5]), jnp.asarray([True]))  # v_x <= -0.5
+    out, stepped = side_step(jnp.zeros(2), jnp.asarray([-0.5, 0.0]), lines, jnp.asarray([[1.0, 0.0]]),
+                             jnp.asarray([[-1.4, 0.0]]), 1.0)
+    assert bool(stepped)
+    np.testing.assert_allclose(np.asarray(out), [-0.5, 1.0], atol=1e-6)
+
+
 def test_a_safe_nominal_step_is_left_unchanged_exactly():
     rng = np.random.default_rng(3)
     p = rng.uniform(-5, 5, (6, 2)).astype(np.float32) * np.array([3.0, 1.0], np.float32)  # robots > 0.3 m apart

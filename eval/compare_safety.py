@@ -6,7 +6,8 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 
 * ``mrrd/<predictor>/safety_on_k16_<crowd>/`` for perfect and constant-velocity prediction, UCY
   replay and the reactive social-force crowd (the UCY ones, with the recorded entry, ran before
-  the final approach existed; the social-force ones beside ``..._finishoff``, the same without it);
+  the final approach and the side step existed; the social-force ones beside ``..._sidestepoff``,
+  without the side step, and ``..._finishoff``, without either);
 * ``orca/perfect/ucy/`` (ORCA ignores the predictor; same UCY trials, every walker kept);
 * ``mrrd/perfect/safety_off_k16_ucy/`` (MRRD without the layer on the same trials);
 * ``mrrd/<predictor>/`` (the earlier runs without the layer, 24 human slots: the later walkers of
@@ -64,8 +65,9 @@ def table(tables: Path, crowd: str) -> list[str]:
         runs += [("ORCA", tables / "orca" / "perfect" / "ucy_walk"),
                  ("(recorded entry) ORCA", tables / "orca" / "perfect" / "ucy")]
     if crowd == "social_force":
-        runs += [(f"(final approach off) MRRD + layer, {p.replace('_', ' ')}",
-                  tables / "mrrd" / p / "safety_on_k16_social_force_finishoff") for p in ("constant_velocity", "perfect")]
+        runs += [(f"({what}) MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / f"safety_on_k16_social_force{suffix}")
+                 for what, suffix in (("side step off", "_sidestepoff"), ("final approach off, side step off", "_finishoff"))
+                 for p in ("constant_velocity", "perfect")]
     if crowd == "ucy":
         runs += [("ORCA", tables / "orca" / "perfect" / "ucy"),
                  ("MRRD, no layer, perfect", tables / "mrrd" / "perfect" / "safety_off_k16_ucy"),
@@ -152,8 +154,9 @@ def main() -> None:
              "## UCY replay", "", "These runs predate the final approach and the layer's side step.", ""] + table(
                  tables, "ucy") + [
              "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", "",
-             "The first two rows ran with the final approach, before the layer's side step existed; '(final "
-             "approach off)' is `--finish off`.", ""] + table(
+             "The first two rows run the planner as it is (the final approach and the layer's side step on); "
+             "'(side step off)' is `--side-step off`, '(final approach off, side step off)' also `--finish off`.",
+             ""] + table(
                  tables, "social_force") + [
              "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
              "The same windows, robots' starts and goals drawn the same way (against the humans present at the first "

@@ -12,10 +12,10 @@ for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_z
 ``--replay-entry walk`` adds ``_walk`` to it (``ucy_walk``: the replayed walkers walk in and out);
 ``--finish off`` (the planner without its final approach) adds ``_finishoff`` to an MRRD variant,
 ``--side-step off`` (the safety layer without its side step) ``_sidestepoff``.
-(Every MRRD safety-on folder but ``safety_on_k16_ucy_walk`` (perfect and constant-velocity
-prediction) predates the side step: a rerun of one with the default is refused as another plan
-configuration. The walk-in tables made before it are ``safety_on_k16_ucy_walk_sidestepoff`` and
-``safety_on_k16_ucy_walk_finishoff``, the latter also without the final approach.)
+(Every MRRD safety-on folder but ``safety_on_k16_ucy_walk`` and ``safety_on_k16_social_force``
+(perfect and constant-velocity prediction) predates the side step: a rerun of one with the
+default is refused as another plan configuration. Those two made before it are
+``..._sidestepoff`` and ``..._finishoff``, the latter also without the final approach.)
 (The MRRD variant folders of the recorded-entry UCY replay, ``safety_{on,off}_k16_ucy[_smooth]``
 and the learned predictor's, predate the final approach: they ran without it, and a rerun with it
 on is refused there as another plan configuration; ``--finish off`` names a new folder.)

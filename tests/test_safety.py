@@ -279,6 +279,8 @@ def test_safety_config_is_validated():
         SafetyConfig(look_ahead=0.0)
     with pytest.raises(ConfigError, match="human_neighbours"):
         SafetyConfig(human_neighbours=0)
+    with pytest.raises(ConfigError, match="side_step_speed"):
+        SafetyConfig(side_step_speed=-1.0)
     assert resolved_safety(PlanConfig(safety=SafetyConfig(enabled=False))) is None
     assert resolved_safety(PlanConfig()).max_speed == PlanConfig().sampler.speed_limit
 

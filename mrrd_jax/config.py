@@ -430,9 +430,11 @@ class SafetyConfig:
         for name in ("look_ahead", "obstacle_time", "max_acceleration", "return_speed"):
             if not float(getattr(self, name)) > 0.0:
                 raise ConfigError(f"safety.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("human_margin", "robot_margin", "obstacle_margin", "side_step_speed"):
+        for name in ("human_margin", "robot_margin", "obstacle_margin"):
             if not float(getattr(self, name)) >= 0.0:
                 raise ConfigError(f"safety.{name} must be >= 0 m, got {getattr(self, name)!r}")
+        if not float(self.side_step_speed) >= 0.0:
+            raise ConfigError(f"safety.side_step_speed must be >= 0 m/s, got {self.side_step_speed!r}")
         if self.return_time is not None and not float(self.return_time) > 0.0:
             raise ConfigError(f"safety.return_time must be None or > 0 s, got {self.return_time!r}")
         if self.max_speed is not None and not float(self.max_speed) > 0.0:

@@ -101,7 +101,7 @@ def missed(tables: Path) -> list[str]:
             if s is None or not (folder / cell / "trials.npz").exists():
                 lines.append(f"| {label} | {name} | - | - | " + " | ".join("-" for _ in ARRIVAL_KINDS) + " |")
                 continue
-            rows, _ = missed_arrivals(folder / cell)
+            rows = missed_arrivals(folder / cell)["rows"]
             lines.append(f"| {label} | {name} | {_fmt(s, 'arrival')} | {len(rows)} | "
                          + " | ".join(str(sum(r["kind"] == k for r in rows)) for k in ARRIVAL_KINDS) + " |")
     return lines

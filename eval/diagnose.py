@@ -96,11 +96,12 @@ def acceleration(cell: Path) -> None:
 ARRIVAL_KINDS = ("goal taken", "walked away", "on its way")
 
 
-def missed_arrivals(cell: Path) -> tuple[list[dict], float]:
+def missed_arrivals(cell: Path) -> dict:
     """Every robot of a finished eval folder that never arrived, sorted into ARRIVAL_KINDS (see the
-    module docstring): a list of dicts (trial, robot, kind, final / closest distance to the goal m,
-    nearest human to the goal at the last step m, no-feasible horizons), and the "goal taken"
-    distance used (m)."""
+    module docstring): ``rows``, a list of dicts (trial, robot, kind, final / closest distance to the
+    goal m, nearest human to the goal at the last step m, no-feasible horizons), with the folder's
+    ``trials`` count, its ``goal_tolerance_m`` and the "goal taken" distance used,
+    ``taken_within_m``."""
     world = recorded_world(cell)
     safety = json.loads((cell / "summary.json").read_text())["config"].get("safety", {})
     keep = world.robot_human_distance + (safety.get("human_margin", 0.0) if safety.get("enabled", False) else 0.0)
@@ -119,14 +120,15 @@ def missed_arrivals(cell: Path) -> tuple[list[dict], float]:
         rows.append({"trial": int(t), "robot": int(i), "kind": kind, "final_m": float(to_goal[-1]),
                      "closest_m": float(to_goal.min()), "human_to_goal_m": near,
                      "no_feasible_horizons": int(np.sum(status[t, :, i] == STATUS_NO_FEASIBLE))})
-    return rows, taken_within
+    return {"rows": rows, "trials": int(pos.shape[0]), "goal_tolerance_m": world.goal_tolerance,
+            "taken_within_m": taken_within}
 
 
 def arrivals(cell: Path) -> None:
-    world = recorded_world(cell)
-    rows, taken_within = missed_arrivals(cell)
-    print(f"goal taken: a present human within {taken_within:.2f} m of the goal at the last step "
-          f"(the clearance the robot keeps from humans minus the goal tolerance {world.goal_tolerance:.2f} m)")
+    missed = missed_arrivals(cell)
+    rows = missed["rows"]
+    print(f"goal taken: a present human within {missed['taken_within_m']:.2f} m of the goal at the last step "
+          f"(the clearance the robot keeps from humans minus the goal tolerance {missed['goal_tolerance_m']:.2f} m)")
     for r in rows:
         print(f"trial {r['trial']}: robot {r['robot']} {r['kind']}: final {r['final_m']:.2f} m from its goal "
               f"(closest {r['closest_m']:.2f} m), nearest human to the goal {r['human_to_goal_m']:.2f} m, "
@@ -134,9 +136,8 @@ def arrivals(cell: Path) -> None:
     trials = {}
     for r in rows:
         trials.setdefault(r["trial"], []).append(r["kind"])
-    n_trials = len(np.load(cell / "trials.npz")["arrival_step"])
     counts = {k: sum(r["kind"] == k for r in rows) for k in ARRIVAL_KINDS}
-    print(f"{len(rows)} robots never arrived, in {len(trials)} of {n_trials} trials: "
+    print(f"{len(rows)} robots never arrived, in {len(trials)} of {missed['trials']} trials: "
           + ", ".join(f"{k} {v}" for k, v in counts.items()))
     print(f"trials whose only missing robots had their goal taken: "
           f"{sum(all(k == 'goal taken' for k in kinds) for kinds in trials.values())}")

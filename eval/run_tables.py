@@ -291,6 +291,7 @@ def main() -> None:
     args = ap.parse_args()
     mrrd = args.planner.startswith("mrrd")
     safety = (args.safety or "on") if mrrd else args.safety
+    side_step = args.side_step or "on"  # the folder name and RESULTS.md; the options keep None (resolved by run_eval)
     if args.planner in PREDICTOR_FREE_PLANNERS and args.predictor != "perfect":
         ap.error(f"--predictor {args.predictor}: --planner {args.planner} uses no predictor; its cells are "
                  f"<out>/{args.planner}/perfect/ only")
@@ -300,12 +301,12 @@ def main() -> None:
         ap.error(f"--replay-entry sets how a replay's walkers enter (--crowd ucy); --crowd {args.crowd} replays none")
     try:
         variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, args.motion,
-                               args.replay_entry, args.finish, args.side_step or "on")
+                               args.replay_entry, args.finish, side_step)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
     report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=args.motion,
-                  replay_entry=args.replay_entry, finish=args.finish, side_step=args.side_step or "on")
+                  replay_entry=args.replay_entry, finish=args.finish, side_step=side_step)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"

@@ -406,7 +406,8 @@ def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):
              human_present=np.ones((1, 2, steps), bool), status=status)
     (tmp_path / "summary.json").write_text(json.dumps({"config": {
         "world": dataclasses.asdict(WorldConfig()), "safety": {"enabled": True, "human_margin": 0.1}}}))
-    rows, taken_within = missed_arrivals(tmp_path)
-    assert taken_within == pytest.approx(0.45 + 0.1 - 0.2)
+    missed = missed_arrivals(tmp_path)
+    rows = missed["rows"]
+    assert missed["taken_within_m"] == pytest.approx(0.45 + 0.1 - 0.2) and missed["trials"] == 1
     assert [(r["robot"], r["kind"]) for r in rows] == [(1, "goal taken"), (2, "walked away"), (3, "on its way")]
     assert rows[1]["no_feasible_horizons"] == 2 and rows[1]["closest_m"] == pytest.approx(0.8, abs=1e-5)

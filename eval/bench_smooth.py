@@ -5,17 +5,18 @@
 
 States as ``eval/bench_cbs.py`` draws them (empty map, random walkers predicted perfectly, starts
 and goals 7-12 m apart), 6 and 15 robots among 24 humans, every robot moving at 1 m/s toward its
-goal (so the retiming has work to do) and, for the warm-start row, a straight prior. Each
-configuration is compiled first (reported apart), then timed over ``--repeats`` calls with
-different keys; the rows share the states and keys. Configurations: ``default`` (no retiming, no
-warm start: the planner as before issue 14), ``smooth`` (``mrrd_jax.config.smooth_motion``:
-retimed starts), ``smooth + warm start`` (also the prior pulled on with weight 3). Acceptance
-(issue 14): planning time at most 10 % higher. ``finish off`` is the default with the final approach
-off (``SamplerConfig.finish_speed`` = 0; ``default`` has it on since December 2026), and the state
-``near`` puts every robot 1.5 m short of its goal, walking toward it at 0.5 m/s, where the final
-approach has work to do (``moving``: the states above). The final approach's cost:
-``python eval/bench_smooth.py --configs default "finish off" --states moving near --out
-eval/results/bench_finish.json``. Run it alone on the machine.
+goal (so the retiming has work to do) and a straight prior (the rest of a previous plan, which
+the rollouts always pass: the warm start pulls on it). Each configuration is compiled first
+(reported apart), then timed over ``--repeats`` calls with different keys; the rows share the
+states and keys. Configurations: ``smooth`` (the default PlanConfig: smoothing 30, warm start,
+retimed starts, the join term of the selection), ``sharp`` (``mrrd_jax.config.sharp_motion``: the
+planner before issue 14's default), ``smooth, no join term`` (``SamplerConfig.join_weight`` = 0),
+``finish off`` (the default with the final approach off, ``SamplerConfig.finish_speed`` = 0). The
+ratios are to ``--reference`` (default sharp). Acceptance (issue 14): planning time at most 10 %
+higher. The state ``near`` puts every robot 1.5 m short of its goal, walking toward it at 0.5 m/s,
+where the final approach has work to do (``moving``: the states above). The final approach's
+cost: ``python eval/bench_smooth.py --configs smooth "finish off" --reference smooth --states
+moving near --out eval/results/bench_finish.json``. Run it alone on the machine.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--seed", type=int, default=3)
-    ap.add_argument("--configs", nargs="+", default=["default", "smooth", "smooth + warm start"],
-                    help="rows to time: default, smooth, smooth + warm start, finish off")
+    ap.add_argument("--configs", nargs="+", default=["sharp", "smooth"],
+                    help="rows to time: smooth, sharp, smooth, no join term, finish off")
+    ap.add_argument("--reference", default="sharp", help="the row the ratios are taken to (one of --configs)")
     ap.add_argument("--states", nargs="+", default=["moving"], choices=("moving", "near"))
     ap.add_argument("--out", default=str(common.RESULTS / "bench_smooth.json"))
     args = ap.parse_args()
@@ -43,23 +45,22 @@ def main() -> None:
     import numpy as np
 
     from bench_cbs import make_trial
-    from mrrd_jax.config import PlanConfig, WorldConfig, smooth_motion
+    from mrrd_jax.config import PlanConfig, WorldConfig, sharp_motion
     from mrrd_jax.segment import default_planner, plan_segment
 
     world = WorldConfig()
     planner = default_planner()
     base = PlanConfig()
-    smooth = smooth_motion(base)
     configs = {
-        "default": base,
-        "smooth": smooth,
-        "smooth + warm start": dataclasses.replace(smooth, sampler=dataclasses.replace(smooth.sampler,
-                                                                                      warm_start_weight=3.0)),
+        "smooth": base,
+        "sharp": sharp_motion(base),
+        "smooth, no join term": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, join_weight=0.0)),
         "finish off": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, finish_speed=0.0)),
     }
     unknown = [name for name in args.configs if name not in configs]
-    if unknown or "default" not in args.configs:
-        raise SystemExit(f"--configs: {unknown or 'default missing'}; choose from {', '.join(configs)} (default needed)")
+    if unknown or args.reference not in args.configs:
+        raise SystemExit(f"--configs: {unknown or f'--reference {args.reference} missing'}; choose from "
+                         f"{', '.join(configs)} (the reference included)")
     configs = {name: configs[name] for name in args.configs}
     rng = np.random.default_rng(args.seed)
     rows = []
@@ -72,11 +73,9 @@ def main() -> None:
             state = state.replace(positions=jax.numpy.asarray(np.asarray(state.goals) - 1.5 * heading, np.float32))
             velocity = 0.5 * velocity
         prior = np.asarray(state.positions)[:, None] + velocity[:, None] * world.dt * np.arange(world.horizon)[None, :, None]
-        moving = state.replace(velocities=jax.numpy.asarray(velocity))
-        warm = moving.replace(prior_path=jax.numpy.asarray(prior, np.float32),
-                              prior_mask=jax.numpy.ones(robots, bool))
+        s = state.replace(velocities=jax.numpy.asarray(velocity), prior_path=jax.numpy.asarray(prior, np.float32),
+                          prior_mask=jax.numpy.ones(robots, bool))
         for name, config in configs.items():
-            s = warm if "warm" in name else moving
             t0 = time.perf_counter()
             jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(0), config=config).paths)
             compile_s = time.perf_counter() - t0
@@ -93,8 +92,10 @@ def main() -> None:
     ratios = {}
     for robots, kind in ((n, k) for n in (6, 15) for k in args.states):
         by = {r["config"]: r["median_s"] for r in rows if r["robots"] == robots and r["state"] == kind}
-        ratios[str(robots) if args.states == ["moving"] else f"{robots} {kind}"] = {k: by[k] / by["default"] for k in by}
-    common.write_json(args.out, {"rows": rows, "median_ratio_to_default": ratios, "command": " ".join(sys.argv),
+        ratios[str(robots) if args.states == ["moving"] else f"{robots} {kind}"] = {
+            k: by[k] / by[args.reference] for k in by}
+    common.write_json(args.out, {"rows": rows, "reference": args.reference, "median_ratio_to_reference": ratios,
+                                 "command": " ".join(sys.argv),
                                  "machine": common.machine_with_load(machine)})
     print(ratios)
 

@@ -4,7 +4,10 @@
         [--trials N] [--out eval/results/reproduction.json]
 
 For each cell folder (one written by ``mrrd-jax eval`` / ``eval/run_tables.py``), the options
-are read from its ``options.json`` and its plan configuration from ``summary.json``; the
+are read from its ``options.json`` and its plan configuration from ``plan_config.json`` (or, in
+folders older than that file, ``summary.json``), both read as a resume reads them
+(:func:`mrrd_jax.evaluation.saved_options`, :func:`mrrd_jax.evaluation.upgraded_plan_config`: an
+option or field added since counts as what that run did, e.g. the sharp motion); the
 first N trials (default: all) are run again through :func:`mrrd_jax.evaluation.trial_runner`
 (the same per-trial function ``mrrd-jax eval`` uses) and every stored array of the trial
 (executed robot positions, humans, statuses, expansions, arrival steps, map) is compared
@@ -26,9 +29,9 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from common import RESULTS, load_average, machine_info, write_json
-from mrrd_jax.config import PlanConfig
 from mrrd_jax.data.eth_ucy import find_data_root
-from mrrd_jax.evaluation import MRRD_PLANNERS, EvalOptions, trial_arrays, trial_runner
+from mrrd_jax.evaluation import (MRRD_PLANNERS, EvalOptions, saved_options, trial_arrays, trial_runner,
+                                 upgraded_plan_config)
 
 NOT_COMPARED = ("planning_times",)  # wall-clock seconds
 # sampler fields that older summaries record and that now come from elsewhere: the value each
@@ -37,23 +40,28 @@ RETIRED_SAMPLER_FIELDS = {"u_max": ("the model's ModelConfig.u_max", lambda plan
 
 
 def recorded_config(cell: Path, opt: EvalOptions):
-    """The PlanConfig a committed MRRD cell ran with (its summary.json), None for a baseline."""
+    """The PlanConfig a committed MRRD cell ran with (its plan_config.json, else its summary.json's
+    config), None for a baseline."""
     if opt.planner not in MRRD_PLANNERS:
         return None
     from mrrd_jax.segment import default_planner
 
-    cfg = json.loads((cell / "summary.json").read_text())["config"]
+    source = cell / "plan_config.json"
+    if source.is_file():
+        cfg = json.loads(source.read_text())
+    else:
+        source = cell / "summary.json"
+        cfg = json.loads(source.read_text())["config"]
     sampler = dict(cfg["sampler"])
     for name, (now, value) in RETIRED_SAMPLER_FIELDS.items():
         if name in sampler and sampler.pop(name) != value(default_planner()):
             raise SystemExit(f"{cell}: sampler.{name} = {cfg['sampler'][name]} was recorded; it is now {now}, "
                              f"{value(default_planner())}: the cell cannot be reproduced with the bundled model")
-    return PlanConfig.from_dict({"sampler": sampler, "cbs": cfg["cbs"], "world": cfg["world"]},
-                                where=f"{cell}/summary.json config")
+    return upgraded_plan_config({**cfg, "sampler": sampler}, where=str(source))
 
 
 def check_cell(cell: Path, trials: int | None, progress: bool = True) -> dict:
-    opt = EvalOptions(**json.loads((cell / "options.json").read_text()))
+    opt = EvalOptions(**saved_options(json.loads((cell / "options.json").read_text())))
     stored = np.load(cell / "trials.npz")
     runner = trial_runner(opt, config=recorded_config(cell, opt), data_root=find_data_root(opt.data))
     n = opt.trials if trials is None else min(trials, opt.trials)

@@ -6,7 +6,8 @@
 
 Runs ``--trials`` trials of ``--robots`` robots on ``--map`` among a precomputed (non-reactive)
 social-force crowd with the bundled model, the default plan configuration and the host rollout
-(what ``mrrd-jax eval --safety off`` runs), on the tuning seed ``--seed``, using only calls that
+(what ``mrrd-jax eval --safety off --finish off --motion sharp`` runs: on this checkout the final
+approach and the smooth motion, which came after the layer, are turned off), on the tuning seed ``--seed``, using only calls that
 exist on both sides (``make_scenarios``, ``plan_segment``, ``rollout_host`` without ``safety=``).
 The UCY replay is not used because its human capacity changed with the layer's issue (every
 walker is now kept), which changes the scenarios themselves. ``--compare`` checks every executed
@@ -33,7 +34,15 @@ def run(args) -> None:
     planner = default_planner()
     config = mrrd_jax.PlanConfig()
     if hasattr(config, "safety"):  # this checkout: the layer exists; the host rollout runs it only if asked
-        config = mrrd_jax.PlanConfig(safety=type(config.safety)(enabled=False))
+        import dataclasses
+
+        from mrrd_jax import config as config_module
+
+        if hasattr(config_module, "sharp_motion"):  # the sampler as it was then: the sharp motion ...
+            config = config_module.sharp_motion(config)
+        if hasattr(config.sampler, "finish_speed"):  # ... and no final approach
+            config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, finish_speed=0.0))
+        config = dataclasses.replace(config, safety=type(config.safety)(enabled=False))
     scenarios = make_scenarios(args.seed, args.trials, args.robots, args.map, "social_force")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.trials)
     plan = lambda k, state: plan_segment(state, planner, key=k, config=config, pad=False)  # noqa: E731

@@ -1,12 +1,21 @@
-"""Smooth motion (issue 14): the tables before and after, cell by cell, beside ORCA.
+"""Smooth motion (issue 14): the tables of the smooth motion (the default) beside the sharp one and ORCA.
 
     python eval/compare_smooth.py [--tables eval/results/tables] [--out eval/results/tables/COMPARISON_smooth.md]
 
-Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``):
-``mrrd/<predictor>/safety_on_k16_ucy/`` (the default motion), ``mrrd/<predictor>/safety_on_k16_ucy_smooth/``
-(the same cells and trials with ``--motion smooth``, :func:`mrrd_jax.config.smooth_motion`) and
-``orca/perfect/ucy/``, for perfect and constant-velocity prediction. Where a
-folder was written before the per-step convention and the 99th percentile existed, they are
+Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``), for perfect and
+constant-velocity prediction:
+
+* walk-in replay (``--replay-entry walk``), the acceptance tables: ``mrrd/<predictor>/safety_on_k16_ucy_walk_smooth/``
+  (the planner as it is), ``mrrd/<predictor>/safety_on_k16_ucy_walk/`` (the same cells and trials with
+  ``--motion sharp``, :func:`mrrd_jax.config.sharp_motion`, the motion before) and ``orca/perfect/ucy_walk/``,
+  with issue 14's acceptance checked cell by cell (Acc <= 0.25 m/s^2 and <= ORCA's, p99 <= 3 m/s^2, max
+  speed <= 1.8 m/s; R-H and SR no worse than the sharp motion's by more than 0.02, GR no more than
+  0.02 m higher);
+* the recorded-entry replay, history: ``mrrd/<predictor>/safety_on_k16_ucy/`` (sharp) and
+  ``mrrd/<predictor>/safety_on_k16_ucy_smooth/`` (the first smooth preset: retime and gentle return only,
+  before the final approach and the side step).
+
+Where a folder was written before the per-step convention and the 99th percentile existed, they are
 computed from its ``trials.npz`` with :func:`mrrd_jax.metrics.smoothness` (the same definitions)
 and marked with a star. A cell not run yet prints "-".
 """
@@ -55,17 +64,54 @@ def fmt(s, key, nd):
     return f"{s[key]:.{nd}f}{star}"
 
 
-def table(tables: Path, predictor: str) -> list[str]:
-    runs = [("default", tables / "mrrd" / predictor / "safety_on_k16_ucy"),
-            ("smooth", tables / "mrrd" / predictor / "safety_on_k16_ucy_smooth"),
-            ("ORCA", tables / "orca" / "perfect" / "ucy")]
+def table(runs, cells=CELLS) -> list[str]:
+    """One row per (cell, run): ``runs`` is a sequence of (name, folder)."""
     head = "| cell | run | " + " | ".join(c[1] for c in COLUMNS) + " |"
     lines = [head, "|---|---|" + "---:|" * len(COLUMNS)]
-    for cell, label in CELLS:
+    for cell, label in cells:
         for name, folder in runs:
             s = load(folder, cell)
             lines.append(f"| {label} | {name} | " + " | ".join(fmt(s, k, nd) for k, _, nd in COLUMNS) + " |")
     return lines
+
+
+def walk_runs(tables: Path, predictor: str):
+    mrrd = tables / "mrrd" / predictor
+    return (("smooth (default)", mrrd / "safety_on_k16_ucy_walk_smooth"), ("sharp", mrrd / "safety_on_k16_ucy_walk"),
+            ("ORCA", tables / "orca" / "perfect" / "ucy_walk"))
+
+
+def _yes(text: str, ok: bool) -> str:
+    return f"{text} {'yes' if ok else '**no**'}"
+
+
+def acceptance(tables: Path, predictor: str) -> tuple[list[str], dict]:
+    """Issue 14's targets per cell on the walk-in replay; (table lines, {target: cells met})."""
+    (_, smooth_dir), (_, sharp_dir), (_, orca_dir) = walk_runs(tables, predictor)
+    targets = ("Acc <= 0.25", "Acc <= ORCA's", "p99 <= 3", "max speed <= 1.8", "R-H within 0.02",
+               "SR within 0.02", "GR within 0.02")
+    met = dict.fromkeys(targets, 0)
+    ran = 0
+    lines = ["| cell | " + " | ".join(targets) + " |", "|---|" + "---|" * len(targets)]
+    for cell, label in CELLS:
+        s, b, o = load(smooth_dir, cell), load(sharp_dir, cell), load(orca_dir, cell)
+        if s is None or b is None or o is None:
+            lines.append(f"| {label} | " + " | ".join("-" for _ in targets) + " |")
+            continue
+        checks = (
+            (f"{s['acc']:.2f}", s["acc"] <= 0.25 + 1e-9),
+            (f"{s['acc']:.2f} vs {o['acc']:.2f}", s["acc"] <= o["acc"] + 1e-9),
+            (f"{s['acc_p99']:.1f}", s["acc_p99"] <= 3.0 + 1e-9),
+            (f"{s['max_speed']:.2f}", s["max_speed"] <= 1.8 + 1e-3),
+            (f"{s['rh']:.2f} vs {b['rh']:.2f}", s["rh"] <= b["rh"] + 0.02 + 1e-9),
+            (f"{s['sr']:.2f} vs {b['sr']:.2f}", s["sr"] >= b["sr"] - 0.02 - 1e-9),
+            (f"{s['gr']:.2f} vs {b['gr']:.2f}", s["gr"] <= b["gr"] + 0.02 + 1e-9),
+        )
+        ran += 1
+        for target, (_, ok) in zip(targets, checks):
+            met[target] += int(ok)
+        lines.append(f"| {label} | " + " | ".join(_yes(text, ok) for text, ok in checks) + " |")
+    return lines, {target: f"{count} of {ran}" for target, count in met.items()}
 
 
 def main() -> None:
@@ -77,17 +123,34 @@ def main() -> None:
     out = Path(args.out) if args.out else tables / "COMPARISON_smooth.md"
     text = ["# Smooth motion, cell by cell", "",
             "50 trials per cell, evaluation seed 0, the paper's Tables I-IV cells, UCY replay, safety layer on. "
-            "default: the default motion (the safety layer's tables of issue 12); smooth: the same trials with "
-            "`--motion smooth` (`mrrd_jax.config.smooth_motion`: samples retimed to start at the robot's speed, "
-            "`SamplerConfig.start_acceleration` = 2 m/s^2, and a gentle return after the safety layer moved a robot, "
-            "`SafetyConfig.return_time` = 0.5 s; the warm start stays off, see eval/results/tune_smooth.json). "
+            "smooth (default): the planner as it is (mrrd_jax.config: Whittaker smoothing 30, warm start from the "
+            "previous plan, samples retimed to start at the robot's speed, the selection's join term, a gentle "
+            "return after the safety layer moved a robot, the layer's 1.8 m/s and 4 m/s^2); sharp: the same "
+            "trials with `--motion sharp` (`mrrd_jax.config.sharp_motion`, the motion before December 2026). "
             "Acc: mean |a| in m/s^2 (the humans' own: "
             f"{HUMANS_ACC}); Acc/step: mean |v_(t+1) - v_t| per step, the paper's code convention (the paper "
             f"reports {PAPER_ACC_STEP}); p99: 99th percentile of per-step |a| (per trial, then the mean); max speed: "
             "the mean of per-trial maxima. * computed from the folder's trials.npz (written before the column existed). "
-            "T_P grows with the machine's load (each folder's machine_load.json).", ""]
+            "T_P grows with the machine's load (each folder's machine_load.json; planning time is compared alone on "
+            "the machine in eval/results/bench_smooth.json).", ""]
+    text += ["## Walk-in replay (`--replay-entry walk`): issue 14's acceptance tables", ""]
     for predictor in ("perfect", "constant_velocity"):
-        text += [f"## {predictor.replace('_', ' ')} prediction", ""] + table(tables, predictor) + [""]
+        text += [f"### {predictor.replace('_', ' ')} prediction", ""] + table(walk_runs(tables, predictor)) + [""]
+        lines, met = acceptance(tables, predictor)
+        text += [f"Issue 14's targets, {predictor.replace('_', ' ')} prediction (smooth against sharp and ORCA; "
+                 "within 0.02: R-H no more than 0.02 above the sharp motion's, SR no more than 0.02 below, GR no "
+                 "more than 0.02 m above):", ""] + lines + ["",
+                 "Cells meeting each target (of the cells run): " + ", ".join(f"{k}: {v}" for k, v in met.items()) + ".",
+                 ""]
+    text += ["## Recorded-entry replay (history)", "",
+             "Before the walk-in replay, the final approach and the side step: sharp is the default motion of the "
+             "time; 'first smooth preset' the opt-in `--motion smooth` of then (retime and gentle return only; "
+             "today's `--motion smooth` is another configuration, and a rerun into that folder is refused).", ""]
+    for predictor in ("perfect", "constant_velocity"):
+        mrrd = tables / "mrrd" / predictor
+        text += [f"### {predictor.replace('_', ' ')} prediction", ""] + table(
+            (("sharp", mrrd / "safety_on_k16_ucy"), ("first smooth preset", mrrd / "safety_on_k16_ucy_smooth"),
+             ("ORCA", tables / "orca" / "perfect" / "ucy"))) + [""]
     text += ["Regenerate: `python eval/compare_smooth.py`."]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(text) + "\n")

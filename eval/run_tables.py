@@ -2,23 +2,29 @@
 
     python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3]
                               [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force]
-                              [--scene eth,hotel,univ,zara1,zara2] [--motion default|smooth]
+                              [--scene eth,hotel,univ,zara1,zara2] [--motion smooth|sharp]
                               [--replay-entry recorded|walk] [--finish on|off] [--side-step on|off]
                               [--out eval/results/tables]
 
 Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
 machine_load.json), variant = safety_<on|off>_k<K>_<crowd>[_smooth] for the MRRD planners and <crowd>
-for the baselines; with ``--scene`` the crowd part names the scenes too (``ucy_zara1+univ``), and
-``--replay-entry walk`` adds ``_walk`` to it (``ucy_walk``: the replayed walkers walk in and out);
-``--finish off`` (the planner without its final approach) adds ``_finishoff`` to an MRRD variant,
-``--side-step off`` (the safety layer without its side step) ``_sidestepoff``.
-(Every MRRD safety-on folder but ``safety_on_k16_ucy_walk`` and ``safety_on_k16_social_force``
-(perfect and constant-velocity prediction) predates the side step: a rerun of one with the
-default is refused as another plan configuration. Those two made before it are
-``..._sidestepoff`` and ``..._finishoff``, the latter also without the final approach.)
+for the baselines. ``_smooth`` names the smooth motion, the default since December 2026; the sharp
+motion before it (``--motion sharp``, :func:`mrrd_jax.config.sharp_motion`) keeps the unsuffixed
+names its tables were made under. With ``--scene`` the crowd part names the scenes too
+(``ucy_zara1+univ``), and ``--replay-entry walk`` adds ``_walk`` to it (``ucy_walk``: the replayed
+walkers walk in and out); ``--finish off`` (the planner without its final approach) adds
+``_finishoff`` to an MRRD variant, ``--side-step off`` (the safety layer without its side step)
+``_sidestepoff``.
+(Every unsuffixed MRRD variant folder ran the sharp motion, and its Reproduce line says
+``--motion sharp``. Of those, every safety-on folder but ``safety_on_k16_ucy_walk`` and
+``safety_on_k16_social_force`` (perfect and constant-velocity prediction) predates the side step:
+a rerun of one with the side step is refused as another plan configuration. Those two made before
+it are ``..._sidestepoff`` and ``..._finishoff``, the latter also without the final approach.)
 (The MRRD variant folders of the recorded-entry UCY replay, ``safety_{on,off}_k16_ucy[_smooth]``
 and the learned predictor's, predate the final approach: they ran without it, and a rerun with it
-on is refused there as another plan configuration; ``--finish off`` names a new folder.)
+on is refused there as another plan configuration; ``--finish off`` names a new folder.
+``safety_on_k16_ucy_smooth`` ran the first, opt-in smooth preset (the start retime and the gentle
+return only): today's ``--motion smooth`` is another configuration, refused there.)
 (The folders directly under <out>/<planner>/<predictor>/ are the earlier runs, before the safety
 layer, --execute and the crowd capacity sized to the scene existed: 24 human slots, which dropped
 the later walkers of busy windows.)
@@ -151,16 +157,17 @@ def machine_line(summaries: dict, loads: dict) -> str:
 
 
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
-                 motion: str = "default", replay_entry: str = "recorded", finish: str = "on",
+                 motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
                  side_step: str = "on") -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
-    replay, None for the evaluation mix; ``motion``: the --motion preset, named unless default;
+    replay, None for the evaluation mix; ``motion``: the MRRD planners' --motion, named unless sharp (the
+    motion of every table made before the smooth one became the default, named as they were then);
     ``replay_entry``: the --replay-entry of a replay, named unless recorded; ``finish``: the MRRD
     planners' --finish, named when off; ``side_step``: their --side-step, named when off)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
-        return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion == "default" else f"_{motion}")
+        return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion in ("sharp", None) else f"_{motion}")
                 + ("" if finish == "on" else "_finishoff") + ("" if side_step == "on" else "_sidestepoff"))
     return crowd
 
@@ -182,7 +189,7 @@ def crowd_description(crowd: str, scene: str | None, planner: str, replay_entry:
 
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
-                  motion: str = "default", replay_entry: str = "recorded", finish: str = "on",
+                  motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
                   side_step: str = "on") -> None:
     import numpy as np
 
@@ -206,8 +213,9 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                + (f", side step {side_step}." if (safety or "on") == "on" else ".") if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
-             + (("bundled model, default PlanConfig." if motion == "default" else
-                 f"bundled model, default PlanConfig with the {motion!r} motion preset (mrrd_jax.config.smooth_motion).")
+             + (("bundled model, default PlanConfig (the smooth motion)." if motion in ("smooth", None) else
+                 "bundled model, default PlanConfig with the sharp motion of the planner before December 2026 "
+                 "(--motion sharp, mrrd_jax.config.sharp_motion).")
                 if planner.startswith("mrrd") else
                 "the baseline's default configuration (recorded in each cell's summary.json).") + setting,
              "R-H and SR count robot-human collisions until the last robot arrives (the paper's window); "
@@ -256,7 +264,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                   + ". T_P is wall-clock planning time and grows with load.", ""]
     flags = (f" --safety {safety or 'on'} --execute {execute}" if planner.startswith("mrrd") else "") + f" --crowd {crowd}"
     flags += "" if scene is None else f" --scene {','.join(replay_scenes(scene))}"
-    flags += "" if motion == "default" else f" --motion {motion}"
+    flags += " --motion sharp" if motion == "sharp" and planner.startswith("mrrd") else ""
     flags += "" if replay_entry == "recorded" else f" --replay-entry {replay_entry}"
     flags += "" if finish == "on" or not planner.startswith("mrrd") else f" --finish {finish}"
     flags += "" if side_step == "on" or not planner.startswith("mrrd") else f" --side-step {side_step}"
@@ -276,8 +284,9 @@ def main() -> None:
     ap.add_argument("--crowd", default="ucy", choices=("ucy", "social_force"))
     ap.add_argument("--scene", default=None, help="--crowd ucy: the replayed scenes, comma-separated, from eth, hotel, "
                                                   "univ, zara1, zara2 (default: zara1,zara2,univ)")
-    ap.add_argument("--motion", default="default", choices=MOTIONS,
-                    help="MRRD planners' execution preset (smooth: mrrd_jax.config.smooth_motion)")
+    ap.add_argument("--motion", default=None, choices=MOTIONS,
+                    help="MRRD planners' motion (default smooth; sharp: mrrd_jax.config.sharp_motion, the motion "
+                         "before December 2026, whose tables keep the unsuffixed folder names)")
     ap.add_argument("--replay-entry", default="recorded", choices=REPLAY_ENTRIES,
                     help="--crowd ucy: recorded (walkers appear where the recording first saw them) or walk "
                          "(they walk in from beyond the map's bounds); the same windows")
@@ -292,6 +301,7 @@ def main() -> None:
     mrrd = args.planner.startswith("mrrd")
     safety = (args.safety or "on") if mrrd else args.safety
     side_step = args.side_step or "on"  # the folder name and RESULTS.md; the options keep None (resolved by run_eval)
+    motion = (args.motion or "smooth") if mrrd else args.motion  # a baseline's --motion is refused by run_eval
     if args.planner in PREDICTOR_FREE_PLANNERS and args.predictor != "perfect":
         ap.error(f"--predictor {args.predictor}: --planner {args.planner} uses no predictor; its cells are "
                  f"<out>/{args.planner}/perfect/ only")
@@ -300,12 +310,12 @@ def main() -> None:
     if args.replay_entry != "recorded" and args.crowd != "ucy":
         ap.error(f"--replay-entry sets how a replay's walkers enter (--crowd ucy); --crowd {args.crowd} replays none")
     try:
-        variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, args.motion,
+        variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, motion,
                                args.replay_entry, args.finish, side_step)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
-    report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=args.motion,
+    report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=motion,
                   replay_entry=args.replay_entry, finish=args.finish, side_step=side_step)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}

@@ -160,10 +160,10 @@ def _add_eval(sub) -> None:
                    help="the reactive safety layer at every executed step (MRRD planners; default on)")
     p.add_argument("--execute", type=int, default=16, choices=(4, 8, 16),
                    help="K, steps executed per plan before replanning (default 16 = 1.6 s)")
-    p.add_argument("--motion", default="default", choices=MOTIONS,
-                   help="smooth: samples retimed to start at the robot's speed and a gentle return after the "
-                        "safety layer (mrrd_jax.config.smooth_motion; smoother, but measured less safe with "
-                        "constant-velocity prediction); default: neither")
+    p.add_argument("--motion", default=None, choices=MOTIONS,
+                   help="MRRD planners' motion: smooth (default; plans that continue the executed motion, a "
+                        "walking pace, a gentle return after the safety layer) or sharp (the motion before "
+                        "December 2026: mrrd_jax.config.sharp_motion)")
     p.add_argument("--finish", default="on", choices=("on", "off"),
                    help="the final approach: a plan that reaches the goal within its segment is driven at a "
                         "walking pace along its route and brakes at the goal (default on; off: the plan's own "

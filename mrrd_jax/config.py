@@ -199,27 +199,42 @@ class SamplerConfig:
     guide_fraction: float = 0.5  # guide only the last fraction of the denoising steps
     final_guidance_steps: int = 4  # gradient-only steps on the finished sample (no model call)
     scale_by_variance: bool = False  # multiply the step by the posterior variance (paper's Eq. 2)
-    smoothing: float = 10.0  # lambda of the second-difference (Whittaker) smoother applied to every
+    smoothing: float = 50.0  # lambda of the second-difference (Whittaker) smoother applied to every
     #                          sample before the feasibility check; 0 disables. Raw samples carry
     #                          ~1 cm of waypoint jitter (mean |acc| ~3.8 m/s^2 vs 0.46 in the data);
-    #                          10 gives ~0.24 m/s^2 (measured; see the sampler docs)
+    #                          10 gives ~0.24 m/s^2 (measured; see the sampler docs). 50 since December
+    #                          2026 (the smooth motion; 10 in ``sharp_motion``): on the walk-in tuning cells
+    #                          (seeds 1000, 1002, 1003; eval/results/tune_smooth_walk.json), with the other
+    #                          smooth settings, executed Acc 0.63 / 0.62 / 0.59 at 30 -> 0.60 / 0.59 / 0.57
+    #                          at 50, all arrived the same; 80 lost 0.15 of all-arrived on seed 1000
     smoothing_start_boost: float = 0.0  # extra smoothing weight on the second differences next to the pinned
     #                                     start, w_i = 1 + boost * exp(-i / decay) (denoiser.smoothing_matrices)
     smoothing_start_decay: float = 3.0  # waypoints, decay of that extra weight
-    warm_start_weight: float = 0.0  # warm start from the previous plan (soft inpainting in the smoother): the
+    warm_start_weight: float = 3.0  # warm start from the previous plan (soft inpainting in the smoother): the
     #                                 free waypoint t of every sample is also pulled toward the previous plan's
     #                                 unexecuted remainder, shifted to the robot's position, with data weight
     #                                 c_t = weight * exp(-(t - 2) / warm_start_decay), 0 past the remainder;
-    #                                 0 disables. Applies where the segment has a prior (SegmentState.prior_path)
-    warm_start_decay: float = 3.0  # waypoints, decay of that pull. Off by default: on the tuning cells (seeds
-    #                                1000-1002, eval/results/tune_smooth.json) weight 3 cut Acc by ~8 % but
+    #                                 0 disables (``sharp_motion``). Applies where the segment has a prior
+    #                                 (SegmentState.prior_path). 3 since December 2026: with smoothing 30 on the
+    #                                 walk-in tuning cells (eval/results/tune_smooth_walk.json) Acc -3 to -5 %
+    warm_start_decay: float = 3.0  # waypoints, decay of that pull. On the recorded-entry tuning cells (seeds
+    #                                1000-1002, eval/results/tune_smooth.json) weight 3 alone cut Acc by ~8 % but
     #                                lowered all-arrived, and a longer pull (decay 8) made the joins worse
-    start_acceleration: float = 0.0  # m/s^2; every sample that starts faster than the robot moves (from rest, in
+    start_acceleration: float = 2.0  # m/s^2; every sample that starts faster than the robot moves (from rest, in
     #                                  the first horizon or after a hold, or after the safety layer slowed it)
     #                                  is retimed so its speed grows from the robot's to its own at about this
     #                                  rate (max_speed / this seconds from rest), instead of jumping at the first
-    #                                  free waypoint (:func:`mrrd_jax.sampler.retime_start`); 0: off (default).
-    #                                  2 in the opt-in ``smooth_motion`` preset (see there for its trade-off)
+    #                                  free waypoint (:func:`mrrd_jax.sampler.retime_start`); 0: off
+    #                                  (``sharp_motion``, the planner before December 2026)
+    join_weight: float = 0.0  # waypoints of urgency per m/s^2: the selection also ranks feasible samples by their
+    #                           acceleration at the join, the mean |second difference| / dt^2 centred at the
+    #                           first three waypoints after the start (the pinned velocity against the sample's
+    #                           own), as if that many waypoints slower (:func:`mrrd_jax.sampler.choose_samples`):
+    #                           plans that continue the executed motion instead of kinking at the join.
+    #                           0: off (the fastest feasible sample, the paper's rule), the default: on the
+    #                           walk-in tuning cell (seed 1000, 15 robots, constant velocity; eval/results/
+    #                           tune_smooth_walk.json) weight 5 / 15 cut Acc by only 1 / 4 % and lowered all
+    #                           arrived by 0.05 / 0.25 (the smoother joins belong to slower samples)
     finish_speed: float | None = None  # m/s; a sample that reaches the goal within the segment (urgency H) is also
     #                            tried driven faster along its own route: from the robot's speed up to this,
     #                            braking to finish_arrival_speed at the goal tolerance (:func:`mrrd_jax.sampler.
@@ -286,6 +301,8 @@ class SamplerConfig:
             raise ConfigError(f"sampler.finish_arrival_speed must be > 0 m/s, got {self.finish_arrival_speed}")
         if not self.finish_acceleration > 0.0:
             raise ConfigError(f"sampler.finish_acceleration must be > 0 m/s^2, got {self.finish_acceleration}")
+        if isinstance(self.join_weight, bool) or not self.join_weight >= 0.0:
+            raise ConfigError(f"sampler.join_weight must be >= 0 (urgency waypoints per m/s^2), got {self.join_weight!r}")
         if not self.start_acceleration >= 0.0:
             raise ConfigError(f"sampler.start_acceleration must be >= 0 m/s^2, got {self.start_acceleration}")
         if not self.prediction_margin_rate >= 0.0:
@@ -404,7 +421,10 @@ class SafetyConfig:
     #                                prediction, 20 trials; eval/results/tune_safety.json): R-H 0.70 without the layer,
     #                                0.40 at 5 m/s^2, 0.30 at 8; collisions with a human seen for more than 0.2 s
     #                                (rh_seen) 0.65 -> 0.05 -> 0.00. The plans themselves reach ~4 m/s^2 at their joins
-    max_speed: float | None = None  # m/s; None: SamplerConfig.speed_limit (the same robot)
+    max_speed: float | None = 1.8  # m/s, the fastest the layer moves a robot (the plans keep to a walking
+    #                                1.3, SamplerConfig.max_speed; the layer's side step and return are what
+    #                                went faster, up to the robot's 2.5 m/s). None: SamplerConfig.speed_limit
+    #                                (``sharp_motion``)
     human_neighbours: int = 8  # nearest observed humans given a constraint
     robot_neighbours: int = 4  # nearest other robots given a constraint
     obstacle_neighbours: int = 2  # nearest obstacles given a constraint
@@ -416,13 +436,21 @@ class SafetyConfig:
     #                               1000-1002 (12-15 robots, walk-in UCY, constant velocity, 70 trials;
     #                               eval/results/tune_side_step.json): R-H 0.10/0.05/0.03 -> 0.00 in all three,
     #                               all arrived 0.75/0.85/0.67 -> 0.80/0.75/0.60. 0: off (--side-step off)
+    inertia: float = 0.0  # weight of the velocity change in the layer's objective (dimensionless): where the
+    #                       plan's step is not admissible, the layer minimises |v - v_nom|^2 + inertia |v - v_now|^2
+    #                       (the admissible velocity nearest (v_nom + inertia v_now) / (1 + inertia)) instead of
+    #                       |v - v_nom|^2 alone, so a constraint that switches on does not swing the robot to
+    #                       the far edge of what it allows in one step. An admissible step is still taken as it
+    #                       is, and every constraint is the same. 0: off, the default: on the walk-in tuning
+    #                       cell (seed 1000, 15 robots, constant velocity; eval/results/tune_smooth_walk.json)
+    #                       1 / 3 cut Acc by under 1.5 % and lowered all arrived by 0.10 / 0.15
     return_speed: float = 0.5  # m/s, once every robot has arrived (nothing is planned) a robot the layer moved
     #                            walks back to its goal at this speed
-    return_time: float | None = None  # s; once the layer has put a robot off its plan, each later step asks
+    return_time: float | None = 0.5  # s; once the layer has put a robot off its plan, each later step asks
     #                                   for the plan's own step plus the offset divided by this time (a
-    #                                   proportional return with the plan as feed-forward); None (default):
-    #                                   the whole offset at the next step (the plan's next position itself),
-    #                                   which makes robots dash back at up to 2.5 m/s. 0.5 in ``smooth_motion``
+    #                                   proportional return with the plan as feed-forward); None
+    #                                   (``sharp_motion``): the whole offset at the next step (the plan's next
+    #                                   position itself), which makes robots dash back at up to 2.5 m/s
 
     def __post_init__(self):
         if not isinstance(self.enabled, bool):
@@ -433,6 +461,8 @@ class SafetyConfig:
         for name in ("human_margin", "robot_margin", "obstacle_margin"):
             if not float(getattr(self, name)) >= 0.0:
                 raise ConfigError(f"safety.{name} must be >= 0 m, got {getattr(self, name)!r}")
+        if isinstance(self.inertia, bool) or not float(self.inertia) >= 0.0:
+            raise ConfigError(f"safety.inertia must be >= 0 (a weight, no unit), got {self.inertia!r}")
         if not float(self.side_step_speed) >= 0.0:
             raise ConfigError(f"safety.side_step_speed must be >= 0 m/s, got {self.side_step_speed!r}")
         if self.return_time is not None and not float(self.return_time) > 0.0:
@@ -544,20 +574,23 @@ class PredictorConfig(_JsonSections):
     train: PredictorTrainConfig = dataclasses.field(default_factory=PredictorTrainConfig)
 
 
-MOTIONS = ("default", "smooth")  # the execution presets of ``mrrd-jax eval --motion``
+# the execution presets of ``mrrd-jax eval --motion``: "smooth" is the default configuration itself,
+# "sharp" the motion before December 2026 (:func:`sharp_motion`)
+MOTIONS = ("smooth", "sharp")
+# What the sharp motion gives back, section -> field -> value: every default that the smooth motion changed.
+# A plan configuration saved before a field existed ran with this value (mrrd_jax.evaluation reads it so).
+SHARP_MOTION = {"sampler": {"smoothing": 10.0, "warm_start_weight": 0.0, "start_acceleration": 0.0},
+                "safety": {"return_time": None, "max_speed": None}}
 
 
-def smooth_motion(config: "PlanConfig") -> "PlanConfig":
-    """``config`` with the smooth-motion settings of issue 14: samples retimed to start at the robot's
-    speed (``SamplerConfig.start_acceleration`` = 2 m/s^2) and a gentle return after the safety
-    layer moved a robot (``SafetyConfig.return_time`` = 0.5 s).
-
-    Opt-in, because of its measured trade-off (``eval/results/tables_smooth/COMPARISON_smooth.md``,
-    50 trials per cell, seed 0): mean |acceleration| 0.78-0.95 -> 0.61-0.75 m/s^2, 99th-percentile
-    step acceleration 8 -> 4.5-5.5 m/s^2, peak speed 2.5 -> 2.0-2.3 m/s in every cell, perfect-
-    prediction R-H no worse, but with constant-velocity prediction R-H rose in 5 of the 8 cells
-    (by up to 0.12), and a tuning seed showed both settings contributing.
+def sharp_motion(config: "PlanConfig") -> "PlanConfig":
+    """``config`` with the motion of the planner before December 2026 (``--motion sharp``): the
+    settings of :data:`SHARP_MOTION` (Whittaker smoothing 10, no warm start, no retimed start, the
+    fastest feasible sample whatever its join, and a safety layer that snaps a moved robot back to
+    its plan at up to the robot's 2.5 m/s with 8 m/s^2). Every other field is kept. Executed paths
+    then reach about 1.0 m/s^2 of mean |acceleration|, 8 m/s^2 at the 99th percentile and 2.5 m/s
+    (eval/results/tables/COMPARISON_smooth.md); it reproduces the tables made before the change.
     """
     return dataclasses.replace(
-        config, sampler=dataclasses.replace(config.sampler, start_acceleration=2.0),
-        safety=dataclasses.replace(config.safety, return_time=0.5))
+        config, sampler=dataclasses.replace(config.sampler, **SHARP_MOTION["sampler"]),
+        safety=dataclasses.replace(config.safety, **SHARP_MOTION["safety"]))

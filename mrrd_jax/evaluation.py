@@ -47,8 +47,8 @@ import numpy as np
 
 from mrrd_jax import jsonl
 
-from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SOLVERS,  # JAX-free: the CLI's --help reads them
-                             smooth_motion)
+from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION,  # JAX-free: the
+                             SOLVERS, sharp_motion)  # CLI's --help reads them
 
 
 def _predictor_names() -> tuple:
@@ -85,7 +85,9 @@ class EvalOptions:
     #                               precomputed, non-reactive crowd; a UCY replay cannot react)
     scene: str | None = None  # --crowd ucy: the replayed ETH/UCY scenes, comma-separated, from REPLAY_SCENES
     #                           (None: the evaluation mix zara1,zara2,univ; recorded explicitly)
-    motion: str = "default"  # "default" | "smooth": the MRRD planners' execution preset (config.smooth_motion)
+    motion: str | None = None  # "smooth" | "sharp": the MRRD planners' motion (sharp: config.sharp_motion, the
+    #                            motion before December 2026). None: smooth for an MRRD planner (the default
+    #                            configuration); recorded as None for the baselines, which have neither
     replay_entry: str = "recorded"  # --crowd ucy: "recorded" | "walk", how replayed walkers enter and leave
     #                                 (config.REPLAY_ENTRIES, crowds.ucy_catalogue)
     finish: str = "on"  # "on" | "off": the MRRD planners' final approach (SamplerConfig.finish_speed; off = 0,
@@ -103,10 +105,30 @@ EXECUTE_CHOICES = (4, 8, 16)
 _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
                    "execute": lambda opts: 16, "reactive": lambda opts: False,
                    "scene": lambda opts: _default_scene(opts.get("crowd", "ucy")),
-                   "motion": lambda opts: "default", "replay_entry": lambda opts: "recorded",
-                   "finish": lambda opts: "off",
+                   "motion": lambda opts: "sharp" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
+                   "replay_entry": lambda opts: "recorded",
+                   "finish": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else "on",
                    "side_step": lambda opts: ("off" if opts.get("planner", "mrrd") in MRRD_PLANNERS
                                               and opts.get("safety") == "on" else None)}
+# values a result folder's options.json may hold that now have another name: option -> (old value -> rule)
+_RENAMED_VALUES = {"motion": {"default": lambda opts: _LEGACY_OPTIONS["motion"](opts)}}  # "default" was the sharp motion
+
+
+def saved_options(saved: dict) -> dict:
+    """A result folder's options.json (a dict) as today's options: an option added since the folder was
+    written counts as what that run did (a --motion recorded as "default" is "sharp" for the MRRD
+    planners, None for the baselines; a missing --finish is "off" for them, "on" for a baseline), any
+    other missing one whose default is None as None. The keys are EvalOptions' fields (unknown keys are kept: the
+    comparison then refuses them)."""
+    saved = dict(saved)
+    for name, renames in _RENAMED_VALUES.items():
+        if name in saved and saved[name] in renames:
+            saved[name] = renames[saved[name]](saved)
+    legacy = {name: rule(saved) for name, rule in _LEGACY_OPTIONS.items()}
+    defaults = {f.name: None for f in dataclasses.fields(EvalOptions) if f.default is None}
+    return {**defaults, **legacy, **saved}
+
+
 # the planners that use no --predictor (ORCA reads each human's velocity from its last two positions)
 PREDICTOR_FREE_PLANNERS = ("orca",)
 
@@ -143,6 +165,7 @@ def replay_scenes(scene: str | None) -> tuple:
 def resolved_options(opt: EvalOptions) -> EvalOptions:
     """``opt`` with its defaults made explicit: ``safety`` None -> "on" for the MRRD planners;
     ``side_step`` None -> "on" for them with the layer on (None where there is no layer);
+    ``motion`` None -> "smooth" for them;
     ``reactive`` None -> True for ``--crowd social_force`` with an MRRD planner, else False;
     ``scene`` of ``--crowd ucy`` -> its scene names joined by commas (None: "zara1,zara2,univ")."""
     mrrd = opt.planner in MRRD_PLANNERS
@@ -150,6 +173,8 @@ def resolved_options(opt: EvalOptions) -> EvalOptions:
         opt = dataclasses.replace(opt, safety="on")
     if opt.side_step is None and mrrd and opt.safety == "on":
         opt = dataclasses.replace(opt, side_step="on")
+    if opt.motion is None and mrrd:
+        opt = dataclasses.replace(opt, motion="smooth")
     if opt.reactive is None:
         opt = dataclasses.replace(opt, reactive=mrrd and opt.crowd == "social_force")
     if opt.crowd == "ucy":
@@ -188,7 +213,7 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--safety {opt.safety!r}: choose one of {', '.join(SAFETY_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.safety is not None:
         raise EvalError(f"--safety sets the MRRD planners' reactive layer; --planner {opt.planner} has none")
-    if opt.motion not in MOTIONS:
+    if opt.motion is not None and opt.motion not in MOTIONS:
         raise EvalError(f"--motion {opt.motion!r}: choose one of {', '.join(MOTIONS)}")
     if opt.finish not in FINISH_CHOICES:
         raise EvalError(f"--finish {opt.finish!r}: choose one of {', '.join(FINISH_CHOICES)}")
@@ -200,7 +225,7 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError("--side-step sets the MRRD planners' safety layer; "
                         + (f"--planner {opt.planner} has none" if opt.planner not in MRRD_PLANNERS
                            else "--safety off runs without it"))
-    if opt.planner not in MRRD_PLANNERS and opt.motion != "default":
+    if opt.planner not in MRRD_PLANNERS and opt.motion is not None:
         raise EvalError(f"--motion sets the MRRD planners' sampler and safety layer; --planner {opt.planner} has neither")
     if isinstance(opt.execute, bool) or opt.execute not in EXECUTE_CHOICES:
         raise EvalError(f"--execute {opt.execute!r}: choose one of {', '.join(map(str, EXECUTE_CHOICES))}")
@@ -285,8 +310,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     """The PlanConfig an evaluation of ``opt`` runs by default: ``base`` (None: defaults) with the
     predictor's prediction margin (PREDICTION_MARGIN_RATE, or PREDICTION_MARGIN_RATE_WITH_SAFETY
     with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
-    on unless ``--safety off``, ``--execute K`` (:func:`execution_world`), ``--motion smooth``
-    (:func:`mrrd_jax.config.smooth_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0) and
+    on unless ``--safety off``, ``--execute K`` (:func:`execution_world`), ``--motion sharp``
+    (:func:`mrrd_jax.config.sharp_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0) and
     ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0)."""
     from mrrd_jax.config import PlanConfig
 
@@ -305,7 +330,7 @@ def eval_plan_config(opt: EvalOptions, base=None):
         safety = dataclasses.replace(safety, side_step_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
     config = dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
-    return smooth_motion(config) if opt.motion == "smooth" else config
+    return sharp_motion(config) if opt.motion == "sharp" else config
 
 
 def _baseline_config(name: str) -> dict:
@@ -461,21 +486,24 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
     return TrialRunner(scenarios, keys, run, warm, None, world, model_path() if callable(model_path) else model_path)
 
 
-def _read_plan_config(path: Path):
+def upgraded_plan_config(saved: dict, where: str):
+    """The PlanConfig of a saved plan configuration ``saved`` (a dict: plan_config.json, or the config of
+    a summary.json), read as the run that wrote it: written before the safety layer existed, it ran
+    without it; before the final approach (``SamplerConfig.finish_speed``), without that; before the
+    layer's side step (``SafetyConfig.side_step_speed``), without the side step; and a field of the
+    smooth motion it lacks (:data:`mrrd_jax.config.SHARP_MOTION`: start_acceleration, join_weight,
+    return_time, max_speed ...) had the sharp motion's value, the default of its time. EvalError
+    when it is not a plan configuration."""
     from mrrd_jax.config import ConfigError, PlanConfig
 
     try:
-        return PlanConfig.from_dict(json.loads(path.read_text()), where=str(path))
-    except (json.JSONDecodeError, ConfigError) as exc:
-        raise EvalError(f"{path}: unreadable plan configuration ({exc}); use another --out") from exc
-
-
-def _saved_plan_config(path: Path):
-    """The PlanConfig recorded in ``path``; one written before the safety layer existed ran without it,
-    one written before the final approach (``SamplerConfig.finish_speed``) without that, and one
-    written before the layer's side step (``SafetyConfig.side_step_speed``) without the side step."""
-    config = _read_plan_config(path)
-    saved = json.loads(path.read_text())
+        config = PlanConfig.from_dict(saved, where=where)
+    except ConfigError as exc:
+        raise EvalError(f"{where}: unreadable plan configuration ({exc}); use another --out") from exc
+    for section, fields in SHARP_MOTION.items():
+        missing = {name: value for name, value in fields.items() if name not in saved.get(section, {})}
+        if missing:
+            config = dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **missing)})
     if "safety" not in saved:
         config = dataclasses.replace(config, safety=dataclasses.replace(config.safety, enabled=False))
     elif "side_step_speed" not in saved["safety"]:
@@ -483,6 +511,15 @@ def _saved_plan_config(path: Path):
     if "finish_speed" not in saved.get("sampler", {}):
         config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, finish_speed=0.0))
     return config
+
+
+def _saved_plan_config(path: Path):
+    """The PlanConfig recorded in ``path`` (a plan_config.json), read by :func:`upgraded_plan_config`."""
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise EvalError(f"{path}: unreadable plan configuration ({exc}); use another --out") from exc
+    return upgraded_plan_config(saved, str(path))
 
 
 def _comparable(config):
@@ -496,12 +533,8 @@ def _check_resume(out: Path, opt: EvalOptions, config) -> None:
     """Refuse to resume a folder written with other options or another plan configuration."""
     opts_file, cfg_file = out / "options.json", out / "plan_config.json"
     if opts_file.exists():
-        saved = json.loads(opts_file.read_text())
-        # an options field added since the folder was written counts as what that run did
-        # (_LEGACY_OPTIONS), or else as its default (None)
-        legacy = {name: rule(saved) for name, rule in _LEGACY_OPTIONS.items()}
-        defaults = {f.name: None for f in dataclasses.fields(EvalOptions) if f.default is None}
-        if {**defaults, **legacy, **saved} != dataclasses.asdict(opt):
+        # an options field added since the folder was written counts as what that run did (saved_options)
+        if saved_options(json.loads(opts_file.read_text())) != dataclasses.asdict(opt):
             raise EvalError(f"{out}: holds a run with other options ({opts_file}); use another --out")
     if config is not None and cfg_file.exists() and _comparable(_saved_plan_config(cfg_file)) != _comparable(config):
         raise EvalError(f"{out}: holds a run with another plan configuration ({cfg_file}); use another --out")

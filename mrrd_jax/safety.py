@@ -37,6 +37,11 @@ next position is ``p_i + v dt``)::
   the robot's motion along his heading kept, so the projection slips the robot out of the way
   (this project's rule, not from a paper: it changes only the objective, never a constraint,
   so every guarantee above is kept).
+* Inertia (``inertia`` > 0): where the nominal is not admissible, the objective also weighs the
+  change from the robot's current velocity, ``|v - v_nom|^2 + inertia |v - v_i|^2`` (the
+  admissible velocity nearest their weighted mean), so a constraint that switches on moves the
+  robot less in one step; an admissible nominal is still taken as it is. Objective only, like
+  the side step.
 * Obstacles: a discrete-time control-barrier condition (A. Agrawal, K. Sreenath,
   "Discrete control barrier functions for safety-critical control of discrete systems with
   application to bipedal robot navigation", RSS 2017) on the signed distance, linearised at the
@@ -355,6 +360,10 @@ def safe_step(positions: jax.Array, velocities: jax.Array, nominal: jax.Array, r
             robots = (jnp.zeros((0, 2)), jnp.zeros((0,)), jnp.zeros((0,), bool))
         obstacles = _obstacle_lines(world_map, p, cfg, world, cfg.obstacle_neighbours)
         v, viol, changed = safe_velocity(vn, vc, human, robots, obstacles, v_max, cfg.max_acceleration, dt)
+        if cfg.inertia > 0:  # an inadmissible nominal: the admissible velocity nearest the blend with v_now
+            blend = (vn + cfg.inertia * vc) / (1.0 + cfg.inertia)
+            v_in, viol_in, _ = safe_velocity(blend, vc, human, robots, obstacles, v_max, cfg.max_acceleration, dt)
+            v, viol = jnp.where(changed, v_in, v), jnp.where(changed, viol_in, viol)
         return v, viol, changed | stepped  # a side step is a change even where the stepped nominal is admissible
 
     v, viol, changed = jax.vmap(per_robot)(jnp.arange(n))

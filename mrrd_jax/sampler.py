@@ -170,19 +170,34 @@ def check_samples(flat: jax.Array, scene: SceneInputs, centres: jax.Array, times
                         clearance=clearance)
 
 
+def join_acceleration(paths: jax.Array, dt: float) -> jax.Array:
+    """(..., H, 2) m -> (...,) m/s^2: the mean |second difference| / dt^2 centred at waypoints 1, 2 and 3,
+    where a sample's own motion takes over from the pinned start and velocity (the join)."""
+    second = paths[..., 2:5, :] - 2.0 * paths[..., 1:4, :] + paths[..., 0:3, :]
+    return jnp.mean(jnp.linalg.norm(second, axis=-1), axis=-1) / (dt * dt)
+
+
 def choose_samples(feasible: jax.Array, violation: jax.Array, urgency: jax.Array,
-                   clearance: jax.Array) -> tuple[jax.Array, jax.Array]:
+                   clearance: jax.Array, join: jax.Array | None = None,
+                   join_weight: float = 0.0) -> tuple[jax.Array, jax.Array]:
     """The selection rule over (N, B) samples -> (choice (N,) int32, any_feasible (N,) bool).
 
     With a feasible sample: the feasible one that honours its sphere constraints (violation
     <= 1e-6) with the smallest urgency (fastest); a feasible one that violates them ranks after
-    every feasible one that does not, ties by the lowest index. With none: the largest human
-    clearance (the least bad; ``clearance`` is -1 where the sample hits an obstacle or leaves
-    the workspace).
+    every feasible one that does not, ties by the lowest index. With ``join`` (N, B) m/s^2 (the
+    samples' :func:`join_acceleration`) and ``join_weight`` > 0, the ranking inside each of those
+    groups is by urgency + join_weight * join instead: a sample that kinks at the join by 1 m/s^2
+    more counts as ``join_weight`` waypoints slower. With none: the largest human clearance (the
+    least bad; ``clearance`` is -1 where the sample hits an obstacle or leaves the workspace).
     """
     any_ok = jnp.any(feasible, axis=1)
     rank = jnp.where(feasible, 0, 2) + jnp.where(violation > 1e-6, 1, 0)
-    fastest = jnp.argmin(rank * 100000 + urgency, axis=1).astype(jnp.int32)
+    if join is None or join_weight <= 0.0:
+        fastest = jnp.argmin(rank * 100000 + urgency, axis=1).astype(jnp.int32)
+    else:  # within the best group of each row (the rank stays first)
+        best = rank == jnp.min(rank, axis=1, keepdims=True)
+        score = urgency.astype(jnp.float32) + join_weight * join
+        fastest = jnp.argmin(jnp.where(best, score, jnp.inf), axis=1).astype(jnp.int32)
     safest = jnp.argmax(clearance, axis=1).astype(jnp.int32)
     return jnp.where(any_ok, fastest, safest), any_ok
 
@@ -291,7 +306,9 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
             paths = flat.reshape(n, b, horizon, 2)
         checks = jax.tree.map(lambda a: a.reshape(n, b), checks)
         feasible = checks.feasible
-        choice, any_ok = choose_samples(feasible, checks.constraint_violation, urg, checks.clearance)
+        join = join_acceleration(paths, world.dt) if cfg.join_weight > 0 else None  # (N, B) m/s^2
+        choice, any_ok = choose_samples(feasible, checks.constraint_violation, urg, checks.clearance,
+                                        join, cfg.join_weight)
         chosen = jnp.take_along_axis(paths, choice[:, None, None, None], axis=1)[:, 0]
         path = held_paths(chosen, hold, at_goal=at_goal, hold_hit=hold_hit, any_feasible=any_ok, active=query.active)
         return SampleBatch(

@@ -356,15 +356,18 @@ def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(scripts))
     import run_tables
 
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy") == "safety_on_k16_ucy"  # the existing folders
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", "zara1, univ") == "safety_on_k16_ucy_zara1+univ"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy") == "safety_on_k16_ucy_smooth"  # the default motion
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", motion="sharp") == "safety_on_k16_ucy"  # its old name
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk_smooth"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", "zara1, univ") == "safety_on_k16_ucy_zara1+univ_smooth"
     assert run_tables.variant_name("orca", None, 16, "ucy", "eth") == "ucy_eth"
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="sharp") == \
+        "safety_on_k16_ucy_walk"
     assert run_tables.variant_name("orca", None, 16, "ucy", "zara1", replay_entry="walk") == "ucy_zara1_walk"
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", finish="off") == \
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", finish="off", motion="sharp") == \
         "safety_on_k16_ucy_walk_finishoff"
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", side_step="off") == \
-        "safety_on_k16_ucy_walk_sidestepoff"
+        "safety_on_k16_ucy_walk_smooth_sidestepoff"
     assert "walks in from beyond the map's bounds" in run_tables.crowd_description("ucy", None, "orca", "walk")
     with pytest.raises(EvalError, match="unknown scene 'atlantis'"):
         run_tables.variant_name("mrrd", "on", 16, "ucy", "atlantis")

@@ -231,6 +231,43 @@ def test_robot_robot_and_obstacle_clearance_are_never_made_worse():
     assert np.all(accel[np.linalg.norm(v, axis=-1) <= SAFETY.max_speed] <= SAFETY.max_acceleration + 1e-2)
 
 
+def test_inertia_changes_only_the_objective_and_never_a_larger_velocity_change():
+    """SafetyConfig.inertia: on random scenes where every constraint can hold, the layer with inertia
+    keeps them all too (the same constraints), changes the robot's velocity by no more than without
+    it (it minimises |v - v_nom|^2 + inertia |v - v_now|^2 over the same convex set), and leaves an
+    admissible nominal exactly as it is."""
+    import dataclasses
+
+    rng = np.random.default_rng(1)
+    scenes, n, m = 200, 3, 5
+    p = rng.uniform(-3.0, 3.0, (scenes, n, 2)).astype(np.float32)
+    v = rng.normal(0.0, 0.6, (scenes, n, 2)).astype(np.float32)
+    nominal = p + (v + rng.normal(0.0, 0.4, (scenes, n, 2)).astype(np.float32)) * DT
+    humans = rng.uniform(-3.5, 3.5, (scenes, m, 2)).astype(np.float32)
+    hvel = rng.normal(0.0, 1.0, (scenes, m, 2)).astype(np.float32)
+    plain = dataclasses.replace(SAFETY, side_step_speed=0.0, inertia=0.0)
+    heavy = dataclasses.replace(plain, inertia=3.0)
+
+    def run(cfg):
+        def one(p, v, nom, h, hv):
+            seen = Observation(positions=h, velocities=hv, present=jnp.ones(m, bool))
+            return safe_step(p, v, nom, jnp.ones(n, bool), seen, EMPTY, cfg, WORLD, cfg.max_speed)
+
+        nxt, viol = jax.jit(jax.vmap(one))(p, v, nominal, humans, hvel)
+        return np.asarray(nxt), np.asarray(viol)
+
+    (out0, viol0), (out3, viol3) = run(plain), run(heavy)
+    feasible = np.all(viol0 <= 1e-4, axis=-1)  # (scenes, n)
+    changed = np.linalg.norm(out0 - nominal, axis=-1) > 1e-5
+    assert (feasible & changed).sum() > 30 and (~changed).sum() > 30  # both cases are exercised
+    assert np.all(viol3[feasible] <= 1e-4)
+    dv0 = np.linalg.norm((out0 - p) / DT - v, axis=-1)
+    dv3 = np.linalg.norm((out3 - p) / DT - v, axis=-1)
+    assert np.all(dv3[feasible] <= dv0[feasible] + 1e-3)
+    assert (dv3[feasible & changed] < dv0[feasible & changed] - 1e-3).sum() > 10  # and it does act
+    np.testing.assert_array_equal(out3[~changed], out0[~changed])  # an admissible nominal, as it is
+
+
 def test_orca_half_plane_geometry():
     """A neighbour 2 m ahead, R = 0.5, tau = 1: closing at 1.8 m/s, contact comes within tau and the
     closest exit of the velocity obstacle is slowing to 1.5 m/s (the cut-off disc, normal -p); closing
@@ -281,8 +318,13 @@ def test_safety_config_is_validated():
         SafetyConfig(human_neighbours=0)
     with pytest.raises(ConfigError, match="side_step_speed"):
         SafetyConfig(side_step_speed=-1.0)
+    with pytest.raises(ConfigError, match="inertia"):
+        SafetyConfig(inertia=-0.5)
     assert resolved_safety(PlanConfig(safety=SafetyConfig(enabled=False))) is None
-    assert resolved_safety(PlanConfig()).max_speed == PlanConfig().sampler.speed_limit
+    assert resolved_safety(PlanConfig()).max_speed == PlanConfig().safety.max_speed == 1.8  # the smooth motion
+    from mrrd_jax.config import sharp_motion
+
+    assert resolved_safety(sharp_motion(PlanConfig())).max_speed == PlanConfig().sampler.speed_limit
 
 
 # ----------------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from mrrd_jax.sampler import (
     choose_samples,
     compiled_generate,
     generate_sequential,
+    join_acceleration,
     make_query,
     make_scene,
     urgency_spread,
@@ -135,6 +136,39 @@ def test_selection_rule_on_a_hand_built_batch():
     np.testing.assert_array_equal(np.asarray(any_ok), [True, True, False])
     for r in range(2):
         assert int(choice[r]) == _expected_choice(*(np.asarray(a[r]) for a in (feasible, violation, urgency)))
+
+
+def test_join_weight_trades_urgency_for_a_smooth_join_within_the_best_group():
+    # one row, four feasible samples: the fastest kinks hard at the join; an infeasible one is smoothest
+    feasible = jnp.asarray([[True, True, True, False]])
+    violation = jnp.zeros((1, 4))
+    urgency = jnp.asarray([[40, 50, 60, 70]], jnp.int32)
+    clearance = jnp.ones((1, 4))
+    join = jnp.asarray([[4.0, 0.5, 0.4, 0.0]])  # m/s^2
+    assert int(choose_samples(feasible, violation, urgency, clearance)[0][0]) == 0  # off: the paper's rule
+    assert int(choose_samples(feasible, violation, urgency, clearance, join, 0.0)[0][0]) == 0
+    # 10 waypoints per m/s^2: 40 + 40 = 80 against 50 + 5 = 55 and 60 + 4 = 64
+    assert int(choose_samples(feasible, violation, urgency, clearance, join, 10.0)[0][0]) == 1
+    # whatever the weight, an infeasible sample is never preferred to a feasible one
+    assert int(choose_samples(feasible, violation, urgency, clearance, join, 1e4)[0][0]) == 2
+    # a feasible sample that breaks its sphere constraints still ranks after those that keep them
+    violated = jnp.asarray([[0.0, 0.5, 0.5, 0.0]])
+    assert int(choose_samples(feasible, violated, urgency, clearance, join, 1e4)[0][0]) == 0
+
+
+def test_join_acceleration_of_a_straight_run_is_zero_and_of_a_kink_is_its_second_difference():
+    dt = WORLD.dt
+    t = jnp.arange(32, dtype=jnp.float32)[:, None] * dt
+    straight = jnp.concatenate([1.2 * t, 0.0 * t], axis=-1)  # 1.2 m/s along x
+    assert float(join_acceleration(straight, dt)) < 1e-3
+    kinked = straight.at[2:, 1].add(0.01 * (jnp.arange(30, dtype=jnp.float32) + 1.0))  # turns at waypoint 1
+    # second differences centred at 1, 2, 3: 0.01 m, 0, 0 -> mean 1/3 cm / dt^2
+    np.testing.assert_allclose(float(join_acceleration(kinked, dt)), 0.01 / 3 / dt**2, rtol=1e-3)
+
+
+def test_join_weight_must_be_non_negative():
+    with pytest.raises(ConfigError, match="join_weight"):
+        SamplerConfig(join_weight=-1.0)
 
 
 def test_selection_wired_into_the_sampler_with_the_bundled_model(model_sampler):

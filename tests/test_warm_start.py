@@ -9,6 +9,7 @@ of the host driver, warm and cold, on one shape.
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -224,22 +225,61 @@ def test_a_start_from_rest_speeds_up_gently_along_the_same_route(bundled):
 
 
 # ----------------------------------------------------------------------------------------------
-# The opt-in preset
+# The default motion (smooth) and the sharp one before it
 # ----------------------------------------------------------------------------------------------
 
 
-def test_the_smooth_motion_preset_sets_only_its_two_settings_and_is_opt_in(tmp_path):
-    from mrrd_jax.config import smooth_motion
-    from mrrd_jax.evaluation import EvalError, EvalOptions, check_options, eval_plan_config
+def test_the_smooth_motion_is_the_default_and_sharp_gives_back_exactly_the_motion_before(tmp_path):
+    from mrrd_jax.config import SHARP_MOTION, sharp_motion
+    from mrrd_jax.evaluation import EvalError, EvalOptions, check_options, eval_plan_config, resolved_options
 
     base = PlanConfig()
-    assert base.sampler.start_acceleration == 0.0 and base.safety.return_time is None  # off by default
-    smooth = smooth_motion(base)
-    assert smooth.sampler.start_acceleration == 2.0 and smooth.safety.return_time == 0.5
-    assert dataclasses.replace(smooth.sampler, start_acceleration=0.0) == base.sampler
-    assert dataclasses.replace(smooth.safety, return_time=None) == base.safety
-    assert eval_plan_config(EvalOptions(motion="smooth")) == smooth_motion(eval_plan_config(EvalOptions()))
+    sharp = sharp_motion(base)
+    for section, fields in SHARP_MOTION.items():
+        for name, value in fields.items():
+            assert getattr(getattr(sharp, section), name) == value
+            assert getattr(getattr(base, section), name) != value, f"{section}.{name}: the default is not smooth"
+        # nothing else changes
+        back = dataclasses.replace(getattr(sharp, section), **{n: getattr(getattr(base, section), n) for n in fields})
+        assert back == getattr(base, section)
+    assert sharp.cbs == base.cbs and sharp.world == base.world
+    assert sharp_motion(sharp) == sharp
+    assert resolved_options(EvalOptions()).motion == "smooth"
+    assert resolved_options(EvalOptions(planner="orca")).motion is None  # a baseline has no motion preset
+    assert eval_plan_config(EvalOptions(motion="smooth")) == eval_plan_config(EvalOptions())
+    assert eval_plan_config(EvalOptions(motion="sharp")) == sharp_motion(eval_plan_config(EvalOptions()))
     with pytest.raises(EvalError, match="--motion"):
         check_options(EvalOptions(motion="fast"), tmp_path / "a")
     with pytest.raises(EvalError, match="--motion"):
-        check_options(EvalOptions(planner="orca", motion="smooth"), tmp_path / "b")
+        check_options(EvalOptions(planner="orca", motion="sharp"), tmp_path / "b")
+
+
+def test_folders_of_the_sharp_motion_resume_only_as_sharp(tmp_path):
+    """A folder written when the sharp motion was the default (options.json with motion "default", a plan
+    configuration without the fields added since) resumes with --motion sharp and refuses the default;
+    a baseline's "default" is no motion at all."""
+    from mrrd_jax.config import SHARP_MOTION, sharp_motion
+    from mrrd_jax.evaluation import (EvalError, EvalOptions, _check_resume, eval_plan_config, resolved_options,
+                                     saved_options, upgraded_plan_config)
+
+    opt = resolved_options(EvalOptions(crowd="social_force", robots=2, trials=2, motion="sharp"))
+    (tmp_path / "options.json").write_text(json.dumps({**dataclasses.asdict(opt), "motion": "default"}))
+    saved = sharp_motion(eval_plan_config(opt)).to_dict()
+    for section, fields in SHARP_MOTION.items():  # written before these fields existed
+        for name in fields:
+            saved[section].pop(name)
+    (tmp_path / "plan_config.json").write_text(json.dumps(saved))
+    assert upgraded_plan_config(saved, "saved") == eval_plan_config(opt)
+    _check_resume(tmp_path, opt, eval_plan_config(opt))  # accepted as sharp
+    smooth = resolved_options(EvalOptions(crowd="social_force", robots=2, trials=2))
+    with pytest.raises(EvalError, match="other options"):
+        _check_resume(tmp_path, smooth, eval_plan_config(smooth))
+    (tmp_path / "options.json").write_text(json.dumps(dataclasses.asdict(smooth)))  # a smooth run's options
+    with pytest.raises(EvalError, match="another plan configuration"):
+        _check_resume(tmp_path, smooth, eval_plan_config(smooth))
+    orca = resolved_options(EvalOptions(crowd="social_force", planner="orca"))
+    assert saved_options({**dataclasses.asdict(orca), "motion": "default"})["motion"] is None
+    legacy = {k: v for k, v in dataclasses.asdict(orca).items() if k not in ("motion", "finish")}
+    assert saved_options(legacy)["motion"] is None and saved_options(legacy)["finish"] == "on"
+    mrrd = {k: v for k, v in dataclasses.asdict(opt).items() if k not in ("motion", "finish")}
+    assert saved_options(mrrd)["motion"] == "sharp" and saved_options(mrrd)["finish"] == "off"

@@ -5,19 +5,20 @@
 Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``):
 
 * ``mrrd/<predictor>/safety_on_k16_<crowd>/`` for perfect and constant-velocity prediction, UCY
-  replay and the reactive social-force crowd (the UCY ones, with the recorded entry, ran before
-  the final approach and the side step existed; the social-force ones beside ``..._sidestepoff``,
-  without the side step, and ``..._finishoff``, without either);
+  replay and the reactive social-force crowd, the sharp motion (``--motion sharp``; the UCY ones,
+  with the recorded entry, ran before the final approach and the side step existed; the
+  social-force ones beside ``..._smooth``, the planner as it is, ``..._sidestepoff``, without the
+  side step, and ``..._finishoff``, without either);
 * ``orca/perfect/ucy/`` (ORCA ignores the predictor; same UCY trials, every walker kept);
 * ``mrrd/perfect/safety_off_k16_ucy/`` (MRRD without the layer on the same trials);
 * ``mrrd/<predictor>/`` (the earlier runs without the layer, 24 human slots: the later walkers of
   busy windows were dropped, so those trials hold fewer people);
-* ``mrrd/<predictor>/safety_on_k16_ucy_walk/`` and ``orca/perfect/ucy_walk/``: the same windows
-  replayed with ``--replay-entry walk`` (walkers walk in from beyond the map's bounds instead of
-  appearing where the recording first saw them), beside the recorded-entry runs, with issue 12's
-  acceptance checked cell by cell; the planner as it is (the layer's side step and the final
-  approach on), ``..._sidestepoff`` (the layer before its side step) and ``..._finishoff``
-  (before both).
+* ``mrrd/<predictor>/safety_on_k16_ucy_walk_smooth/`` and ``orca/perfect/ucy_walk/``: the same
+  windows replayed with ``--replay-entry walk`` (walkers walk in from beyond the map's bounds
+  instead of appearing where the recording first saw them), beside the recorded-entry runs, with
+  issue 12's acceptance checked cell by cell; the planner as it is (the smooth motion, the layer's
+  side step and the final approach on), ``..._walk`` (the sharp motion), ``..._sidestepoff`` (sharp,
+  the layer before its side step) and ``..._finishoff`` (sharp, before both).
 
 and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
 R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
@@ -55,17 +56,22 @@ def table(tables: Path, crowd: str) -> list[str]:
         runs = []
         for predictor in ("constant_velocity", "perfect"):
             name = predictor.replace("_", " ")
-            runs += [(f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk"),
-                     (f"(side step off) MRRD + layer, {name}",
+            runs += [(f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth"),
+                     (f"(sharp motion) MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk"),
+                     (f"(sharp, side step off) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_sidestepoff"),
-                     (f"(final approach off, side step off) MRRD + layer, {name}",
+                     (f"(sharp, final approach off, side step off) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_finishoff"),
                      (f"(recorded entry, final approach off) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy")]
         runs += [("ORCA", tables / "orca" / "perfect" / "ucy_walk"),
                  ("(recorded entry) ORCA", tables / "orca" / "perfect" / "ucy")]
     if crowd == "social_force":
-        runs += [(f"({what}) MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / f"safety_on_k16_social_force{suffix}")
+        runs = [(f"MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / "safety_on_k16_social_force_smooth")
+                for p in ("constant_velocity", "perfect")]
+        runs += [(f"(sharp motion) MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / "safety_on_k16_social_force")
+                 for p in ("constant_velocity", "perfect")]
+        runs += [(f"(sharp, {what}) MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / f"safety_on_k16_social_force{suffix}")
                  for what, suffix in (("side step off", "_sidestepoff"), ("final approach off, side step off", "_finishoff"))
                  for p in ("constant_velocity", "perfect")]
     if crowd == "ucy":
@@ -91,7 +97,8 @@ def missed(tables: Path) -> list[str]:
     still on its way), with and without the side step."""
     from diagnose import ARRIVAL_KINDS, missed_arrivals
 
-    runs = (("side step on", "safety_on_k16_ucy_walk"), ("side step off", "safety_on_k16_ucy_walk_sidestepoff"))
+    runs = (("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"), ("sharp", "safety_on_k16_ucy_walk"),
+            ("sharp, side step off", "safety_on_k16_ucy_walk_sidestepoff"))
     lines = ["| cell | run | all arrived | robots not arrived | " + " | ".join(ARRIVAL_KINDS) + " |",
              "|---|---|---:|---:|" + "---:|" * len(ARRIVAL_KINDS)]
     for cell, label in CELLS:
@@ -154,8 +161,10 @@ def main() -> None:
              "## UCY replay", "", "These runs predate the final approach and the layer's side step.", ""] + table(
                  tables, "ucy") + [
              "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", "",
-             "The first two rows run the planner as it is (the final approach and the layer's side step on); "
-             "'(side step off)' is `--side-step off`, '(final approach off, side step off)' also `--finish off`.",
+             "The first two rows run the planner as it is (the smooth motion, the final approach and the layer's "
+             "side step on); '(sharp motion)' is `--motion sharp`, the motion before the smooth default; "
+             "'(sharp, side step off)' also `--side-step off`, '(sharp, final approach off, side step off)' also "
+             "`--finish off`.",
              ""] + table(
                  tables, "social_force") + [
              "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
@@ -165,20 +174,23 @@ def main() -> None:
              "entry (exit) velocity before (after) the recording, from (to) up to 2 m beyond the map's bounds or an "
              "obstacle, for at most 20 s (mrrd_jax.config.ReplayEntryConfig), instead of appearing where the "
              "annotation starts. The '(recorded entry, final approach off)' rows are the sections above, for "
-             "reference (they ran before the side step too); 'side step off' is `--side-step off` "
+             "reference (they ran before the side step too); 'sharp motion' is `--motion sharp` (the motion before the "
+             "smooth default, mrrd_jax.config.sharp_motion); 'side step off' is `--side-step off` "
              "(SafetyConfig.side_step_speed = 0, the layer before it), 'final approach off' is `--finish off` "
              "(SamplerConfig.finish_speed = 0, the planner before the final approach existed).", ""] + table(
                  tables, "ucy_walk") + [
-             "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: side step and final approach "
-             "on)", ""] + acceptance(tables) + [
-             "", "### The same, side step off", ""] + acceptance(tables, suffix="_sidestepoff") + [
+             "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: the smooth motion, side step "
+             "and final approach on)", ""] + acceptance(tables, suffix="_smooth") + [
+             "", "### The same, sharp motion", ""] + acceptance(tables) + [
+             "", "### The same, sharp motion, side step off", ""] + acceptance(tables, suffix="_sidestepoff") + [
              "", "### Why robots did not arrive (walk-in replay, constant velocity)", "",
              "`python eval/diagnose.py arrivals CELL` per cell: 'goal taken': at the last step a human stands "
              "closer to the goal than the clearance the layer keeps (0.55 m) minus the goal tolerance (0.2 m), so no "
              "place within the tolerance can be reached; 'walked away': the robot ended more than 1 m further from its "
              "goal than its closest approach (before the side step: pushed ahead of walkers coming at it); 'on its "
              "way': neither.", ""] + missed(tables) + [
-             "", "### The same, final approach and side step off", ""] + acceptance(tables, suffix="_finishoff") + [
+             "", "### The same, sharp motion, final approach and side step off", ""] + acceptance(
+                 tables, suffix="_finishoff") + [
              "", "Regenerate: `python eval/compare_safety.py`.", ""]
     Path(args.out).write_text("\n".join(lines))
     print(f"wrote {args.out}")

@@ -11,6 +11,8 @@ constant-velocity prediction:
   with issue 14's acceptance checked cell by cell (Acc <= 0.25 m/s^2 and <= ORCA's, p99 <= 3 m/s^2, max
   speed <= 1.8 m/s; R-H and SR no worse than the sharp motion's by more than 0.02, GR no more than
   0.02 m higher);
+* the reactive social-force crowd: ``mrrd/<predictor>/safety_on_k16_social_force_smooth/`` beside
+  ``mrrd/<predictor>/safety_on_k16_social_force/`` (sharp), no ORCA row;
 * the recorded-entry replay, history: ``mrrd/<predictor>/safety_on_k16_ucy/`` (sharp) and
   ``mrrd/<predictor>/safety_on_k16_ucy_smooth/`` (the first smooth preset: retime and gentle return only,
   before the final approach and the side step).
@@ -123,9 +125,9 @@ def main() -> None:
     out = Path(args.out) if args.out else tables / "COMPARISON_smooth.md"
     text = ["# Smooth motion, cell by cell", "",
             "50 trials per cell, evaluation seed 0, the paper's Tables I-IV cells, UCY replay, safety layer on. "
-            "smooth (default): the planner as it is (mrrd_jax.config: Whittaker smoothing 30, warm start from the "
-            "previous plan, samples retimed to start at the robot's speed, the selection's join term, a gentle "
-            "return after the safety layer moved a robot, the layer's 1.8 m/s and 4 m/s^2); sharp: the same "
+            "smooth (default): the planner as it is (mrrd_jax.config: Whittaker smoothing 50, warm start from the "
+            "previous plan, samples retimed to start at the robot's speed, a gentle return after the safety layer "
+            "moved a robot, the layer's 1.8 m/s); sharp: the same "
             "trials with `--motion sharp` (`mrrd_jax.config.sharp_motion`, the motion before December 2026). "
             "Acc: mean |a| in m/s^2 (the humans' own: "
             f"{HUMANS_ACC}); Acc/step: mean |v_(t+1) - v_t| per step, the paper's code convention (the paper "
@@ -142,6 +144,14 @@ def main() -> None:
                  "more than 0.02 m above):", ""] + lines + ["",
                  "Cells meeting each target (of the cells run): " + ", ".join(f"{k}: {v}" for k, v in met.items()) + ".",
                  ""]
+    text += ["## Reactive social-force crowd (`--crowd social_force`)", "",
+             "The humans react to the robots inside the rollout; there is no ORCA row (ORCA runs the precomputed, "
+             "non-reactive crowd).", ""]
+    for predictor in ("perfect", "constant_velocity"):
+        mrrd = tables / "mrrd" / predictor
+        text += [f"### {predictor.replace('_', ' ')} prediction", ""] + table(
+            (("smooth (default)", mrrd / "safety_on_k16_social_force_smooth"),
+             ("sharp", mrrd / "safety_on_k16_social_force"))) + [""]
     text += ["## Recorded-entry replay (history)", "",
              "Before the walk-in replay, the final approach and the side step: sharp is the default motion of the "
              "time; 'first smooth preset' the opt-in `--motion smooth` of then (retime and gentle return only; "

@@ -47,8 +47,9 @@ import numpy as np
 
 from mrrd_jax import jsonl
 
-from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION,  # JAX-free: the
-                             SOLVERS, sharp_motion)  # CLI's --help reads them
+# JAX-free: the CLI's --help reads them
+from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION, SOLVERS,
+                             sharp_motion)
 
 
 def _predictor_names() -> tuple:
@@ -118,8 +119,8 @@ def saved_options(saved: dict) -> dict:
     """A result folder's options.json (a dict) as today's options: an option added since the folder was
     written counts as what that run did (a --motion recorded as "default" is "sharp" for the MRRD
     planners, None for the baselines; a missing --finish is "off" for them, "on" for a baseline), any
-    other missing one whose default is None as None. The keys are EvalOptions' fields (unknown keys are kept: the
-    comparison then refuses them)."""
+    other missing one whose default is None as None. The keys are EvalOptions' fields (unknown keys
+    are kept: the comparison then refuses them)."""
     saved = dict(saved)
     for name, renames in _RENAMED_VALUES.items():
         if name in saved and saved[name] in renames:
@@ -491,9 +492,9 @@ def upgraded_plan_config(saved: dict, where: str):
     a summary.json), read as the run that wrote it: written before the safety layer existed, it ran
     without it; before the final approach (``SamplerConfig.finish_speed``), without that; before the
     layer's side step (``SafetyConfig.side_step_speed``), without the side step; and a field of the
-    smooth motion it lacks (:data:`mrrd_jax.config.SHARP_MOTION`: start_acceleration, join_weight,
-    return_time, max_speed ...) had the sharp motion's value, the default of its time. EvalError
-    when it is not a plan configuration."""
+    smooth motion it lacks (:data:`mrrd_jax.config.SHARP_MOTION`: start_acceleration, return_time,
+    max_speed ...) had the sharp motion's value, the default of its time. EvalError when it is not a
+    plan configuration."""
     from mrrd_jax.config import ConfigError, PlanConfig
 
     try:

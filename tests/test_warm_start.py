@@ -140,7 +140,9 @@ def bundled():
     return load_planner()
 
 
-SAMPLER = SamplerConfig(samples=6, steps=4, warm_start_weight=0.0, start_acceleration=0.0)  # cold: neither
+# cold: neither warm start nor retime; the smoothing of the sharp motion (10), so each mechanism is measured
+# alone (the default smoothing, 50, already halves the from-rest jump that the retime is checked against)
+SAMPLER = SamplerConfig(samples=6, steps=4, warm_start_weight=0.0, start_acceleration=0.0, smoothing=10.0)
 WARM = dataclasses.replace(SAMPLER, warm_start_weight=WEIGHT, warm_start_decay=DECAY)
 RETIMED = dataclasses.replace(SAMPLER, start_acceleration=2.0)
 

@@ -3,9 +3,10 @@
     python eval/compare_learned.py [--tables eval/results/tables] [--out eval/results/tables/COMPARISON_learned.md]
 
 Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``):
-``mrrd/<predictor>/safety_<on|off>_k16_ucy/`` for the learned, constant-velocity and perfect
-predictors, and marks for each learned cell whether the issue's planning target holds there (R-H
-lower than with constant velocity and SR not lower). A cell not run yet prints "-".
+``mrrd/<predictor>/safety_<on|off>_k16_ucy_walk_smooth/`` (the walk-in replay with the planner as it
+is) and ``mrrd/<predictor>/safety_<on|off>_k16_ucy/`` (the recorded-entry replay, history) for the
+learned, constant-velocity and perfect predictors, and marks for each learned cell whether the
+issue's planning target holds there (R-H lower than with constant velocity and SR not lower). A cell not run yet prints "-".
 """
 
 from __future__ import annotations
@@ -21,10 +22,19 @@ COLUMNS = (("rh", "R-H", 2), ("rh_full", "R-H full", 2), ("rh_seen", "R-H seen",
            ("ro", "R-O", 2), ("gr", "GR (m)", 2), ("arrival", "arrived", 2), ("tp", "T_P (s)", 2),
            ("frac_over_budget", "over budget", 2))
 PREDICTORS = ("learned", "constant_velocity", "perfect")
+SECTIONS = (
+    ("ucy_walk_smooth", "Walk-in replay, the planner as it is",
+     "`--replay-entry walk` (walkers enter from beyond the map's bounds or from behind an obstacle), the smooth "
+     "motion, the final approach and the side step (the defaults since December 2026): "
+     "`python eval/run_tables.py --predictor {learned,constant_velocity,perfect} --replay-entry walk [--safety off]`."),
+    ("ucy", "Recorded-entry replay (history)",
+     "Walkers appear where the recording first saw them; the sharp motion, before the final approach and the "
+     "side step (folders `safety_{on,off}_k16_ucy`)."),
+)
 
 
-def load(tables: Path, predictor: str, safety: str, cell: str) -> dict | None:
-    f = tables / "mrrd" / predictor / f"safety_{safety}_k16_ucy" / cell / "summary.json"
+def load(tables: Path, predictor: str, safety: str, cell: str, crowd: str = "ucy") -> dict | None:
+    f = tables / "mrrd" / predictor / f"safety_{safety}_k16_{crowd}" / cell / "summary.json"
     return json.loads(f.read_text()) if f.exists() else None
 
 
@@ -38,12 +48,12 @@ def verdict(learned, cv) -> str:
     return "yes" if learned["rh"] < cv["rh"] and learned["sr"] >= cv["sr"] else "no"
 
 
-def table(tables: Path, safety: str) -> tuple[list[str], int, int]:
+def table(tables: Path, safety: str, crowd: str = "ucy") -> tuple[list[str], int, int]:
     lines = ["| cell | predictor | " + " | ".join(c[1] for c in COLUMNS) + " | target met |",
              "|---|---|" + "---:|" * len(COLUMNS) + "---|"]
     met = done = 0
     for cell, label in CELLS:
-        rows = {p: load(tables, p, safety, cell) for p in PREDICTORS}
+        rows = {p: load(tables, p, safety, cell, crowd) for p in PREDICTORS}
         v = verdict(rows["learned"], rows["constant_velocity"])
         met += v == "yes"
         done += v != "-"
@@ -69,9 +79,11 @@ def main() -> None:
             "last robot arrives), R-H full over the whole timeline, R-H seen: collisions with humans seen for more "
             "than 0.2 s. Target met: R-H lower than with constant velocity and SR not lower (issue 13). T_P grows "
             "with the machine's load (each folder's machine_load.json).", ""]
-    for safety in ("on", "off"):
-        lines, met, done = table(tables, safety)
-        text += [f"## Safety layer {safety}", "", f"Target met in {met} of {done} cells run.", ""] + lines + [""]
+    for crowd, heading, about in SECTIONS:
+        text += [f"## {heading}", "", about, ""]
+        for safety in ("on", "off"):
+            lines, met, done = table(tables, safety, crowd)
+            text += [f"### Safety layer {safety}", "", f"Target met in {met} of {done} cells run.", ""] + lines + [""]
     text += ["Regenerate: `python eval/compare_learned.py`."]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(text) + "\n")

@@ -116,6 +116,39 @@ def acceptance(tables: Path, predictor: str) -> tuple[list[str], dict]:
     return lines, {target: f"{count} of {ran}" for target, count in met.items()}
 
 
+def floor_section(tables: Path) -> list[str]:
+    """Acc split into the speed floor and the excess above it (:func:`diagnose.acceleration_floor`),
+    walk-in replay, smooth / sharp / ORCA."""
+    from diagnose import acceleration_floor
+
+    text = ["## Where Acc comes from (walk-in replay)", "",
+            "Acc per robot is at least its speed floor: getting up to its top speed from its first step's speed "
+            "and back down to its speed at arrival, over its trip, (2 s_max - s_first - s_last) / trip, whatever "
+            "the path (the sum of |a_t| dt is at least the total variation of the speed). What is above it "
+            "(excess) is turning, and speeding up or slowing down more than once. Averaged like Acc. The metric's "
+            "first sample is centred at the first executed step, so the step from rest into it is not counted: "
+            "ORCA's robots leave at full speed in one step (s_first near s_max) and pay only for the stop; "
+            "ours speed up from rest at 2 m/s^2 (the start retime) and pay for both. With Acc <= 0.25 m/s^2 the "
+            "target is below the floor of the smooth motion's own speed profile in every cell. humans: the replayed "
+            "humans of the same trials over their runs (the walk-in extension adds straight, unaccelerated "
+            "entries and exits, so this is lower than the recorded-entry replay's 0.21 by the same definition). "
+            "`python eval/diagnose.py acceleration-floor CELL ...`.", ""]
+    for predictor in ("perfect", "constant_velocity"):
+        text += [f"### {predictor.replace('_', ' ')} prediction", "",
+                 "| cell | run | Acc (m/s^2) | floor | excess | top speed (m/s) | trip (s) | humans' Acc |",
+                 "|---|---|---:|---:|---:|---:|---:|---:|"]
+        for cell, label in CELLS:
+            for name, folder in walk_runs(tables, predictor):
+                if not (folder / cell / "trials.npz").exists():
+                    text.append(f"| {label} | {name} | - | - | - | - | - | - |")
+                    continue
+                f = acceleration_floor(folder / cell)
+                text.append(f"| {label} | {name} | {f['acc']:.2f} | {f['floor']:.2f} | {f['excess']:.2f} | "
+                            f"{f['top_speed']:.2f} | {f['trip_s']:.1f} | {f['humans']['acc']:.2f} |")
+        text.append("")
+    return text
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tables", default=str(common.RESULTS / "tables"))
@@ -144,6 +177,7 @@ def main() -> None:
                  "more than 0.02 m above):", ""] + lines + ["",
                  "Cells meeting each target (of the cells run): " + ", ".join(f"{k}: {v}" for k, v in met.items()) + ".",
                  ""]
+    text += floor_section(tables)
     text += ["## Reactive social-force crowd (`--crowd social_force`)", "",
              "The humans react to the robots inside the rollout; there is no ORCA row (ORCA runs the precomputed, "
              "non-reactive crowd).", ""]

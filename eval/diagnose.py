@@ -2,6 +2,7 @@
 
     python eval/diagnose.py collisions CELL       # first robot-human collision of every R-H trial
     python eval/diagnose.py acceleration CELL     # mean |acc| by step within the 16-step execution
+    python eval/diagnose.py acceleration-floor CELL ... [--out F]  # Acc = speed floor + excess
     python eval/diagnose.py arrivals CELL         # why each robot that never arrived did not
     python eval/diagnose.py sample-acceleration   # |acc| along fresh samples of the bundled model
 
@@ -10,7 +11,10 @@ step) at the waypoints (sub-step-only contacts are reported as such), the horizo
 segment status then, whether the human was present when that segment was planned, and (for the
 constant-velocity predictor) how far the human was from its straight-line extrapolation at the
 contact. ``acceleration`` groups |second difference| / dt^2 of the executed positions (up to
-each robot's arrival) by the step's phase t mod K. ``arrivals`` sorts every robot that never
+each robot's arrival) by the step's phase t mod K. ``acceleration-floor`` splits Acc into the speed
+floor no path with the same top speed, first-step speed and arrival speed can go below, and the
+excess above it (with the humans' own, and each folder's mean top speed and trip), for one or more
+folders. ``arrivals`` sorts every robot that never
 arrived into: goal taken (at the last step a present human stands closer to the goal than the
 clearance the robot keeps from humans, minus the goal tolerance, so no place within the tolerance
 is reachable), walked away (it ended more than 1 m further from its goal than its closest
@@ -91,6 +95,80 @@ def acceleration(cell: Path) -> None:
     for p, parts in by_phase.items():
         x = np.concatenate(parts)
         print(f"{p:2d} | {x.mean():.3f} | {np.median(x):.3f} | {np.percentile(x, 99):.2f}")
+
+
+def _speed_floor(p: np.ndarray, dt: float) -> tuple[float, float] | None:
+    """(mean |a| m/s^2, its speed floor m/s^2) along positions p (T, 2) at dt, or None under 3 steps.
+
+    The samples are Acc's: a_t = (p_{t+1} - 2 p_t + p_{t-1}) / dt^2, t = 1 .. T-2. Their sum times dt
+    is at least the total variation of the speed, which is at least (s_max - s_first) + (s_max -
+    s_last) for the step speeds s_t = |p_{t+1} - p_t| / dt: the floor is that divided by the span."""
+    if len(p) < 3:
+        return None
+    s = np.linalg.norm(p[1:] - p[:-1], axis=-1) / dt
+    a = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1) / dt**2
+    return float(a.mean()), float((2 * s.max() - s[0] - s[-1]) / (len(a) * dt))
+
+
+def acceleration_floor(cell: Path) -> dict:
+    """Acc of a finished eval folder split into the part no path of the same speed profile can avoid
+    and the rest.
+
+    Per robot (up to its arrival, as Acc counts), Acc is at least the speed floor of
+    :func:`_speed_floor`: getting up to its top speed from its first step's and down to its speed at
+    arrival, spread over its trip. What is above the floor (``excess``) is turning and speeding up /
+    slowing down more than once: the wiggle a smoother path removes. Averaged like Acc (per robot,
+    per trial, then over trials). ``humans``: the same for every replayed or simulated human over
+    its run in the recorded timeline (they enter the window already walking, so their floor is
+    small). Also: the mean top speed and trip (s) of the robots."""
+    world = recorded_world(cell)
+    d = np.load(cell / "trials.npz")
+    pos, arrival, mask = d["positions"], d["arrival_step"], d["robot_mask"]
+    hp, present = d["human_positions"], d["human_present"]
+    t_len = pos.shape[2]
+    per_trial, humans, peaks, trips = [], [], [], []
+    for trial in range(pos.shape[0]):
+        rows = []
+        for r in np.flatnonzero(mask[trial]):
+            last = arrival[trial, r] if arrival[trial, r] >= 0 else t_len - 1
+            got = _speed_floor(pos[trial, r, : last + 1], world.dt)
+            if got is not None:
+                rows.append(got)
+                steps = np.linalg.norm(np.diff(pos[trial, r, : last + 1], axis=0), axis=-1) / world.dt
+                peaks.append(steps.max())
+                trips.append(last * world.dt)
+        if rows:
+            per_trial.append(np.mean(rows, axis=0))
+        for h in range(hp.shape[1]):
+            seen = np.flatnonzero(present[trial, h])
+            got = _speed_floor(hp[trial, h, seen[0] : seen[-1] + 1], world.dt) if len(seen) else None
+            if got is not None and np.all(present[trial, h, seen[0] : seen[-1] + 1]):
+                humans.append(got)
+    nothing = np.full(2, np.nan)  # no robot (or human) moved for 3 steps: no sample, as Acc's NaN
+    robots = np.mean(per_trial, axis=0) if per_trial else nothing
+    people = np.mean(humans, axis=0) if humans else nothing
+    return {"acc": float(robots[0]), "floor": float(robots[1]), "excess": float(robots[0] - robots[1]),
+            "top_speed": float(np.mean(peaks)) if peaks else float("nan"),
+            "trip_s": float(np.mean(trips)) if trips else float("nan"),
+            "humans": {"acc": float(people[0]), "floor": float(people[1]), "excess": float(people[0] - people[1]),
+                       "count": len(humans)}}
+
+
+def print_acceleration_floor(cells: list[Path], out: Path | None = None) -> None:
+    rows = {}
+    print("cell | Acc | floor | excess | top speed m/s | trip s | humans: Acc | floor | excess")
+    for cell in cells:
+        f = acceleration_floor(cell)
+        rows[str(cell)] = f
+        h = f["humans"]
+        print(f"{cell} | {f['acc']:.3f} | {f['floor']:.3f} | {f['excess']:.3f} | {f['top_speed']:.2f} | "
+              f"{f['trip_s']:.1f} | {h['acc']:.3f} | {h['floor']:.3f} | {h['excess']:.3f}")
+    if out is not None:
+        about = ("python eval/diagnose.py acceleration-floor CELL ... --out FILE: Acc (m/s^2, per robot up to "
+                 "arrival, as summary.json) split into the speed floor (top speed reached from the first step's "
+                 "speed and back to the speed at arrival, over the trip) and the excess above it; the same "
+                 "for the humans of the recorded timeline")
+        out.write_text(json.dumps({"about": about, "cells": rows}, indent=1) + "\n")
 
 
 ARRIVAL_KINDS = ("goal taken", "walked away", "on its way")
@@ -178,18 +256,26 @@ def sample_acceleration(seed: int = 0) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("collisions", "acceleration", "arrivals", "sample-acceleration"))
-    ap.add_argument("cell", nargs="?", help="a finished eval folder (trials.jsonl and trials.npz)")
+    ap.add_argument("what", choices=("collisions", "acceleration", "acceleration-floor", "arrivals",
+                                     "sample-acceleration"))
+    ap.add_argument("cell", nargs="*", help="a finished eval folder (trials.jsonl and trials.npz); "
+                                            "acceleration-floor takes several")
+    ap.add_argument("--out", default=None, help="acceleration-floor: also write the rows to this JSON file")
     args = ap.parse_args()
     if args.what == "sample-acceleration":
         sample_acceleration()
         return
-    if args.cell is None:
-        ap.error(f"{args.what} needs an eval folder")
-    cell = Path(args.cell)
-    if not (cell / "trials.npz").exists():
-        ap.error(f"{cell}: no trials.npz (not a finished eval folder)")
-    {"collisions": collisions, "acceleration": acceleration, "arrivals": arrivals}[args.what](cell)
+    if not args.cell or (len(args.cell) > 1 and args.what != "acceleration-floor"):
+        wanted = "one or more eval folders" if args.what == "acceleration-floor" else "one eval folder"
+        ap.error(f"{args.what} needs {wanted}")
+    cells = [Path(c) for c in args.cell]
+    for cell in cells:
+        if not (cell / "trials.npz").exists():
+            ap.error(f"{cell}: no trials.npz (not a finished eval folder)")
+    if args.what == "acceleration-floor":
+        print_acceleration_floor(cells, None if args.out is None else Path(args.out))
+        return
+    {"collisions": collisions, "acceleration": acceleration, "arrivals": arrivals}[args.what](cells[0])
 
 
 if __name__ == "__main__":

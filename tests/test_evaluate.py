@@ -302,6 +302,7 @@ def test_cli_eval_runs_a_map_file_with_thirty_circles(tmp_path):
     assert summary["trials"] == 1 and summary["map"] == str(example)
 
 
+@needs_data
 def test_cli_scene_replays_that_recording_and_records_it(tmp_path):
     pytest.importorskip("pyrvo")
     from mrrd_jax import cli
@@ -377,6 +378,48 @@ def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
                          timeout=120, env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert run.returncode == 2 and "--planner orca uses no predictor" in run.stderr, run.stderr[-1000:]
     assert not (tmp_path / "t").exists()  # refused before any folder was made
+
+
+def test_diagnose_splits_acc_into_the_speed_floor_and_the_excess(tmp_path, monkeypatch):
+    """eval/diagnose.py's acceleration_floor on a hand-made folder: robot 0 speeds up along a line from
+    0.1 to 1 m/s, cruises and slows to 0.2 m/s as it arrives (its Acc is all floor: (2 x 1 - 0.1 -
+    0.2) / trip), robot 1 zigzags at a constant 1 m/s and never arrives (floor 0, all excess); a
+    padding slot is ignored; the Acc it reports is the metrics' own; a straight walker has none."""
+    import dataclasses
+    from pathlib import Path
+
+    from mrrd_jax.config import WorldConfig
+    from mrrd_jax.metrics import smoothness
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    from diagnose import acceleration_floor
+
+    dt, steps, arrive = WorldConfig().dt, 60, 40  # positions 0..59; robot 0 arrives at position 40
+    up, down = np.linspace(0.1, 1.0, 10), np.linspace(1.0, 0.2, 9)
+    speed0 = np.concatenate([up, np.ones(arrive - 19), down])  # v_0 .. v_39
+    heading1 = np.where((np.arange(steps - 1) // 5) % 2 == 0, 0.3, -0.3)
+    v = np.zeros((3, steps - 1, 2))
+    v[0, :arrive, 0] = speed0
+    v[1] = np.stack([np.cos(heading1), np.sin(heading1)], -1)
+    pos = np.concatenate([np.zeros((3, 1, 2)), np.cumsum(v * dt, axis=1)], axis=1)[None].astype(np.float32)
+    mask = np.array([[True, True, False]])
+    arrival = np.array([[arrive, -1, -1]], np.int32)
+    walker = (np.array([-5.0, 2.0]) + np.array([1.2, 0.0]) * dt * np.arange(steps)[:, None])[None, None]
+    np.savez(tmp_path / "trials.npz", positions=pos, robot_mask=mask, arrival_step=arrival,
+             human_positions=walker.astype(np.float32), human_present=np.ones((1, 1, steps), bool))
+    (tmp_path / "summary.json").write_text(json.dumps({"config": {"world": dataclasses.asdict(WorldConfig())}}))
+
+    f = acceleration_floor(tmp_path)
+    samples = arrive - 1  # a_t, t = 1 .. A - 1
+    floor0 = (2 * 1.0 - 0.1 - 0.2) / (samples * dt)
+    acc0 = (0.9 + 0.8) / (samples * dt)  # the speed's total variation: it only goes up, then only down
+    assert acc0 == pytest.approx(floor0)
+    metric = float(smoothness(pos[0], mask[0], arrival[0], dt)[0])
+    assert f["acc"] == pytest.approx(metric, rel=1e-5)
+    assert f["floor"] == pytest.approx(floor0 / 2, rel=1e-4)  # robot 1's floor is 0 (constant speed)
+    assert f["excess"] == pytest.approx(metric - floor0 / 2, rel=1e-4) and f["excess"] > 0.5
+    assert f["top_speed"] == pytest.approx(1.0, abs=1e-4) and f["trip_s"] == pytest.approx((arrive + steps - 1) * dt / 2)
+    assert f["humans"]["acc"] == pytest.approx(0.0, abs=1e-3) and f["humans"]["count"] == 1
 
 
 def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):

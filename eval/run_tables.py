@@ -20,11 +20,12 @@ walkers walk in and out); ``--finish off`` (the planner without its final approa
 ``safety_on_k16_social_force`` (perfect and constant-velocity prediction) predates the side step:
 a rerun of one with the side step is refused as another plan configuration. Those two made before
 it are ``..._sidestepoff`` and ``..._finishoff``, the latter also without the final approach.)
-(The MRRD variant folders of the recorded-entry UCY replay, ``safety_{on,off}_k16_ucy[_smooth]``
-and the learned predictor's, predate the final approach: they ran without it, and a rerun with it
+(The MRRD variant folders of the recorded-entry UCY replay, ``safety_{on,off}_k16_ucy[_smooth]``,
+the learned predictor's among them, predate the final approach: they ran without it, and a rerun with it
 on is refused there as another plan configuration; ``--finish off`` names a new folder.
 ``safety_on_k16_ucy_smooth`` ran the first, opt-in smooth preset (the start retime and the gentle
-return only): today's ``--motion smooth`` is another configuration, refused there.)
+return only): today's ``--motion smooth`` is another configuration, refused there. The walk-in
+``..._ucy_walk_smooth`` folders, the learned predictor's included, ran the planner as it is.)
 (The folders directly under <out>/<planner>/<predictor>/ are the earlier runs, before the safety
 layer, --execute and the crowd capacity sized to the scene existed: 24 human slots, which dropped
 the later walkers of busy windows.)

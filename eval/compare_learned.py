@@ -6,7 +6,8 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 ``mrrd/<predictor>/safety_<on|off>_k16_ucy_walk_smooth/`` (the walk-in replay with the planner as it
 is) and ``mrrd/<predictor>/safety_<on|off>_k16_ucy/`` (the recorded-entry replay, history) for the
 learned, constant-velocity and perfect predictors, and marks for each learned cell whether the
-issue's planning target holds there (R-H lower than with constant velocity and SR not lower). A cell not run yet prints "-".
+issue's planning target holds there (R-H lower than with constant velocity and SR not lower). A
+cell not run yet prints "-".
 """
 
 from __future__ import annotations

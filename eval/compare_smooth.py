@@ -121,6 +121,10 @@ def floor_section(tables: Path) -> list[str]:
     walk-in replay, smooth / sharp / ORCA."""
     from diagnose import acceleration_floor
 
+    from mrrd_jax.config import SamplerConfig
+
+    ramp = SamplerConfig().start_acceleration  # m/s^2, the start retime of the smooth motion
+    split = {}  # folder / cell -> acceleration_floor: ORCA's folder serves both predictors' tables
     text = ["## Where Acc comes from (walk-in replay)", "",
             "Acc per robot is at least its speed floor: getting up to its top speed from its first step's speed "
             "and back down to its speed at arrival, over its trip, (2 s_max - s_first - s_last) / trip, whatever "
@@ -128,7 +132,7 @@ def floor_section(tables: Path) -> list[str]:
             "(excess) is turning, and speeding up or slowing down more than once. Averaged like Acc. The metric's "
             "first sample is centred at the first executed step, so the step from rest into it is not counted: "
             "ORCA's robots leave at full speed in one step (s_first near s_max) and pay only for the stop; "
-            "ours speed up from rest at 2 m/s^2 (the start retime) and pay for both. With Acc <= 0.25 m/s^2 the "
+            f"ours speed up from rest at {ramp:g} m/s^2 (the start retime) and pay for both. With Acc <= 0.25 m/s^2 the "
             "target is below the floor of the smooth motion's own speed profile in every cell. humans: the replayed "
             "humans of the same trials over their runs (the walk-in extension adds straight, unaccelerated "
             "entries and exits, so this is lower than the recorded-entry replay's 0.21 by the same definition). "
@@ -142,7 +146,9 @@ def floor_section(tables: Path) -> list[str]:
                 if not (folder / cell / "trials.npz").exists():
                     text.append(f"| {label} | {name} | - | - | - | - | - | - |")
                     continue
-                f = acceleration_floor(folder / cell)
+                if folder / cell not in split:
+                    split[folder / cell] = acceleration_floor(folder / cell)
+                f = split[folder / cell]
                 text.append(f"| {label} | {name} | {f['acc']:.2f} | {f['floor']:.2f} | {f['excess']:.2f} | "
                             f"{f['top_speed']:.2f} | {f['trip_s']:.1f} | {f['humans']['acc']:.2f} |")
         text.append("")

@@ -97,8 +97,9 @@ def acceleration(cell: Path) -> None:
         print(f"{p:2d} | {x.mean():.3f} | {np.median(x):.3f} | {np.percentile(x, 99):.2f}")
 
 
-def _speed_floor(p: np.ndarray, dt: float) -> tuple[float, float] | None:
-    """(mean |a| m/s^2, its speed floor m/s^2) along positions p (T, 2) at dt, or None under 3 steps.
+def _speed_floor(p: np.ndarray, dt: float) -> tuple[float, float, float] | None:
+    """(mean |a| m/s^2, its speed floor m/s^2, top speed m/s) along positions p (T, 2) at dt, or None
+    under 3 steps.
 
     The samples are Acc's: a_t = (p_{t+1} - 2 p_t + p_{t-1}) / dt^2, t = 1 .. T-2. Their sum times dt
     is at least the total variation of the speed, which is at least (s_max - s_first) + (s_max -
@@ -107,7 +108,7 @@ def _speed_floor(p: np.ndarray, dt: float) -> tuple[float, float] | None:
         return None
     s = np.linalg.norm(p[1:] - p[:-1], axis=-1) / dt
     a = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1) / dt**2
-    return float(a.mean()), float((2 * s.max() - s[0] - s[-1]) / (len(a) * dt))
+    return float(a.mean()), float((2 * s.max() - s[0] - s[-1]) / (len(a) * dt)), float(s.max())
 
 
 def acceleration_floor(cell: Path) -> dict:
@@ -133,17 +134,17 @@ def acceleration_floor(cell: Path) -> dict:
             last = arrival[trial, r] if arrival[trial, r] >= 0 else t_len - 1
             got = _speed_floor(pos[trial, r, : last + 1], world.dt)
             if got is not None:
-                rows.append(got)
-                steps = np.linalg.norm(np.diff(pos[trial, r, : last + 1], axis=0), axis=-1) / world.dt
-                peaks.append(steps.max())
+                rows.append(got[:2])
+                peaks.append(got[2])
                 trips.append(last * world.dt)
         if rows:
             per_trial.append(np.mean(rows, axis=0))
         for h in range(hp.shape[1]):
             seen = np.flatnonzero(present[trial, h])
-            got = _speed_floor(hp[trial, h, seen[0] : seen[-1] + 1], world.dt) if len(seen) else None
-            if got is not None and np.all(present[trial, h, seen[0] : seen[-1] + 1]):
-                humans.append(got)
+            if len(seen) and np.all(present[trial, h, seen[0] : seen[-1] + 1]):  # one unbroken run
+                got = _speed_floor(hp[trial, h, seen[0] : seen[-1] + 1], world.dt)
+                if got is not None:
+                    humans.append(got[:2])
     nothing = np.full(2, np.nan)  # no robot (or human) moved for 3 steps: no sample, as Acc's NaN
     robots = np.mean(per_trial, axis=0) if per_trial else nothing
     people = np.mean(humans, axis=0) if humans else nothing

@@ -11,12 +11,16 @@ the rollouts always pass: the warm start pulls on it). Each configuration is com
 states and keys. Configurations: ``smooth`` (the default PlanConfig: smoothing 30, warm start,
 retimed starts, the join term of the selection), ``sharp`` (``mrrd_jax.config.sharp_motion``: the
 planner before issue 14's default), ``smooth, no join term`` (``SamplerConfig.join_weight`` = 0),
-``finish off`` (the default with the final approach off, ``SamplerConfig.finish_speed`` = 0). The
+``finish off`` (the default with the final approach off, ``SamplerConfig.finish_speed`` = 0),
+``goal relief on`` (``SamplerConfig.goal_relief`` = the layer's human_margin, as ``mrrd-jax eval
+--goal-relief on`` sets it) and ``finish reach 0.5`` (``SamplerConfig.finish_reach`` = 0.5 m). The
 ratios are to ``--reference`` (default sharp). Acceptance (issue 14): planning time at most 10 %
 higher. The state ``near`` puts every robot 1.5 m short of its goal, walking toward it at 0.5 m/s,
 where the final approach has work to do (``moving``: the states above). The final approach's
 cost: ``python eval/bench_smooth.py --configs smooth "finish off" --reference smooth --states
-moving near --out eval/results/bench_finish.json``. Run it alone on the machine.
+moving near --out eval/results/bench_finish.json``; the goal relief's and the finish reach's:
+``--configs smooth "goal relief on" "finish reach 0.5" --reference smooth --states moving near
+--out eval/results/bench_goal_relief.json``. Run it alone on the machine.
 """
 
 from __future__ import annotations
@@ -34,7 +38,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--configs", nargs="+", default=["sharp", "smooth"],
-                    help="rows to time: smooth, sharp, smooth, no join term, finish off")
+                    help="rows to time: smooth, sharp, smooth, no join term, finish off, goal relief on, "
+                         "finish reach 0.5")
     ap.add_argument("--reference", default="sharp", help="the row the ratios are taken to (one of --configs)")
     ap.add_argument("--states", nargs="+", default=["moving"], choices=("moving", "near"))
     ap.add_argument("--out", default=str(common.RESULTS / "bench_smooth.json"))
@@ -56,6 +61,9 @@ def main() -> None:
         "sharp": sharp_motion(base),
         "smooth, no join term": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, join_weight=0.0)),
         "finish off": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, finish_speed=0.0)),
+        "goal relief on": dataclasses.replace(base, sampler=dataclasses.replace(
+            base.sampler, goal_relief=base.safety.human_margin)),
+        "finish reach 0.5": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, finish_reach=0.5)),
     }
     unknown = [name for name in args.configs if name not in configs]
     if unknown or args.reference not in args.configs:

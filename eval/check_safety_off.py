@@ -45,7 +45,11 @@ def run(args) -> None:
         config = dataclasses.replace(config, safety=type(config.safety)(enabled=False))
     scenarios = make_scenarios(args.seed, args.trials, args.robots, args.map, "social_force")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.trials)
-    plan = lambda k, state: plan_segment(state, planner, key=k, config=config, pad=False)  # noqa: E731
+    import inspect
+
+    # the capacity padding came after the layer (a checkout before it has no ``pad`` and pads nothing)
+    unpadded = {"pad": False} if "pad" in inspect.signature(plan_segment).parameters else {}
+    plan = lambda k, state: plan_segment(state, planner, key=k, config=config, **unpadded)  # noqa: E731
     out = {}
     for i in range(args.trials):
         scenario = jax.tree.map(lambda a: a[i], scenarios)

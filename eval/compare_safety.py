@@ -18,7 +18,8 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
   instead of appearing where the recording first saw them), beside the recorded-entry runs, with
   issue 12's acceptance checked cell by cell; the planner as it is (the smooth motion, the layer's
   side step and the final approach on), ``..._walk`` (the sharp motion), ``..._sidestepoff`` (sharp,
-  the layer before its side step) and ``..._finishoff`` (sharp, before both).
+  the layer before its side step) and ``..._finishoff`` (sharp, before both); ``..._smooth_relief`` is the
+  planner as it is with ``--goal-relief on`` (SamplerConfig.goal_relief, opt-in).
 
 and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
 R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
@@ -56,7 +57,9 @@ def table(tables: Path, crowd: str) -> list[str]:
         runs = []
         for predictor in ("constant_velocity", "perfect"):
             name = predictor.replace("_", " ")
-            runs += [(f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth"),
+            runs += [(f"(goal relief on) MRRD + layer, {name}",
+                      tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief"),
+                     (f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth"),
                      (f"(sharp motion) MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk"),
                      (f"(sharp, side step off) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_sidestepoff"),
@@ -97,7 +100,8 @@ def missed(tables: Path) -> list[str]:
     still on its way), with and without the side step."""
     from diagnose import ARRIVAL_KINDS, missed_arrivals
 
-    runs = (("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"), ("sharp", "safety_on_k16_ucy_walk"),
+    runs = (("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
+            ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"), ("sharp", "safety_on_k16_ucy_walk"),
             ("sharp, side step off", "safety_on_k16_ucy_walk_sidestepoff"))
     lines = ["| cell | run | all arrived | robots not arrived | " + " | ".join(ARRIVAL_KINDS) + " |",
              "|---|---|---:|---:|" + "---:|" * len(ARRIVAL_KINDS)]
@@ -177,10 +181,14 @@ def main() -> None:
              "reference (they ran before the side step too); 'sharp motion' is `--motion sharp` (the motion before the "
              "smooth default, mrrd_jax.config.sharp_motion); 'side step off' is `--side-step off` "
              "(SafetyConfig.side_step_speed = 0, the layer before it), 'final approach off' is `--finish off` "
-             "(SamplerConfig.finish_speed = 0, the planner before the final approach existed).", ""] + table(
+             "(SamplerConfig.finish_speed = 0, the planner before the final approach existed); 'goal relief on' is "
+             "`--goal-relief on` (near a robot's goal the guidance's human radius shrinks to each human's distance "
+             "from the goal, not below the layer's 0.55 m: SamplerConfig.goal_relief).", ""] + table(
                  tables, "ucy_walk") + [
              "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: the smooth motion, side step "
              "and final approach on)", ""] + acceptance(tables, suffix="_smooth") + [
+             "", "### The same, goal relief on (`--goal-relief on`: SamplerConfig.goal_relief = the layer's "
+             "human_margin, 0.1 m)", ""] + acceptance(tables, suffix="_smooth_relief") + [
              "", "### The same, sharp motion", ""] + acceptance(tables) + [
              "", "### The same, sharp motion, side step off", ""] + acceptance(tables, suffix="_sidestepoff") + [
              "", "### Why robots did not arrive (walk-in replay, constant velocity)", "",

@@ -27,7 +27,7 @@ import mrrd_jax.evaluation as ev
 from tune_rescue import parse_value
 
 SECTIONS = ("sampler", "safety", "world")
-FIGURES = ("rr", "rh", "rh_full", "ro", "sr", "sr_full", "gr", "arrival", "tp", "acc", "acc_step", "acc_p99",
+FIGURES = ("rr", "rh", "rh_full", "ro", "sr", "sr_full", "gr", "arrival", "arrival_rate", "tp", "acc", "acc_step", "acc_p99",
            "jerk", "max_speed")
 DEFAULT_VARIANTS = ("default:",)
 
@@ -83,7 +83,7 @@ def main() -> None:
     for name, overrides in variants:
         config = apply(base, overrides)
         entry = "" if args.replay_entry == "recorded" else f"_{args.replay_entry}"
-        s, load_before, load_after = common.run_cell(opt, f"{args.predictor}_{args.map}_{args.robots}_{name}{entry}",
+        s, load_before, load_after = common.run_cell(opt, f"{args.predictor}_{args.map}_{args.robots}_{name}{entry}_s{args.seed}",
                                                      args.keep, config)
         row = {"variant": name, "overrides": overrides, "robots": args.robots, "predictor": args.predictor,
                "map": args.map, "seed": args.seed, "trials": args.trials, "safety": args.safety,

@@ -246,6 +246,13 @@ class SamplerConfig:
     finish_acceleration: float = 1.0  # m/s^2, the speed-up and the braking of that faster reading
     finish_smoothing: bool = True  # the faster reading is smoothed again like every sample (the route's small
     #                                wiggles cost an acceleration that grows with the square of the pace)
+    finish_reach: float = 0.0  # m; a sample that ends outside the goal tolerance but within this of the goal is also
+    #                            tried bent onto it (every free waypoint shifted toward the goal by a weight growing
+    #                            linearly from 0 at the pinned waypoint 1 to 1 at the end, :func:`mrrd_jax.sampler.
+    #                            bend_to_goal`) and then given the final approach; taken where that copy is
+    #                            feasible. The model's end lands 0.1-0.3 m from the goal it is conditioned on, and a
+    #                            robot whose samples all end just outside the 0.2 m tolerance creeps half of what is
+    #                            left per plan and can end a trial 0.22 m away. 0: off (the default)
     finish_arrival_speed: float = 0.3  # m/s, its speed over the last goal-tolerance metres of route (the execution
     #                                    stops a robot where it comes within the tolerance: a stop from this speed)
     weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
@@ -280,6 +287,15 @@ class SamplerConfig:
     #                                     union of the hypotheses; 0.5: a majority). Guidance costs every row.
     escape_distance: float = 1.0  # m; a robot at its goal that a predicted human would walk into samples
     #                               toward a point this far aside of the human's line (0: sample toward the goal)
+    goal_relief: float | None = None  # m; None: off (the default). With a value, a human near a robot's goal stops
+    #                                   repelling the samples of that robot from the goal itself: at each step human
+    #                                   j's close radius for it becomes |human_j - goal|, kept within [collision
+    #                                   distance + this value, human_r_out] (:func:`mrrd_jax.costs.
+    #                                   goal_relieved_radius`), so the goal costs no guidance penalty from any human
+    #                                   at least that far from it. Without it a goal within human_r_out - tolerance
+    #                                   (0.5 m) of a standing human is unreachable: the guidance pushes every sample's
+    #                                   end out of the arrival disc and the robot waits beside him to the end of the
+    #                                   trial. 0.1 gives the safety layer's clearance (0.55 m, SafetyConfig.human_margin)
 
     @property
     def finish_pace(self) -> float:
@@ -299,6 +315,8 @@ class SamplerConfig:
             raise ConfigError(f"sampler.finish_speed must be None or >= 0 m/s, got {self.finish_speed}")
         if not self.finish_arrival_speed > 0.0:
             raise ConfigError(f"sampler.finish_arrival_speed must be > 0 m/s, got {self.finish_arrival_speed}")
+        if not self.finish_reach >= 0.0:
+            raise ConfigError(f"sampler.finish_reach must be >= 0 m, got {self.finish_reach!r}")
         if not self.finish_acceleration > 0.0:
             raise ConfigError(f"sampler.finish_acceleration must be > 0 m/s^2, got {self.finish_acceleration}")
         if isinstance(self.join_weight, bool) or not self.join_weight >= 0.0:
@@ -309,6 +327,9 @@ class SamplerConfig:
             raise ConfigError(f"sampler.prediction_margin_rate must be >= 0 m/s, got {self.prediction_margin_rate}")
         if not self.escape_distance >= 0.0:
             raise ConfigError(f"sampler.escape_distance must be >= 0 m, got {self.escape_distance}")
+        if self.goal_relief is not None and (isinstance(self.goal_relief, bool) or not self.goal_relief >= 0.0):
+            raise ConfigError(f"sampler.goal_relief must be None (off) or >= 0 m above the collision distance, "
+                              f"got {self.goal_relief!r}")
         if isinstance(self.human_hypotheses, bool) or not isinstance(self.human_hypotheses, int) or self.human_hypotheses < 1:
             raise ConfigError(f"sampler.human_hypotheses must be an int >= 1, got {self.human_hypotheses!r}")
         if not 0.0 <= self.human_collision_share < 1.0:

@@ -40,6 +40,7 @@ __all__ = [
     "constraint_cost",
     "constraint_windows",
     "cost_terms",
+    "goal_relieved_radius",
     "human_cost",
     "obstacle_cost",
     "prepare_scene",
@@ -321,8 +322,22 @@ def _rank_weighted_top(penalty: jax.Array, top_m: int) -> jax.Array:
     return total
 
 
+def goal_relieved_radius(scene: PreparedScene, goals: jax.Array, r_out: float, floor: float) -> jax.Array:
+    """(R, M, H) m: each row's close radius per human and step, shrunk where the human is near its goal.
+
+    r = clip(|human - goal|, floor, r_out): no human at least ``floor`` m (centre distance) from a
+    row's goal penalises the goal itself, however many stand around it; a nearer one still pushes
+    the path out to ``floor``. Humans at least r_out from the goal, and absent ones (FAR), keep
+    r_out. Computed once per call, outside the guidance loop.
+
+    goals: (R, 2) m, each row's goal (the sampler's target).
+    """
+    d = _coordinate_norm(goals[:, 0, None, None] - scene.human_x[None], goals[:, 1, None, None] - scene.human_y[None])
+    return jnp.clip(d, floor, r_out)
+
+
 def batched_cost_terms(paths: jax.Array, centres: jax.Array, window: jax.Array, scene: PreparedScene,
-                       params: CostParams) -> CostTerms:
+                       params: CostParams, r_out: jax.Array | None = None) -> CostTerms:
     """The three unweighted costs of R paths at once, each (R,): equal to :func:`cost_terms` row by row.
 
     Args:
@@ -331,12 +346,14 @@ def batched_cost_terms(paths: jax.Array, centres: jax.Array, window: jax.Array, 
       window: (R, C, H) from :func:`constraint_windows` (its mask included).
       scene: from :func:`prepare_scene`.
       params: radii, margins and top_m.
+      r_out: optional (R, M, H) m close radius per row, human and step (:func:`goal_relieved_radius`);
+        None: ``params.r_out`` everywhere.
     """
     px, py = paths[..., 0], paths[..., 1]  # (R, H)
     d_c = _coordinate_norm(px[:, None, :] - centres[..., 0:1], py[:, None, :] - centres[..., 1:2])  # (R, C, H)
     constraint = jnp.sum(window * jnp.maximum(params.constraint_radius - d_c, 0.0), axis=(1, 2))
     d_h = _coordinate_norm(px[:, None, :] - scene.human_x[None], py[:, None, :] - scene.human_y[None])  # (R, M, H)
-    human = _rank_weighted_top(human_penalty(d_h, params.r_in, params.r_out), params.top_m)
+    human = _rank_weighted_top(human_penalty(d_h, params.r_in, params.r_out if r_out is None else r_out), params.top_m)
     d_circ = _coordinate_norm(px[:, None, :] - scene.circle_x[None, :, None],
                               py[:, None, :] - scene.circle_y[None, :, None]) - scene.circle_r[None, :, None]
     qx = jnp.abs(px[:, None, :] - scene.box_x[None, :, None]) - scene.box_half_w[None, :, None]  # (R, P, H)
@@ -349,7 +366,8 @@ def batched_cost_terms(paths: jax.Array, centres: jax.Array, window: jax.Array, 
 
 
 def batched_total_cost(paths: jax.Array, centres: jax.Array, window: jax.Array, scene: PreparedScene,
-                       weights: GuidanceWeights, params: CostParams) -> jax.Array:
-    """(R,) J of R paths (R, H, 2) m: :func:`total_cost` row by row, in the batched layout."""
-    terms = batched_cost_terms(paths, centres, window, scene, params)
+                       weights: GuidanceWeights, params: CostParams, r_out: jax.Array | None = None) -> jax.Array:
+    """(R,) J of R paths (R, H, 2) m: :func:`total_cost` row by row, in the batched layout (r_out: as
+    :func:`batched_cost_terms`)."""
+    terms = batched_cost_terms(paths, centres, window, scene, params, r_out)
     return weights.constraint * terms.constraint + weights.human * terms.human + weights.obstacle * terms.obstacle

@@ -96,11 +96,15 @@ class EvalOptions:
     side_step: str | None = None  # "on" | "off": the safety layer's side step out of an oncoming walker's path
     #                               (SafetyConfig.side_step_speed; off = 0, the layer before it). None: on for an
     #                               MRRD planner with the layer on; recorded as None where there is no layer
+    goal_relief: str = "off"  # "on" | "off": the MRRD planners' goal relief (on: SamplerConfig.goal_relief = the
+    #                           safety layer's SafetyConfig.human_margin, so a goal beside a standing human stays
+    #                           reachable down to the layer's clearance; off: None, the default configuration)
 
 
 SAFETY_CHOICES = ("on", "off")
 FINISH_CHOICES = ("on", "off")
 SIDE_STEP_CHOICES = ("on", "off")
+GOAL_RELIEF_CHOICES = ("on", "off")
 EXECUTE_CHOICES = (4, 8, 16)
 # what a result folder written before an option existed ran with (resume compares against these)
 _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
@@ -109,6 +113,7 @@ _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") i
                    "motion": lambda opts: "sharp" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
                    "replay_entry": lambda opts: "recorded",
                    "finish": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else "on",
+                   "goal_relief": lambda opts: "off",
                    "side_step": lambda opts: ("off" if opts.get("planner", "mrrd") in MRRD_PLANNERS
                                               and opts.get("safety") == "on" else None)}
 # values a result folder's options.json may hold that now have another name: option -> (old value -> rule)
@@ -118,7 +123,8 @@ _RENAMED_VALUES = {"motion": {"default": lambda opts: _LEGACY_OPTIONS["motion"](
 def saved_options(saved: dict) -> dict:
     """A result folder's options.json (a dict) as today's options: an option added since the folder was
     written counts as what that run did (a --motion recorded as "default" is "sharp" for the MRRD
-    planners, None for the baselines; a missing --finish is "off" for them, "on" for a baseline), any
+    planners, None for the baselines; a missing --finish is "off" for them, "on" for a baseline; a missing
+    --goal-relief is "off"), any
     other missing one whose default is None as None. The keys are EvalOptions' fields (unknown keys
     are kept: the comparison then refuses them)."""
     saved = dict(saved)
@@ -220,6 +226,10 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--finish {opt.finish!r}: choose one of {', '.join(FINISH_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.finish != "on":
         raise EvalError(f"--finish sets the MRRD planners' final approach; --planner {opt.planner} has none")
+    if opt.goal_relief not in GOAL_RELIEF_CHOICES:
+        raise EvalError(f"--goal-relief {opt.goal_relief!r}: choose one of {', '.join(GOAL_RELIEF_CHOICES)}")
+    if opt.planner not in MRRD_PLANNERS and opt.goal_relief != "off":
+        raise EvalError(f"--goal-relief sets the MRRD planners' guidance; --planner {opt.planner} has none")
     if opt.side_step is not None and opt.side_step not in SIDE_STEP_CHOICES:
         raise EvalError(f"--side-step {opt.side_step!r}: choose one of {', '.join(SIDE_STEP_CHOICES)}")
     if opt.side_step is not None and (opt.planner not in MRRD_PLANNERS or opt.safety == "off"):
@@ -312,8 +322,9 @@ def eval_plan_config(opt: EvalOptions, base=None):
     predictor's prediction margin (PREDICTION_MARGIN_RATE, or PREDICTION_MARGIN_RATE_WITH_SAFETY
     with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
     on unless ``--safety off``, ``--execute K`` (:func:`execution_world`), ``--motion sharp``
-    (:func:`mrrd_jax.config.sharp_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0) and
-    ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0)."""
+    (:func:`mrrd_jax.config.sharp_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0),
+    ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0) and ``--goal-relief on``
+    (``SamplerConfig.goal_relief`` = ``SafetyConfig.human_margin``: the layer's clearance)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -327,6 +338,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
                                   **changes)
     if opt.finish == "off":
         sampler = dataclasses.replace(sampler, finish_speed=0.0)
+    if opt.goal_relief == "on":
+        sampler = dataclasses.replace(sampler, goal_relief=safety.human_margin)
     if opt.side_step == "off":
         safety = dataclasses.replace(safety, side_step_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
@@ -592,6 +605,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     if previous.torn is not None:
         warnings.warn(previous.torn, stacklevel=2)
         jsonl.cut(log, previous.intact)
+    _restore_trial_files(out, previous.records)
     done = {i: rec for i, rec in previous.records.items() if (out / "trials" / f"{i:04d}.npz").exists()}
     t0 = time.perf_counter()
     first = jax.tree.map(lambda a: a[0], scenarios)
@@ -628,6 +642,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
         "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive, "scene": opt.scene,
         "replay_entry": opt.replay_entry, "finish": opt.finish, "side_step": opt.side_step,
+        "goal_relief": opt.goal_relief,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
                    if config is not None else
@@ -677,6 +692,21 @@ def evaluate(map: str = "empty", robots: int = 6, trials: int = 50, *, out: str 
                       seed=seed, data=data, safety=safety, execute=execute, scene=scene,
                       replay_entry=replay_entry)
     return run_eval(opt, out, config=config, progress=progress, planner=model)
+
+
+def _restore_trial_files(out: Path, recorded) -> None:
+    """Write back from ``trials.npz`` the per-trial files ``trials/NNNN.npz`` of the recorded trials
+    it holds and the folder lacks, so a resume recomputes none of them: a finished folder copied
+    or committed without ``trials/`` (git ignores it) would otherwise rerun every trial."""
+    stacked_file = out / "trials.npz"
+    missing = [i for i in recorded if not (out / "trials" / f"{i:04d}.npz").exists()]
+    if not missing or not stacked_file.exists():
+        return
+    with np.load(stacked_file) as stacked:
+        rows = min(len(stacked[k]) for k in stacked.files)
+        for i in (i for i in missing if i < rows):
+            arrays = {k: stacked[k][i] for k in stacked.files}
+            _write_whole(out / "trials" / f"{i:04d}.npz", lambda f, arrays=arrays: np.savez_compressed(f, **arrays))
 
 
 def _stack_trials(out: Path, n: int) -> None:

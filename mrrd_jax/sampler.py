@@ -22,7 +22,7 @@ from flax import nnx, struct
 from mrrd_jax.collisions import robot_human_collision, robot_human_min_distance, robot_obstacle_collision
 from mrrd_jax.config import ConfigError, ModelConfig, SamplerConfig, TrainedModelConfig, WorldConfig
 from mrrd_jax.costs import (CostParams, GuidanceWeights, batched_total_cost, constraint_cost, constraint_windows,
-                            prepare_scene)
+                            goal_relieved_radius, prepare_scene)
 from mrrd_jax.denoiser import (GuidanceSettings, guided_sample, make_guidance, movable_mask, pinned_smoother,
                                prior_smoother, warm_start_weights)
 from mrrd_jax.diffusion import make_schedule
@@ -203,22 +203,26 @@ def choose_samples(feasible: jax.Array, violation: jax.Array, urgency: jax.Array
 
 
 def guidance_gradient(scene: SceneInputs, start: jax.Array, centres: jax.Array, times: jax.Array, cmask: jax.Array,
-                      scale: float, cfg: SamplerConfig, world: WorldConfig):
+                      scale: float, cfg: SamplerConfig, world: WorldConfig, goal: jax.Array | None = None):
     """grad_fn(x (R, H, 2) normalised) -> dJ/dx of the guidance cost of R rows (the denoiser's GradFn).
 
     start (R, 2) m, centres (R, C, 2) m, times (R, C) int32, cmask (R, C) bool: each row's start
-    and sphere constraints; scale: m per normalised unit. What no sample changes (the prepared
-    scene, the constraint windows) is computed here, once per sampler call, not in every
+    and sphere constraints; scale: m per normalised unit; goal (R, 2) m, each row's target, used by
+    ``cfg.goal_relief`` (None: no relief). What no sample changes (the prepared scene, the
+    constraint windows, the relieved radii) is computed here, once per sampler call, not in every
     evaluation of the guidance loop. Rows are independent, so the gradient of the rows' summed
     cost is each row's own gradient.
     """
     weights, cparams = GuidanceWeights.from_config(cfg), CostParams.from_config(cfg, world)
     prepared = prepare_scene(scene.humans, scene.human_mask, scene.world_map)
     window = constraint_windows(times, cmask, scene.human_mask.shape[1], cparams)
+    r_out = None
+    if cfg.goal_relief is not None and goal is not None:
+        r_out = goal_relieved_radius(prepared, goal, cfg.human_r_out, world.robot_human_distance + cfg.goal_relief)
 
     def summed_cost(x):
         paths = start[:, None, :] + scale * x
-        return jnp.sum(batched_total_cost(paths, centres, window, prepared, weights, cparams))
+        return jnp.sum(batched_total_cost(paths, centres, window, prepared, weights, cparams, r_out))
 
     return jax.grad(summed_cost)
 
@@ -268,7 +272,7 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         n_pins = jnp.full((n * b,), max_pins, jnp.int32)
         goal_n = (goal_r - start_r) / mc.goal_scale
 
-        guidance = (make_guidance(guidance_gradient(scene, start_r, centres_r, times_r, cmask_r, scale, cfg, world),
+        guidance = (make_guidance(guidance_gradient(scene, start_r, centres_r, times_r, cmask_r, scale, cfg, world, goal_r),
                                   movable, scale, sched, settings) if guided else None)
         smooth = smoother
         if warm_on and query.prior_path is not None:
@@ -293,8 +297,14 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         checks = check_samples(flat, scene, centres_r, times_r, cmask_r, cfg, world, max_pins)
         if cfg.finish_pace > 0:  # the faster reading of a sample that reaches the goal, where it is feasible too
             ends_at_goal = within_goal(flat[:, -1], goal_r, world.goal_tolerance)
-            finishing = (urg.reshape(-1) <= horizon) & ends_at_goal & rows(query.active & ~at_goal & ~escaping)
-            quick, faster = retime_finish(flat, finishing, cfg.finish_pace, cfg.finish_acceleration, world.dt,
+            moving = rows(query.active & ~at_goal & ~escaping)
+            finishing = (urg.reshape(-1) <= horizon) & ends_at_goal & moving
+            route = flat
+            if cfg.finish_reach > 0:  # a sample that ends just short of the goal is bent onto it first
+                short = ~ends_at_goal & within_goal(flat[:, -1], goal_r, cfg.finish_reach) & moving
+                route = jnp.where(short[:, None, None], bend_to_goal(flat, goal_r), flat)
+                finishing = finishing | short
+            quick, faster = retime_finish(route, finishing, cfg.finish_pace, cfg.finish_acceleration, world.dt,
                                           cfg.finish_arrival_speed, world.goal_tolerance)
             if smoother is not None and cfg.finish_smoothing:  # a route's wiggles grow with the square of the pace
                 again = start_r[:, None, :] + scale * smoother((quick - start_r[:, None, :]) / scale)
@@ -347,6 +357,14 @@ def retime_start(x: jax.Array, ratio: jax.Array, use: jax.Array, ramp_steps: flo
     retimed = at(lo) * (1 - frac) + at(hi) * frac
     x = jnp.where(use[:, None, None], retimed, x)
     return x if smooth is None else smooth(x)
+
+
+def bend_to_goal(paths: jax.Array, goals: jax.Array) -> jax.Array:
+    """(R, H, 2) m: each path shifted onto its goal (R, 2) m at its end, by (goal - end) times a weight
+    growing linearly from 0 at waypoint 1 (the pins stay) to 1 at the last waypoint."""
+    h = paths.shape[1]
+    weight = jnp.clip((jnp.arange(h, dtype=paths.dtype) - 1.0) / max(h - 2, 1), 0.0, 1.0)  # (H,)
+    return paths + weight[None, :, None] * (goals - paths[:, -1])[:, None, :]
 
 
 def retime_finish(paths: jax.Array, use: jax.Array, speed: float, acceleration: float, dt: float,

@@ -317,3 +317,43 @@ def test_prepared_scene_moves_absent_humans_and_empty_slots_out_of_reach():
     assert np.all(np.asarray(scene.human_x)[np.asarray(present)] == 0.0)
     assert int(np.sum(np.asarray(scene.circle_x) < FAR)) == 2  # the two circles of "simple"
     assert np.all(np.asarray(scene.box_half_w) == 0.0)
+
+
+# ------------------------------------------------------------------ goal relief (SamplerConfig.goal_relief)
+
+
+def test_goal_relieved_radius_shrinks_only_near_the_goal_and_never_below_its_floor():
+    from mrrd_jax.costs import goal_relieved_radius, prepare_scene
+
+    # three humans at 0.3 m, 0.45 m and 3 m from the goal (0, 0) of row 0, and one absent
+    humans = np.array([[0.3, 0.0], [0.0, 0.45], [3.0, 0.0], [0.1, 0.0]], np.float32)[:, None, :].repeat(2, axis=1)
+    present = np.array([[True, True], [True, True], [True, True], [False, False]])
+    scene = prepare_scene(jnp.asarray(humans), jnp.asarray(present), get_map("empty"))
+    goals = jnp.asarray([[0.0, 0.0], [10.0, 10.0]])
+    r = np.asarray(goal_relieved_radius(scene, goals, r_out=0.7, floor=0.4))
+    assert r.shape == (2, 4, 2)
+    np.testing.assert_allclose(r[0, :, 0], [0.4, 0.45, 0.7, 0.7], atol=1e-5)  # floor, |h - g|, r_out, absent
+    np.testing.assert_allclose(r[1], 0.7, atol=1e-6)  # a goal far from every human: no relief
+
+
+def test_relieved_cost_with_the_full_radius_everywhere_is_the_plain_cost():
+    from mrrd_jax.costs import batched_total_cost
+
+    paths, humans, present, centres, times, cmask, scene, window = _batched_case(5, 11, get_map("empty"))
+    weights = GuidanceWeights(constraint=1.0, human=3.0, obstacle=2.0)
+    full = jnp.full((paths.shape[0], humans.shape[0], humans.shape[1]), PARAMS.r_out)
+    plain = batched_total_cost(paths, centres, window, scene, weights, PARAMS)
+    np.testing.assert_allclose(batched_total_cost(paths, centres, window, scene, weights, PARAMS, full), plain,
+                               rtol=1e-6)
+    smaller = batched_total_cost(paths, centres, window, scene, weights, PARAMS, full - 0.2)
+    assert bool(jnp.all(smaller <= plain + 1e-6)) and float(jnp.sum(plain - smaller)) > 0.0
+
+
+def test_goal_relief_is_validated():
+    from mrrd_jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match="goal_relief"):
+        SamplerConfig(goal_relief=-0.1)
+    with pytest.raises(ConfigError, match="goal_relief"):
+        SamplerConfig(goal_relief=True)
+    assert SamplerConfig().goal_relief is None or SamplerConfig().goal_relief >= 0.0

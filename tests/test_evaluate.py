@@ -52,6 +52,24 @@ def test_rerun_resumes_without_redoing_trials(small_run):
     assert (out / "trials.jsonl").read_text().splitlines() == lines
 
 
+def test_a_finished_folder_without_its_trial_files_resumes_from_trials_npz(small_run, tmp_path):
+    """A committed folder has no trials/ (git ignores it): its trials come back from trials.npz."""
+    import shutil
+
+    opt, out, _ = small_run
+    copy = tmp_path / "clone"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("trials"))
+    before = np.load(copy / "trials.npz")
+    before = {k: before[k] for k in before.files}
+    lines = (copy / "trials.jsonl").read_text().splitlines()
+    summary = run_eval(opt, copy, progress=False)
+    assert summary["trials_run"] == 0
+    assert (copy / "trials.jsonl").read_text().splitlines() == lines
+    after = np.load(copy / "trials.npz")
+    assert sorted(after.files) == sorted(before) and all(np.array_equal(after[k], before[k]) for k in before)
+    assert sorted(p.name for p in (copy / "trials").iterdir()) == ["0000.npz", "0001.npz"]
+
+
 def test_other_options_in_same_folder_are_refused(small_run):
     opt, out, _ = small_run
     with pytest.raises(EvalError, match="other options"):
@@ -457,3 +475,28 @@ def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):
     assert missed["taken_within_m"] == pytest.approx(0.45 + 0.1 - 0.2) and missed["trials"] == 1
     assert [(r["robot"], r["kind"]) for r in rows] == [(1, "goal taken"), (2, "walked away"), (3, "on its way")]
     assert rows[1]["no_feasible_horizons"] == 2 and rows[1]["closest_m"] == pytest.approx(0.8, abs=1e-5)
+
+
+def test_goal_relief_on_sets_the_layers_clearance_and_old_folders_resume_without_it(tmp_path, monkeypatch):
+    """--goal-relief on sets SamplerConfig.goal_relief to the safety layer's human_margin (off: None, the
+    default configuration); a folder written before the option ran without it and resumes as such;
+    a baseline refuses it; the tables of a relieved planner get their own folder."""
+    from pathlib import Path
+
+    from mrrd_jax.evaluation import eval_plan_config
+
+    off, on = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", goal_relief="on")
+    assert eval_plan_config(off).sampler.goal_relief is None
+    assert eval_plan_config(on).sampler.goal_relief == eval_plan_config(on).safety.human_margin > 0
+    _legacy_folder_resumes_only_as_before(tmp_path, on, off, "goal_relief", "sampler", "goal_relief")
+    with pytest.raises(EvalError, match="--goal-relief 'maybe': choose one of on, off"):
+        check_options(EvalOptions(crowd="social_force", goal_relief="maybe"), tmp_path / "x")
+    with pytest.raises(EvalError, match="--goal-relief sets the MRRD planners' guidance"):
+        check_options(EvalOptions(planner="orca", crowd="social_force", goal_relief="on"), tmp_path / "y")
+    scripts = Path(__file__).resolve().parents[1] / "eval"
+    monkeypatch.syspath_prepend(str(scripts))
+    import run_tables
+
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", goal_relief="on") == \
+        "safety_on_k16_ucy_walk_smooth_relief"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk_smooth"

@@ -16,7 +16,7 @@ import pytest
 
 from mrrd_jax.config import ConfigError, SamplerConfig, WorldConfig
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner
-from mrrd_jax.sampler import compiled_generate, make_query, make_scene, retime_finish
+from mrrd_jax.sampler import bend_to_goal, compiled_generate, make_query, make_scene, retime_finish
 
 WORLD = WorldConfig()
 H, DT = WORLD.horizon, WORLD.dt
@@ -98,6 +98,18 @@ def test_finish_settings_are_validated():
         SamplerConfig(finish_acceleration=0.0)
     assert SamplerConfig().finish_pace == SamplerConfig().max_speed  # on by default, at the sampler's walking pace
     assert SamplerConfig(finish_speed=0.0).finish_pace == 0.0  # off
+    with pytest.raises(ConfigError, match="finish_reach"):
+        SamplerConfig(finish_reach=-0.1)
+
+
+def test_bending_to_the_goal_keeps_the_pins_and_ends_on_the_goal():
+    path = jnp.asarray(_straight(1.0))
+    goal = jnp.asarray([[1.1, 0.2]])
+    bent = np.asarray(bend_to_goal(path, goal))
+    np.testing.assert_allclose(bent[0, :2], np.asarray(path)[0, :2], atol=1e-7)  # position and velocity pins
+    np.testing.assert_allclose(bent[0, -1], [1.1, 0.2], atol=1e-6)
+    shift = np.linalg.norm(bent[0] - np.asarray(path)[0], axis=-1)
+    assert np.all(np.diff(shift) >= -1e-7) and shift[-1] == pytest.approx(np.hypot(0.1, 0.2), abs=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +142,31 @@ def test_a_robot_near_its_goal_arrives_within_the_executed_steps(bundled):
     # the samples that do not reach the goal in the segment are untouched
     untouched = np.asarray(slow.urgency) > H
     np.testing.assert_allclose(np.asarray(fin.paths)[untouched], np.asarray(slow.paths)[untouched], atol=1e-6)
+
+
+def test_a_sample_ending_just_short_of_the_goal_is_bent_onto_it(bundled):
+    """Twelve robots 0.25-0.6 m from their goals, creeping toward them at 0.3 m/s: with this key one
+    chosen sample ends 0.28 m from its goal, outside the 0.2 m tolerance, so that robot does not
+    arrive within the executed steps; with finish_reach 0.5 m every chosen path reaches the goal by
+    then, and paths that already ended inside the tolerance are unchanged."""
+    rng = np.random.default_rng(3)
+    n = 12
+    start = rng.uniform(-5, 5, (n, 2)).astype(np.float32)
+    angle = rng.uniform(0, 2 * np.pi, n)
+    goal = (start + np.stack([np.cos(angle), np.sin(angle)], -1) * rng.uniform(0.25, 0.6, n)[:, None]).astype(np.float32)
+    velocity = 0.3 * (goal - start) / np.linalg.norm(goal - start, axis=-1, keepdims=True)
+    query, scene, key = make_query(start, goal, velocity), make_scene(horizon=H), jax.random.PRNGKey(0)
+    out = {}
+    for reach in (0.0, 0.5):
+        sampler = SamplerConfig(samples=8, finish_reach=reach)
+        out[reach] = compiled_generate(bundled.graphdef, bundled.config, sampler, WORLD)(bundled.params, key, query,
+                                                                                          scene)
+    k = WORLD.execute
+
+    def arrived(path):  # (N,) within the tolerance by the last executed step
+        return (np.linalg.norm(np.asarray(path)[:, : k + 1] - goal[:, None], axis=-1) < WORLD.goal_tolerance).any(1)
+
+    assert not arrived(out[0.0].path).all()
+    assert arrived(out[0.5].path).all()
+    inside = np.linalg.norm(np.asarray(out[0.0].path)[:, -1] - goal, axis=-1) < WORLD.goal_tolerance
+    np.testing.assert_allclose(np.asarray(out[0.5].path)[inside], np.asarray(out[0.0].path)[inside], atol=1e-6)

@@ -296,9 +296,9 @@ SHARD_SCRIPT = textwrap.dedent(
     from mrrd_jax.segment import PlanConfig, make_compiled_planner
     from mrrd_jax.world.scenarios import make_scenarios
     assert jax.local_device_count() == 4, jax.local_devices()
-    world = WorldConfig(max_iterations=3)
-    config = PlanConfig(sampler=SamplerConfig(samples=4, steps=10),
-                        cbs=CBSConfig(max_expansions=4, node_capacity=16), world=world)
+    world = WorldConfig(max_iterations=2)  # sharding, not planning quality, is under test: small and quick
+    config = PlanConfig(sampler=SamplerConfig(samples=4, steps=2),
+                        cbs=CBSConfig(max_expansions=2, node_capacity=8), world=world)
     plan_fn = make_compiled_planner(None, config)
     scen = make_scenarios(3, 4, 2, "spheres_sparse", "social_force", n_humans=(3, 6), steps=208, capacity=8)
     keys = jax.random.split(jax.random.PRNGKey(5), 4)

@@ -297,3 +297,23 @@ def test_escape_point_is_aside_of_the_threatening_humans_line():
     assert pts[1][0] <= 9.5 + 1e-6  # kept 0.5 m inside the workspace
     absent = scene.replace(human_mask=jnp.zeros((1, h), bool))
     np.testing.assert_allclose(np.asarray(escape_points(start, absent, 1.0, scene.world_map)), np.asarray(start))
+
+
+def test_goal_relief_lets_a_robot_reach_a_goal_beside_a_standing_human(bundled):
+    """A human stands 0.45 m beside the goal: the 0.7 m guidance radius keeps every sample's end
+    outside the 0.2 m arrival disc; the goal relief lets the chosen sample arrive, still clear of
+    the human by the collision distance plus the relief."""
+    q = make_query([[0.0, 0.0]], [[1.5, 0.0]], [[0.8, 0.0]])
+    human = np.broadcast_to(np.array([1.5, 0.45]), (1, 32, 2))
+    sc = make_scene(human)
+    closest = {}
+    for relief in (None, 0.1):
+        cfg = SamplerConfig(samples=8, goal_relief=relief)
+        out = _fn(bundled, cfg, True)(bundled.params, jax.random.PRNGKey(0), q, sc)
+        path = np.asarray(out.path)[0]
+        closest[relief] = np.linalg.norm(path - [1.5, 0.0], axis=-1).min()
+        assert bool(np.asarray(out.feasible)[0, out.choice[0]])
+        if relief is not None:
+            assert np.linalg.norm(path - human[0], axis=-1).min() >= WORLD.robot_human_distance + relief - 0.02
+    assert closest[None] > WORLD.goal_tolerance
+    assert closest[0.1] < WORLD.goal_tolerance

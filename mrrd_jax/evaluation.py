@@ -702,11 +702,12 @@ def _restore_trial_files(out: Path, recorded) -> None:
     missing = [i for i in recorded if not (out / "trials" / f"{i:04d}.npz").exists()]
     if not missing or not stacked_file.exists():
         return
-    with np.load(stacked_file) as stacked:
-        rows = min(len(stacked[k]) for k in stacked.files)
-        for i in (i for i in missing if i < rows):
-            arrays = {k: stacked[k][i] for k in stacked.files}
-            _write_whole(out / "trials" / f"{i:04d}.npz", lambda f, arrays=arrays: np.savez_compressed(f, **arrays))
+    with np.load(stacked_file) as npz:
+        stacked = {k: npz[k] for k in npz.files}  # each access to an NpzFile key decompresses it again: read once
+    rows = min(len(a) for a in stacked.values())
+    for i in (i for i in missing if i < rows):
+        arrays = {k: a[i] for k, a in stacked.items()}
+        _write_whole(out / "trials" / f"{i:04d}.npz", lambda f, arrays=arrays: np.savez_compressed(f, **arrays))
 
 
 def _stack_trials(out: Path, n: int) -> None:

@@ -207,8 +207,8 @@ def guidance_gradient(scene: SceneInputs, start: jax.Array, centres: jax.Array, 
     """grad_fn(x (R, H, 2) normalised) -> dJ/dx of the guidance cost of R rows (the denoiser's GradFn).
 
     start (R, 2) m, centres (R, C, 2) m, times (R, C) int32, cmask (R, C) bool: each row's start
-    and sphere constraints; scale: m per normalised unit; goal (R, 2) m, each row's target, used by
-    ``cfg.goal_relief`` (None: no relief). What no sample changes (the prepared scene, the
+    and sphere constraints; scale: m per normalised unit; goal (R, 2) m, each row's target, required
+    when ``cfg.goal_relief`` is set (unused otherwise). What no sample changes (the prepared scene, the
     constraint windows, the relieved radii) is computed here, once per sampler call, not in every
     evaluation of the guidance loop. Rows are independent, so the gradient of the rows' summed
     cost is each row's own gradient.
@@ -217,7 +217,9 @@ def guidance_gradient(scene: SceneInputs, start: jax.Array, centres: jax.Array, 
     prepared = prepare_scene(scene.humans, scene.human_mask, scene.world_map)
     window = constraint_windows(times, cmask, scene.human_mask.shape[1], cparams)
     r_out = None
-    if cfg.goal_relief is not None and goal is not None:
+    if cfg.goal_relief is not None:
+        if goal is None:
+            raise ValueError("guidance_gradient: cfg.goal_relief is set; pass goal=, (R, 2) m, each row's target")
         r_out = goal_relieved_radius(prepared, goal, cfg.human_r_out, world.robot_human_distance + cfg.goal_relief)
 
     def summed_cost(x):

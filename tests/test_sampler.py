@@ -299,6 +299,19 @@ def test_escape_point_is_aside_of_the_threatening_humans_line():
     np.testing.assert_allclose(np.asarray(escape_points(start, absent, 1.0, scene.world_map)), np.asarray(start))
 
 
+def test_goal_relief_without_the_rows_goals_is_refused():
+    """The relieved radius needs each row's goal: a guidance built without one fails at once instead
+    of silently guiding with the plain radius."""
+    from mrrd_jax.sampler import guidance_gradient
+
+    zeros = jnp.zeros((1, 2))
+    args = (make_scene(_humans()), zeros, jnp.zeros((1, 1, 2)), jnp.zeros((1, 1), jnp.int32), jnp.zeros((1, 1), bool),
+            1.0, SamplerConfig(goal_relief=0.1), WorldConfig())
+    with pytest.raises(ValueError, match="goal_relief is set; pass goal="):
+        guidance_gradient(*args)
+    assert callable(guidance_gradient(*args, goal=zeros))
+
+
 def test_goal_relief_lets_a_robot_reach_a_goal_beside_a_standing_human(bundled):
     """A human stands 0.45 m beside the goal: the 0.7 m guidance radius keeps every sample's end
     outside the 0.2 m arrival disc; the goal relief lets the chosen sample arrive, still clear of

@@ -4,6 +4,7 @@
     python eval/diagnose.py acceleration CELL     # mean |acc| by step within the 16-step execution
     python eval/diagnose.py acceleration-floor CELL ... [--out F]  # Acc = speed floor + excess
     python eval/diagnose.py arrivals CELL         # why each robot that never arrived did not
+    python eval/diagnose.py stalls CELL           # what stands ahead of robots crawling mid-trip
     python eval/diagnose.py sample-acceleration   # |acc| along fresh samples of the bundled model
 
 ``collisions`` prints, per trial with a robot-human collision, the first colliding (robot, human,
@@ -19,7 +20,12 @@ arrived into: goal taken (at the last step a present human stands closer to the 
 clearance the robot keeps from humans, minus the goal tolerance, so no place within the tolerance
 is reachable), walked away (it ended more than 1 m further from its goal than its closest
 approach), or on its way; with the robot's no-feasible horizons, and the trials whose only
-missing robots had their goal taken. ``sample-acceleration`` draws 12 robots x B
+missing robots had their goal taken. ``stalls`` counts the steps at which a robot crawls (slower
+than 0.3 m/s) mid-trip (after its first 5 steps, more than 0.5 m from its goal, not yet arrived)
+and sorts them: a robot already parked at its goal stands ahead of it (within 2 m along the
+direction to its goal and 0.6 m across it), else a present human within 1 m, else neither; with
+the robots that never arrived and crawled at least 2 s with a parked robot ahead.
+``sample-acceleration`` draws 12 robots x B
 samples with random start velocities (1 m/s, heading within ~0.5 rad of the goal direction),
 with and without the smoother, and prints |acc| at the first waypoints.
 """
@@ -222,6 +228,64 @@ def arrivals(cell: Path) -> None:
           f"{sum(all(k == 'goal taken' for k in kinds) for kinds in trials.values())}")
 
 
+STALL_SPEED = 0.3  # m/s: slower than this mid-trip is a crawl
+STALL_SKIP = 5  # steps: the start from rest is not a stall
+STALL_GOAL = 0.5  # m: nor the final approach
+AHEAD_ALONG, AHEAD_ACROSS = 2.0, 0.6  # m: "ahead on its way" box for a parked robot
+HUMAN_NEAR = 1.0  # m
+STALL_KINDS = ("parked robot ahead", "human within 1 m", "neither")
+
+
+def stalls(cell: Path) -> dict:
+    """Mid-trip crawl steps of a finished eval folder, sorted into STALL_KINDS (see the module
+    docstring): ``steps`` {kind: count}, ``moving_steps`` (mid-trip steps counted at all), and
+    ``blocked_missed`` (trial, robot, crawl steps with a parked robot ahead) of the robots that never
+    arrived and crawled at least 2 s so."""
+    world = recorded_world(cell)
+    d = np.load(cell / "trials.npz")
+    pos, goals, mask, arrival = d["positions"], d["goals"], d["robot_mask"], d["arrival_step"]
+    hp, present = d["human_positions"], d["human_present"]
+    n_trials, n, s, _ = pos.shape
+    step = np.arange(s - 1)
+    speed = np.linalg.norm(np.diff(pos, axis=2), axis=-1) / world.dt  # (T, N, S-1) m/s over step k -> k+1
+    to_goal = goals[:, :, None] - pos[:, :, :-1]  # (T, N, S-1, 2)
+    dist = np.linalg.norm(to_goal, axis=-1)
+    arrived_by = np.where(arrival < 0, s, arrival)  # (T, N) first step at the goal (S: never)
+    moving = mask[:, :, None] & (step >= STALL_SKIP) & (dist > STALL_GOAL) & (step < arrived_by[:, :, None])
+    crawl = moving & (speed < STALL_SPEED)
+    heading = to_goal / np.maximum(dist, 1e-9)[..., None]
+    counts = dict.fromkeys(STALL_KINDS, 0)
+    blocked_missed = []
+    for t, i in zip(*np.nonzero(crawl.any(axis=2))):
+        ks = np.nonzero(crawl[t, i])[0]
+        rel = pos[t, :, ks] - pos[t, i, ks][:, None]  # (k, N, 2) the others relative to robot i
+        h = heading[t, i, ks]  # (k, 2) unit vectors to the goal
+        along = np.einsum("knc,kc->kn", rel, h)
+        across = np.abs(rel[..., 0] * h[:, None, 1] - rel[..., 1] * h[:, None, 0])
+        parked = mask[t][None] & (arrived_by[t][None] <= ks[:, None]) & (np.arange(n) != i)[None]
+        ahead = parked & (along > 0) & (along < np.minimum(dist[t, i, ks], AHEAD_ALONG)[:, None]) & (across < AHEAD_ACROSS)
+        blocked = ahead.any(axis=1)
+        near = np.linalg.norm(hp[t][:, ks] - pos[t, i, ks][None], axis=-1)  # (M, k)
+        human = (np.where(present[t][:, ks], near, np.inf) < HUMAN_NEAR).any(axis=0) & ~blocked
+        counts[STALL_KINDS[0]] += int(blocked.sum())
+        counts[STALL_KINDS[1]] += int(human.sum())
+        counts[STALL_KINDS[2]] += int((~blocked & ~human).sum())
+        if arrival[t, i] < 0 and blocked.sum() * world.dt >= 2.0:
+            blocked_missed.append({"trial": int(t), "robot": int(i), "blocked_steps": int(blocked.sum())})
+    return {"steps": counts, "moving_steps": int(moving.sum()), "blocked_missed": blocked_missed,
+            "trials": int(n_trials), "dt": world.dt}
+
+
+def print_stalls(cell: Path) -> None:
+    st = stalls(cell)
+    crawling = sum(st["steps"].values())
+    print(f"{crawling} of {st['moving_steps']} mid-trip robot steps crawl (< {STALL_SPEED} m/s): "
+          + ", ".join(f"{k} {v} ({v / max(crawling, 1):.0%})" for k, v in st["steps"].items()))
+    for r in st["blocked_missed"]:
+        print(f"trial {r['trial']}: robot {r['robot']} never arrived and crawled "
+              f"{r['blocked_steps'] * st['dt']:.1f} s with a parked robot ahead")
+
+
 def sample_acceleration(seed: int = 0) -> None:
     import dataclasses
 
@@ -257,7 +321,7 @@ def sample_acceleration(seed: int = 0) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("collisions", "acceleration", "acceleration-floor", "arrivals",
+    ap.add_argument("what", choices=("collisions", "acceleration", "acceleration-floor", "arrivals", "stalls",
                                      "sample-acceleration"))
     ap.add_argument("cell", nargs="*", help="a finished eval folder (trials.jsonl and trials.npz); "
                                             "acceleration-floor takes several")
@@ -276,7 +340,8 @@ def main() -> None:
     if args.what == "acceleration-floor":
         print_acceleration_floor(cells, None if args.out is None else Path(args.out))
         return
-    {"collisions": collisions, "acceleration": acceleration, "arrivals": arrivals}[args.what](cells[0])
+    {"collisions": collisions, "acceleration": acceleration, "arrivals": arrivals,
+     "stalls": print_stalls}[args.what](cells[0])
 
 
 if __name__ == "__main__":

@@ -477,6 +477,40 @@ def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):
     assert rows[1]["no_feasible_horizons"] == 2 and rows[1]["closest_m"] == pytest.approx(0.8, abs=1e-5)
 
 
+def test_diagnose_sorts_mid_trip_crawls_by_what_stands_ahead(tmp_path, monkeypatch):
+    """eval/diagnose.py's stalls on a hand-made folder: robot 0 is parked on its goal 1 m ahead of
+    robot 1, which walks at 1 m/s and then waits behind it (never arriving); robot 2 stands beside a
+    human, robot 3 stands alone; neither the parked robot nor a padding slot is counted, nor the
+    first 5 steps."""
+    import dataclasses
+    from pathlib import Path
+
+    from mrrd_jax.config import WorldConfig
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    from diagnose import stalls
+
+    steps, dt = 60, WorldConfig().dt
+    goals = np.array([[[3.0, 0.0], [6.0, 0.0], [6.0, 5.0], [6.0, -5.0], [9.0, 9.0]]], np.float32)
+    pos = np.zeros((1, 5, steps, 2), np.float32)
+    pos[0, 0] = [3.0, 0.0]
+    pos[0, 1, :, 0] = np.minimum(np.arange(steps), 20) * 1.0 * dt  # 1 m/s up to x = 2 m (step 20), then waits
+    pos[0, 2] = [0.0, 5.0]
+    pos[0, 3] = [0.0, -5.0]
+    pos[0, 4] = [9.0, 9.0]
+    humans = np.full((1, 1, steps, 2), [0.5, 5.0], np.float32)
+    np.savez(tmp_path / "trials.npz", positions=pos, goals=goals, robot_mask=np.array([[True] * 4 + [False]]),
+             arrival_step=np.array([[0, -1, -1, -1, -1]], np.int32), human_positions=humans,
+             human_present=np.ones((1, 1, steps), bool))
+    (tmp_path / "summary.json").write_text(json.dumps({"config": {"world": dataclasses.asdict(WorldConfig())}}))
+    st = stalls(tmp_path)
+    waits = steps - 1 - 20  # robot 1's steps k -> k+1 from step 20 on
+    idle = steps - 1 - 5  # robots 2 and 3: every step after the first 5
+    assert st["steps"] == {"parked robot ahead": waits, "human within 1 m": idle, "neither": idle}
+    assert st["moving_steps"] == 3 * idle
+    assert st["blocked_missed"] == [{"trial": 0, "robot": 1, "blocked_steps": waits}]
+
+
 def test_goal_relief_on_sets_the_layers_clearance_and_old_folders_resume_without_it(tmp_path, monkeypatch):
     """--goal-relief on sets SamplerConfig.goal_relief to the safety layer's human_margin (off: None, the
     default configuration); a folder written before the option ran without it and resumes as such;

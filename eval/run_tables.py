@@ -159,19 +159,19 @@ def machine_line(summaries: dict, loads: dict) -> str:
 
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
                  motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
-                 side_step: str = "on", goal_relief: str = "off") -> str:
+                 side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off") -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
     replay, None for the evaluation mix; ``motion``: the MRRD planners' --motion, named unless sharp (the
     motion of every table made before the smooth one became the default, named as they were then);
     ``replay_entry``: the --replay-entry of a replay, named unless recorded; ``finish``: the MRRD
     planners' --finish, named when off; ``side_step``: their --side-step, named when off; ``goal_relief``: their
-    --goal-relief, named ``_relief`` when on)."""
+    --goal-relief, named ``_relief`` when on; ``parked_yield``: their --parked-yield, named ``_yield`` when on)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
         return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion in ("sharp", None) else f"_{motion}")
                 + ("" if finish == "on" else "_finishoff") + ("" if side_step == "on" else "_sidestepoff")
-                + ("_relief" if goal_relief == "on" else ""))
+                + ("_relief" if goal_relief == "on" else "") + ("_yield" if parked_yield == "on" else ""))
     return crowd
 
 
@@ -193,7 +193,7 @@ def crowd_description(crowd: str, scene: str | None, planner: str, replay_entry:
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
                   motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
-                  side_step: str = "on", goal_relief: str = "off") -> None:
+                  side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off") -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -214,7 +214,8 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     setting = (f" Safety layer {safety or 'on'}, K = {execute} steps executed per plan "
                f"({execute * WorldConfig().dt:.1f} s), final approach {finish}"
                + (f", side step {side_step}" if (safety or "on") == "on" else "")
-               + (", goal relief on" if goal_relief == "on" else "") + "." if planner.startswith("mrrd") else "")
+               + (", goal relief on" if goal_relief == "on" else "")
+               + (", parked robots yield" if parked_yield == "on" else "") + "." if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
              + (("bundled model, default PlanConfig (the smooth motion)." if motion in ("smooth", None) else
@@ -273,6 +274,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     flags += "" if finish == "on" or not planner.startswith("mrrd") else f" --finish {finish}"
     flags += "" if side_step == "on" or not planner.startswith("mrrd") else f" --side-step {side_step}"
     flags += "" if goal_relief == "off" or not planner.startswith("mrrd") else f" --goal-relief {goal_relief}"
+    flags += "" if parked_yield == "off" or not planner.startswith("mrrd") else f" --parked-yield {parked_yield}"
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -303,6 +305,9 @@ def main() -> None:
     ap.add_argument("--goal-relief", default="off", choices=("on", "off"),
                     help="MRRD planners' goal relief (on: SamplerConfig.goal_relief = the safety layer's "
                          "human_margin; folders end in _relief)")
+    ap.add_argument("--parked-yield", default="off", choices=("on", "off"),
+                    help="MRRD planners' search lets a robot parked at its goal step aside (on: "
+                         "SamplerConfig.parked_yield; folders end in _yield)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
@@ -319,13 +324,13 @@ def main() -> None:
         ap.error(f"--replay-entry sets how a replay's walkers enter (--crowd ucy); --crowd {args.crowd} replays none")
     try:
         variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, motion,
-                               args.replay_entry, args.finish, side_step, args.goal_relief)
+                               args.replay_entry, args.finish, side_step, args.goal_relief, args.parked_yield)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
     report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=motion,
                   replay_entry=args.replay_entry, finish=args.finish, side_step=side_step,
-                  goal_relief=args.goal_relief)
+                  goal_relief=args.goal_relief, parked_yield=args.parked_yield)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -340,7 +345,8 @@ def main() -> None:
         opt = EvalOptions(map=m, robots=n, trials=args.trials, crowd=args.crowd, predictor=args.predictor,
                           planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene,
                           motion=args.motion, replay_entry=args.replay_entry, finish=args.finish,
-                          side_step=args.side_step, goal_relief=args.goal_relief)
+                          side_step=args.side_step, goal_relief=args.goal_relief,
+                          parked_yield=args.parked_yield)
         load_before = common.load_average()
         t0 = time.perf_counter()
         try:

@@ -28,7 +28,8 @@ One search:
 
   Dropped children: a child is not written when (a) its robot has no free constraint slot left
   (C = SamplerConfig.constraint_slots), (b) its robot cannot move (inactive padding or already
-  within the goal tolerance: the sampler holds it, so replanning changes nothing), or (c) the
+  within the goal tolerance: the sampler holds it, so replanning changes nothing; with the opt-in
+  SamplerConfig.parked_yield a parked robot's child is kept, and the sampler steps it aside), or (c) the
   node pool is full (K = CBSConfig.node_capacity; ``1 + 2 * max_expansions`` slots never drop).
   The expansion still counts; the parent is closed either way.
 
@@ -38,7 +39,8 @@ One search:
   implement the fallback for an unsolved search.
 
 Priority (lower pops first): ``collisions * (N + 1) + n_infeasible``, i.e. fewest colliding robot
-pairs first, then fewest planned robots whose every sample hit a human or an obstacle, then the
+pairs first, then fewest planned robots whose every sample hit a human or an obstacle (with the
+opt-in SamplerConfig.parked_yield: then the lowest total urgency, i.e. the faster robots), then the
 lowest slot index.
 """
 
@@ -105,16 +107,23 @@ def find_conflicts(paths: jax.Array, query: RobotQuery, world: WorldConfig) -> C
     return robot_robot_conflicts(paths, query.active, world.robot_robot_distance, world.substeps)
 
 
-def priority(tree: CBSTree) -> jax.Array:
-    """(K,) int32 pop order key; lower first, ties by slot (argmin picks the lowest index)."""
+def priority(tree: CBSTree, by_speed: bool = False) -> jax.Array:
+    """(K,) pop order key; lower first, ties by slot (argmin picks the lowest index).
+
+    int32 by default; with ``by_speed`` (SamplerConfig.parked_yield) float32, with each node's total
+    urgency / (N * 1000 + 1) added: below 1, so it only orders nodes of equal key, the faster first.
+    """
     n = tree.paths.shape[1]
     key = tree.collisions * (n + 1) + tree.n_infeasible
+    if by_speed:
+        tie = jnp.sum(tree.urgency, axis=1).astype(jnp.float32) / (n * 1000.0 + 1.0)
+        return jnp.where(tree.open, key.astype(jnp.float32) + tie, jnp.float32(_NOT_OPEN))
     return jnp.where(tree.open, key, _NOT_OPEN)
 
 
-def goal_test(tree: CBSTree) -> CBSTree:
-    """Peek the best open node: stop with it if it is conflict-free, or stop if none is open."""
-    best = jnp.argmin(priority(tree)).astype(jnp.int32)
+def goal_test(tree: CBSTree, by_speed: bool = False) -> CBSTree:
+    """Peek the best open node (:func:`priority`): stop with it if it is conflict-free, or stop if none is open."""
+    best = jnp.argmin(priority(tree, by_speed)).astype(jnp.int32)
     any_open = jnp.any(tree.open)
     solved = any_open & (tree.collisions[best] == 0)
     return tree.replace(
@@ -288,8 +297,8 @@ def _add_constraint(centres, times, mask, centre, t):
 
 
 def _expand(tree: CBSTree, generate: GenerateFn, params, key, query: RobotQuery, scene: SceneInputs,
-            world: WorldConfig) -> CBSTree:
-    parent = jnp.argmin(priority(tree)).astype(jnp.int32)
+            world: WorldConfig, parked_yield: bool = False) -> CBSTree:
+    parent = jnp.argmin(priority(tree, parked_yield)).astype(jnp.int32)
     i, j, t = tree.conf_i[parent], tree.conf_j[parent], tree.conf_step[parent]
     robots = jnp.stack([i, j])  # (2,) child A replans i, child B replans j
     centres_new = jnp.stack([tree.conf_pos_j[parent], tree.conf_pos_i[parent]])  # (2, 2): the other robot's waypoint
@@ -317,7 +326,7 @@ def _expand(tree: CBSTree, generate: GenerateFn, params, key, query: RobotQuery,
     children = jax.vmap(child)(robots, batch.path, batch.chosen_urgency, row_feasible, rows_c, rows_t, rows_m)
 
     k = tree.capacity
-    valid = has_slot & movable[robots]
+    valid = has_slot & (query.active[robots] if parked_yield else movable[robots])  # a parked robot may yield
     target = tree.n_used + jnp.cumsum(valid) - 1
     kept = valid & (target < k)
     slots = jnp.where(kept, target, k).astype(jnp.int32)  # k: dropped
@@ -327,12 +336,12 @@ def _expand(tree: CBSTree, generate: GenerateFn, params, key, query: RobotQuery,
         n_used=tree.n_used + jnp.sum(kept, dtype=jnp.int32),
         expansions=tree.expansions + 1,
     )
-    return goal_test(tree)
+    return goal_test(tree, parked_yield)
 
 
 def cbs_step(
     tree: CBSTree, params, key: jax.Array, query: RobotQuery, scene: SceneInputs, *,
-    generate: GenerateFn, world: WorldConfig,
+    generate: GenerateFn, world: WorldConfig, parked_yield: bool = False,
 ) -> CBSTree:
     """One expansion of the constraint tree; call it only while the search is not done.
 
@@ -341,9 +350,10 @@ def cbs_step(
     across expansions). generate: the sampler (``compiled_generate`` or ``build_generate``).
     No ``lax.cond`` guards a finished tree: both drivers stop on ``done`` (the host loop before
     calling, ``lax.while_loop`` in its condition), and under ``vmap`` a cond would run the
-    expansion anyway and copy the weights per trial.
+    expansion anyway and copy the weights per trial. ``parked_yield``: SamplerConfig.parked_yield
+    (children that constrain a parked robot are kept, and equal keys pop the faster node first).
     """
-    return _expand(tree, generate, params, key, query, scene, world)
+    return _expand(tree, generate, params, key, query, scene, world, parked_yield)
 
 
 def hold_conflicting(paths: jax.Array, query: RobotQuery, world: WorldConfig) -> tuple[jax.Array, jax.Array]:
@@ -410,7 +420,8 @@ def make_cbs_search(generate: GenerateFn, config: PlanConfig) -> Search:
                          cbs.rescue_capacity)
 
     def step(tree, params, key, query, scene):
-        return cbs_step(tree, params, key, query, scene, generate=generate, world=world)
+        return cbs_step(tree, params, key, query, scene, generate=generate, world=world,
+                        parked_yield=config.sampler.parked_yield)
 
     def done(tree):
         return tree.done | (tree.expansions >= cbs.max_expansions)

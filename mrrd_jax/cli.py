@@ -172,6 +172,9 @@ def _add_eval(sub) -> None:
                    help="MRRD planners: near its goal a robot may come closer to a standing human than the "
                         "guidance's usual 0.7 m, down to the safety layer's clearance, so a goal beside him stays "
                         "reachable (on: SamplerConfig.goal_relief; default off, the default configuration)")
+    p.add_argument("--parked-yield", default="off", choices=("on", "off"),
+                   help="MRRD planners: a robot parked at its goal steps aside for one that would otherwise "
+                        "crawl behind it, and comes back (on: SamplerConfig.parked_yield; default off)")
     p.add_argument("--side-step", default=None, choices=("on", "off"),
                    help="the safety layer's side step: a robot a walker comes at steps out of his path instead "
                         "of being pushed ahead of him (default on; off: the layer before it)")
@@ -203,7 +206,8 @@ def cmd_eval(args) -> int:
                       solver=args.solver, safety=args.safety, execute=args.execute,
                       reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene,
                       motion=args.motion, replay_entry=args.replay_entry,
-                      finish=args.finish, side_step=args.side_step, goal_relief=args.goal_relief)
+                      finish=args.finish, side_step=args.side_step, goal_relief=args.goal_relief,
+                      parked_yield=args.parked_yield)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")

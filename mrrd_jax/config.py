@@ -296,6 +296,13 @@ class SamplerConfig:
     #                                   (0.5 m) of a standing human is unreachable: the guidance pushes every sample's
     #                                   end out of the arrival disc and the robot waits beside him to the end of the
     #                                   trial. 0.1 gives the safety layer's clearance (0.55 m, SafetyConfig.human_margin)
+    parked_yield: bool = False  # False: off (the default). True: the search may constrain a robot parked at its goal
+    #                             (without it that child is dropped: a parked robot only holds), and a parked robot
+    #                             whose holding breaks one of its sphere constraints steps aside, sampling toward a
+    #                             point escape_distance m from the constraints' centre, and is pulled back by its goal
+    #                             next segment; among nodes with equally many collisions the search pops the one
+    #                             with the lower total urgency (the faster robots) first, so a robot that would crawl
+    #                             behind a parked one is let through instead
 
     @property
     def finish_pace(self) -> float:
@@ -327,6 +334,8 @@ class SamplerConfig:
             raise ConfigError(f"sampler.prediction_margin_rate must be >= 0 m/s, got {self.prediction_margin_rate}")
         if not self.escape_distance >= 0.0:
             raise ConfigError(f"sampler.escape_distance must be >= 0 m, got {self.escape_distance}")
+        if not isinstance(self.parked_yield, bool):
+            raise ConfigError(f"sampler.parked_yield must be True or False, got {self.parked_yield!r}")
         if self.goal_relief is not None and (isinstance(self.goal_relief, bool) or not self.goal_relief >= 0.0):
             raise ConfigError(f"sampler.goal_relief must be None (off) or >= 0 m above the collision distance, "
                               f"got {self.goal_relief!r}")

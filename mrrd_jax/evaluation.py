@@ -99,12 +99,15 @@ class EvalOptions:
     goal_relief: str = "off"  # "on" | "off": the MRRD planners' goal relief (on: SamplerConfig.goal_relief = the
     #                           safety layer's SafetyConfig.human_margin, so a goal beside a standing human stays
     #                           reachable down to the layer's clearance; off: None, the default configuration)
+    parked_yield: str = "off"  # "on" | "off": the MRRD planners' search lets a robot parked at its goal step aside
+    #                            for one that would crawl behind it (SamplerConfig.parked_yield; off: the default)
 
 
 SAFETY_CHOICES = ("on", "off")
 FINISH_CHOICES = ("on", "off")
 SIDE_STEP_CHOICES = ("on", "off")
 GOAL_RELIEF_CHOICES = ("on", "off")
+PARKED_YIELD_CHOICES = ("on", "off")
 EXECUTE_CHOICES = (4, 8, 16)
 # what a result folder written before an option existed ran with (resume compares against these)
 _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
@@ -113,7 +116,7 @@ _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") i
                    "motion": lambda opts: "sharp" if opts.get("planner", "mrrd") in MRRD_PLANNERS else None,
                    "replay_entry": lambda opts: "recorded",
                    "finish": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else "on",
-                   "goal_relief": lambda opts: "off",
+                   "goal_relief": lambda opts: "off", "parked_yield": lambda opts: "off",
                    "side_step": lambda opts: ("off" if opts.get("planner", "mrrd") in MRRD_PLANNERS
                                               and opts.get("safety") == "on" else None)}
 # values a result folder's options.json may hold that now have another name: option -> (old value -> rule)
@@ -124,7 +127,7 @@ def saved_options(saved: dict) -> dict:
     """A result folder's options.json (a dict) as today's options: an option added since the folder was
     written counts as what that run did (a --motion recorded as "default" is "sharp" for the MRRD
     planners, None for the baselines; a missing --finish is "off" for them, "on" for a baseline; a missing
-    --goal-relief is "off"), any
+    --goal-relief or --parked-yield is "off"), any
     other missing one whose default is None as None. The keys are EvalOptions' fields (unknown keys
     are kept: the comparison then refuses them)."""
     saved = dict(saved)
@@ -230,6 +233,10 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--goal-relief {opt.goal_relief!r}: choose one of {', '.join(GOAL_RELIEF_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.goal_relief != "off":
         raise EvalError(f"--goal-relief sets the MRRD planners' guidance; --planner {opt.planner} has none")
+    if opt.parked_yield not in PARKED_YIELD_CHOICES:
+        raise EvalError(f"--parked-yield {opt.parked_yield!r}: choose one of {', '.join(PARKED_YIELD_CHOICES)}")
+    if opt.planner not in MRRD_PLANNERS and opt.parked_yield != "off":
+        raise EvalError(f"--parked-yield sets the MRRD planners' search; --planner {opt.planner} has none")
     if opt.side_step is not None and opt.side_step not in SIDE_STEP_CHOICES:
         raise EvalError(f"--side-step {opt.side_step!r}: choose one of {', '.join(SIDE_STEP_CHOICES)}")
     if opt.side_step is not None and (opt.planner not in MRRD_PLANNERS or opt.safety == "off"):
@@ -323,8 +330,9 @@ def eval_plan_config(opt: EvalOptions, base=None):
     with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
     on unless ``--safety off``, ``--execute K`` (:func:`execution_world`), ``--motion sharp``
     (:func:`mrrd_jax.config.sharp_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0),
-    ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0) and ``--goal-relief on``
-    (``SamplerConfig.goal_relief`` = ``SafetyConfig.human_margin``: the layer's clearance)."""
+    ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0), ``--goal-relief on``
+    (``SamplerConfig.goal_relief`` = ``SafetyConfig.human_margin``: the layer's clearance) and
+    ``--parked-yield on`` (``SamplerConfig.parked_yield``)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -340,6 +348,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
         sampler = dataclasses.replace(sampler, finish_speed=0.0)
     if opt.goal_relief == "on":
         sampler = dataclasses.replace(sampler, goal_relief=safety.human_margin)
+    if opt.parked_yield == "on":
+        sampler = dataclasses.replace(sampler, parked_yield=True)
     if opt.side_step == "off":
         safety = dataclasses.replace(safety, side_step_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
@@ -642,7 +652,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
         "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive, "scene": opt.scene,
         "replay_entry": opt.replay_entry, "finish": opt.finish, "side_step": opt.side_step,
-        "goal_relief": opt.goal_relief,
+        "goal_relief": opt.goal_relief, "parked_yield": opt.parked_yield,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
                    if config is not None else

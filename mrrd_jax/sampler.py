@@ -28,7 +28,7 @@ from mrrd_jax.denoiser import (GuidanceSettings, guided_sample, make_guidance, m
 from mrrd_jax.diffusion import make_schedule
 from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, robot_arrays
-from mrrd_jax.world.maps import Map, inside_bounds
+from mrrd_jax.world.maps import Map, inside_bounds, sdf
 
 @struct.dataclass
 class RobotQuery:
@@ -259,6 +259,11 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         escaping = at_goal & hold_hit & query.active & (cfg.escape_distance > 0)
         target = jnp.where(escaping[:, None], escape_points(query.start, scene, cfg.escape_distance,
                                                             scene.world_map), query.goal)  # (N, 2)
+        if cfg.parked_yield:
+            yielding = yielding_robots(hold, query, at_goal & ~escaping, cfg) & (cfg.escape_distance > 0)
+            target = jnp.where(yielding[:, None], yield_points(query, cfg.escape_distance, scene.world_map), target)
+            escaping = escaping | yielding
+            hold_hit = hold_hit | yielding  # held_paths: it takes a feasible sample instead of holding
         query = query.replace(goal=target)  # the samples of an escaping robot head aside
         urg = urgency_spread(query.start, query.goal, cfg, mc, world.dt)  # (N, B)
 
@@ -443,6 +448,37 @@ def held_paths(chosen: jax.Array, hold: jax.Array, *, at_goal, hold_hit, any_fea
     evade = at_goal & hold_hit & any_feasible
     holding = (at_goal & ~evade) | ~active | (~any_feasible & ~hold_hit)
     return jnp.where(holding[:, None, None], hold, chosen)
+
+
+def yielding_robots(hold: jax.Array, query: RobotQuery, parked: jax.Array, cfg: SamplerConfig) -> jax.Array:
+    """(N,) bool: parked robots (``parked`` (N,) bool, at the goal and active) whose held position
+    ``hold`` (N, H, 2) m breaks one of their sphere constraints (SamplerConfig.parked_yield: the
+    search constrained a parked robot, so another one needs its place)."""
+    violation = jax.vmap(lambda p, c, t, m: constraint_cost(p, c, t, m, cfg.constraint_radius,
+                                                            cfg.constraint_half_window))(
+        hold, query.c_centres, query.c_times, query.c_mask)
+    return parked & query.active & (violation > 1e-6)
+
+
+def yield_points(query: RobotQuery, distance: float, world_map: Map) -> jax.Array:
+    """(N, 2) m: for each robot, a point ``distance`` m aside of the robot that needs its place.
+
+    A sphere constraint is centred on the other robot's waypoint where it first came too close, so
+    the other robot approaches along (start - centre), taking the mean centre of the robot's
+    constraints (+x where the two coincide). The point lies perpendicular to that, on the side with
+    more room from the obstacles (the +90 degree side on a tie), kept 0.5 m inside the workspace.
+    """
+    weight = query.c_mask.astype(query.start.dtype)  # (N, C)
+    centre = jnp.sum(query.c_centres * weight[..., None], axis=1) / jnp.maximum(weight.sum(axis=1), 1.0)[:, None]
+    approach = query.start - centre
+    length = jnp.linalg.norm(approach, axis=-1, keepdims=True)
+    unit = jnp.where(length > 1e-3, approach / jnp.maximum(length, 1e-3), jnp.array([1.0, 0.0], approach.dtype))
+    normal = jnp.stack([-unit[:, 1], unit[:, 0]], axis=-1)  # (N, 2), +90 degrees
+    lo, hi = world_map.bounds[:2] + 0.5, world_map.bounds[2:] - 0.5
+    left = jnp.clip(query.start + distance * normal, lo, hi)
+    right = jnp.clip(query.start - distance * normal, lo, hi)
+    room_left, room_right = sdf(world_map, left), sdf(world_map, right)
+    return jnp.where((room_right > room_left)[:, None], right, left)
 
 
 def escape_points(start: jax.Array, scene: SceneInputs, distance: float, world_map: Map) -> jax.Array:

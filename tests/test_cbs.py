@@ -298,3 +298,34 @@ def test_rescue_rounds_validated():
         CBSConfig(rescue_rounds=-1)
     with pytest.raises(ConfigError, match="rescue_capacity"):
         CBSConfig(rescue_capacity=0)
+
+
+def test_by_speed_orders_equal_keys_by_total_urgency_only():
+    """priority(by_speed=True) (SamplerConfig.parked_yield): among nodes with equal collisions and
+    infeasible counts the one with the lower total urgency pops first; a lower key still wins over any
+    urgency; without it ties go to the lowest slot."""
+    root, _, _ = _search(*SWAP, detour=1.0, capacity=4)
+    tree = root.replace(
+        collisions=jnp.array([1, 1, 1, 0], jnp.int32), n_infeasible=jnp.zeros((4,), jnp.int32),
+        urgency=jnp.array([[150, 40], [40, 40], [60, 60], [200, 200]], jnp.int32),
+        open=jnp.array([True, True, True, False]), used=jnp.ones((4,), bool),
+    )
+    assert int(jnp.argmin(priority(tree))) == 0
+    assert int(jnp.argmin(priority(tree, by_speed=True))) == 1
+    tree = tree.replace(collisions=jnp.array([1, 2, 1, 0], jnp.int32))
+    assert int(jnp.argmin(priority(tree, by_speed=True))) == 2  # fewer collisions beat the faster slot 1
+
+
+def test_parked_yield_keeps_the_child_that_constrains_a_parked_robot():
+    """Robot 0 walks through robot 1, parked on its goal: the child constraining robot 1 is dropped by
+    default (a parked robot only holds) and kept with parked_yield, its sphere on robot 1."""
+    starts, goals = [[-3.0, 0.0], [0.0, 0.0]], [[3.0, 0.0], [0.0, 0.0]]
+    gen = straight_generate(1.0)
+    query = make_query(starts, goals, slots=4)
+    key = jax.random.PRNGKey(0)
+    root = make_root(gen, None, key, query, _scene(), capacity=8, world=WORLD)
+    assert int(root.collisions[0]) == 1 and int(root.conf_j[0]) == 1
+    plain = cbs_step(root, None, key, query, _scene(), generate=gen, world=WORLD)
+    yielding = cbs_step(root, None, key, query, _scene(), generate=gen, world=WORLD, parked_yield=True)
+    assert int(plain.n_used) == 2 and int(yielding.n_used) == 3
+    assert bool(yielding.c_mask[2, 1].any()) and not bool(yielding.c_mask[2, 0].any())

@@ -511,6 +511,28 @@ def test_diagnose_sorts_mid_trip_crawls_by_what_stands_ahead(tmp_path, monkeypat
     assert st["blocked_missed"] == [{"trial": 0, "robot": 1, "blocked_steps": waits}]
 
 
+def test_parked_yield_on_sets_the_sampler_and_old_folders_resume_without_it(tmp_path, monkeypatch):
+    """--parked-yield on sets SamplerConfig.parked_yield (off: False, the default configuration); a
+    folder written before the option ran without it and resumes as such; a baseline refuses it; the
+    tables get their own folder."""
+    from pathlib import Path
+
+    from mrrd_jax.evaluation import eval_plan_config
+
+    off, on = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", parked_yield="on")
+    assert eval_plan_config(off).sampler.parked_yield is False and eval_plan_config(on).sampler.parked_yield is True
+    _legacy_folder_resumes_only_as_before(tmp_path, on, off, "parked_yield", "sampler", "parked_yield")
+    with pytest.raises(EvalError, match="--parked-yield 'maybe': choose one of on, off"):
+        check_options(EvalOptions(crowd="social_force", parked_yield="maybe"), tmp_path / "x")
+    with pytest.raises(EvalError, match="--parked-yield sets the MRRD planners' search"):
+        check_options(EvalOptions(planner="orca", crowd="social_force", parked_yield="on"), tmp_path / "y")
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    import run_tables
+
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", parked_yield="on") == \
+        "safety_on_k16_ucy_walk_smooth_yield"
+
+
 def test_goal_relief_on_sets_the_layers_clearance_and_old_folders_resume_without_it(tmp_path, monkeypatch):
     """--goal-relief on sets SamplerConfig.goal_relief to the safety layer's human_margin (off: None, the
     default configuration); a folder written before the option ran without it and resumes as such;

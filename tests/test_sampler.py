@@ -330,3 +330,63 @@ def test_goal_relief_lets_a_robot_reach_a_goal_beside_a_standing_human(bundled):
             assert np.linalg.norm(path - human[0], axis=-1).min() >= WORLD.robot_human_distance + relief - 0.02
     assert closest[None] > WORLD.goal_tolerance
     assert closest[0.1] < WORLD.goal_tolerance
+
+
+def test_yield_point_is_aside_of_the_robot_that_needs_the_place():
+    """A robot parked at (1, 0) with a sphere constraint centred 0.3 m behind it on y = 0 (the other
+    robot comes along +x): the point lies 1 m to the side (+y on a tie), on the freer side when an
+    obstacle is on the other one, along +y of +x where centre and robot coincide, and inside the
+    workspace."""
+    from mrrd_jax.sampler import yield_points
+    from mrrd_jax.world.maps import get_map, make_map
+
+    q = make_query([[1.0, 0.0], [1.0, 0.0], [1.0, 9.8]], [[1.0, 0.0], [1.0, 0.0], [1.0, 9.8]],
+                   constraints=[[(0.7, 0.0, 10)], [(1.0, 0.0, 10)], [(0.7, 9.8, 10)]])
+    pts = np.asarray(yield_points(q, 1.0, get_map("empty")))
+    np.testing.assert_allclose(pts[0], [1.0, 1.0], atol=1e-5)
+    np.testing.assert_allclose(pts[1], [1.0, 1.0], atol=1e-5)  # coincident: the approach is taken as +x
+    np.testing.assert_allclose(pts[2], [1.0, 9.5], atol=1e-5)  # clipped 0.5 m inside the bounds
+    walled = make_map(circles=[(1.0, 1.6, 0.5)])  # an obstacle on the +y side
+    np.testing.assert_allclose(np.asarray(yield_points(q, 1.0, walled))[0], [1.0, -1.0], atol=1e-5)
+
+
+def test_only_a_parked_robot_whose_holding_breaks_a_constraint_yields():
+    """yielding_robots: parked and constrained within the sphere radius -> yields; a parked robot whose
+    constraint lies beyond the radius, a moving robot and an inactive slot do not."""
+    from mrrd_jax.sampler import yielding_robots
+
+    cfg = SamplerConfig()
+    starts = [[0.0, 0.0], [3.0, 0.0], [6.0, 0.0], [9.0, 0.0]]
+    near = [(0.3, 0.0, 10)]  # within constraint_radius (0.9 m) of the held position
+    q = make_query(starts, starts, constraints=[near, [(3.0 + cfg.constraint_radius + 0.1, 0.0, 10)],
+                                               [(6.3, 0.0, 10)], [(9.3, 0.0, 10)]])
+    q = q.replace(active=jnp.array([True, True, True, False]))
+    hold = jnp.broadcast_to(q.start[:, None, :], (4, 32, 2))
+    parked = jnp.array([True, True, False, True])
+    np.testing.assert_array_equal(np.asarray(yielding_robots(hold, q, parked, cfg)), [True, False, False, False])
+
+
+def test_parked_yield_lets_a_robot_past_one_parked_on_its_line(bundled):
+    """Robot 0 heads 2.3 m along y = 0 and robot 1 is parked half-way, on that line. Without the yield
+    the search keeps the slow sample that stops short of robot 1 (robot 0 ends more than 1 m from its
+    goal); with SamplerConfig.parked_yield robot 1 steps aside and robot 0 reaches its goal within the
+    segment, with no robot-robot conflict either way."""
+    import dataclasses
+
+    from mrrd_jax import SegmentState, plan_segment
+    from mrrd_jax.config import PlanConfig
+
+    state = SegmentState.create(positions=np.array([[0.0, 0.0], [1.15, 0.0]]),
+                                goals=np.array([[2.3, 0.0], [1.15, 0.0]]), velocities=np.array([[0.8, 0.0], [0.0, 0.0]]))
+    ends = {}
+    for flag in (False, True):
+        base = PlanConfig()
+        config = dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, parked_yield=flag))
+        plan = plan_segment(state, bundled, key=jax.random.PRNGKey(0), config=config)
+        paths = np.asarray(plan.paths)
+        ends[flag] = float(np.linalg.norm(paths[0, -1] - [2.3, 0.0]))
+        assert bool(plan.solved) and int(plan.remaining_conflicts) == 0
+        assert np.linalg.norm(paths[0] - paths[1], axis=-1).min() >= WORLD.robot_robot_distance
+        moved = float(np.linalg.norm(paths[1] - [1.15, 0.0], axis=-1).max())
+        assert (moved > 0.5) if flag else (moved < 1e-5)  # held in place without the yield
+    assert ends[False] > 1.0 and ends[True] < WORLD.goal_tolerance

@@ -19,7 +19,8 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
   issue 12's acceptance checked cell by cell; the planner as it is (the smooth motion, the layer's
   side step and the final approach on), ``..._walk`` (the sharp motion), ``..._sidestepoff`` (sharp,
   the layer before its side step) and ``..._finishoff`` (sharp, before both); ``..._smooth_relief`` is the
-  planner as it is with ``--goal-relief on`` (SamplerConfig.goal_relief, opt-in).
+  planner as it is with ``--goal-relief on`` (SamplerConfig.goal_relief, opt-in), ``..._smooth_yield`` with
+  ``--parked-yield on`` (SamplerConfig.parked_yield, opt-in).
 
 and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
 R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
@@ -57,7 +58,9 @@ def table(tables: Path, crowd: str) -> list[str]:
         runs = []
         for predictor in ("constant_velocity", "perfect"):
             name = predictor.replace("_", " ")
-            runs += [(f"(goal relief on) MRRD + layer, {name}",
+            runs += [(f"(parked yield on) MRRD + layer, {name}",
+                      tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_yield"),
+                     (f"(goal relief on) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief"),
                      (f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth"),
                      (f"(sharp motion) MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk"),
@@ -100,7 +103,8 @@ def missed(tables: Path) -> list[str]:
     still on its way), with and without the side step."""
     from diagnose import ARRIVAL_KINDS, missed_arrivals
 
-    runs = (("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
+    runs = (("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
+            ("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
             ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"), ("sharp", "safety_on_k16_ucy_walk"),
             ("sharp, side step off", "safety_on_k16_ucy_walk_sidestepoff"))
     lines = ["| cell | run | all arrived | robots not arrived | " + " | ".join(ARRIVAL_KINDS) + " |",
@@ -115,6 +119,28 @@ def missed(tables: Path) -> list[str]:
             rows = missed_arrivals(folder / cell)["rows"]
             lines.append(f"| {label} | {name} | {_fmt(s, 'arrival')} | {len(rows)} | "
                          + " | ".join(str(sum(r["kind"] == k for r in rows)) for k in ARRIVAL_KINDS) + " |")
+    return lines
+
+
+def crawls(tables: Path) -> list[str]:
+    """Mid-trip crawl steps per cell by what stood there (``eval/diagnose.py stalls``), walk-in replay,
+    constant velocity, the planner as it is and with the opt-ins."""
+    from diagnose import STALL_KINDS, stalls
+
+    runs = (("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
+            ("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
+            ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"))
+    lines = ["| cell | run | crawl steps | " + " | ".join(STALL_KINDS) + " | missing, held up |",
+             "|---|---|---:|" + "---:|" * (len(STALL_KINDS) + 1)]
+    for cell, label in CELLS:
+        for name, variant in runs:
+            folder = tables / "mrrd" / "constant_velocity" / variant / cell
+            if not (folder / "trials.npz").exists() or not (folder / "summary.json").exists():
+                lines.append(f"| {label} | {name} | - | " + " | ".join("-" for _ in STALL_KINDS) + " | - |")
+                continue
+            st = stalls(folder)
+            lines.append(f"| {label} | {name} | {sum(st['steps'].values())} | "
+                         + " | ".join(str(st["steps"][k]) for k in STALL_KINDS) + f" | {len(st['blocked_missed'])} |")
     return lines
 
 
@@ -134,15 +160,16 @@ def acceptance(tables: Path, crowd: str = "ucy_walk", suffix: str = "") -> list[
              "| perfect: R-H full <= 0.05 |", "|---|---|---|---|---|---|---|"]
     for cell, label in CELLS:
         c, p, o = _load(cv, cell), _load(perfect, cell), _load(orca, cell)
-        if c is None or p is None or o is None:
+        if c is None or o is None:
             lines.append(f"| {label} | - | - | - | - | - | - |")
             continue
+        judged_p = "-" if p is None else _check(_fmt(p, 'rh_full'), p['rh_full'] <= 0.05 + 1e-9)
         lines.append(f"| {label} | {_check(_fmt(c, 'rh'), c['rh'] <= 0.05 + 1e-9)} | "
                      f"{_check(_fmt(c, 'rh') + ' vs ' + _fmt(o, 'rh'), c['rh'] <= o['rh'] + 1e-9)} | "
                      f"{_check(_fmt(c, 'sr'), c['sr'] >= 0.90 - 1e-9)} | "
                      f"{_check(_fmt(c, 'rr') + ' / ' + _fmt(c, 'ro'), c['rr'] == 0 and c['ro'] == 0)} | "
                      f"{_check(_fmt(c, 'arrival'), c['arrival'] >= 0.80 - 1e-9)} | "
-                     f"{_check(_fmt(p, 'rh_full'), p['rh_full'] <= 0.05 + 1e-9)} |")
+                     f"{judged_p} |")
     return lines
 
 
@@ -189,6 +216,8 @@ def main() -> None:
              "and final approach on)", ""] + acceptance(tables, suffix="_smooth") + [
              "", "### The same, goal relief on (`--goal-relief on`: SamplerConfig.goal_relief = the layer's "
              "human_margin, 0.1 m)", ""] + acceptance(tables, suffix="_smooth_relief") + [
+             "", "### The same, parked yield on (`--parked-yield on`: SamplerConfig.parked_yield; a '-' in the "
+             "perfect column: not run)", ""] + acceptance(tables, suffix="_smooth_yield") + [
              "", "### The same, sharp motion", ""] + acceptance(tables) + [
              "", "### The same, sharp motion, side step off", ""] + acceptance(tables, suffix="_sidestepoff") + [
              "", "### Why robots did not arrive (walk-in replay, constant velocity)", "",
@@ -197,6 +226,12 @@ def main() -> None:
              "place within the tolerance can be reached; 'walked away': the robot ended more than 1 m further from its "
              "goal than its closest approach (before the side step: pushed ahead of walkers coming at it); 'on its "
              "way': neither.", ""] + missed(tables) + [
+             "", "### What held up robots crawling mid-trip (walk-in replay, constant velocity)", "",
+             "`python eval/diagnose.py stalls CELL` per cell: the steps at which a robot moved slower than 0.3 m/s "
+             "after its first 5 steps, more than 0.5 m from its goal and before arriving, sorted by what stood there: "
+             "a robot parked at its goal ahead of it (within 2 m along its way and 0.6 m across), else a human within "
+             "1 m, else neither; 'missing, held up' counts the robots that never arrived and crawled 2 s or more "
+             "behind a parked robot.", ""] + crawls(tables) + [
              "", "### The same, sharp motion, final approach and side step off", ""] + acceptance(
                  tables, suffix="_finishoff") + [
              "", "Regenerate: `python eval/compare_safety.py`.", ""]

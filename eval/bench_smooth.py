@@ -20,7 +20,11 @@ where the final approach has work to do (``moving``: the states above). The fina
 cost: ``python eval/bench_smooth.py --configs smooth "finish off" --reference smooth --states
 moving near --out eval/results/bench_finish.json``; the goal relief's and the finish reach's:
 ``--configs smooth "goal relief on" "finish reach 0.5" --reference smooth --states moving near
---out eval/results/bench_goal_relief.json``. Run it alone on the machine.
+--out eval/results/bench_goal_relief.json``; the parked yield's (``parked yield on``,
+``SamplerConfig.parked_yield``): ``--configs smooth "parked yield on" --reference smooth --states
+moving parked --out eval/results/bench_parked_yield.json``, where in the state ``parked`` every
+other robot stands at rest on its goal, half-way along the straight way of the robot before it
+(whose goal stays as drawn). Run it alone on the machine.
 """
 
 from __future__ import annotations
@@ -39,9 +43,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--configs", nargs="+", default=["sharp", "smooth"],
                     help="rows to time: smooth, sharp, smooth, no join term, finish off, goal relief on, "
-                         "finish reach 0.5")
+                         "finish reach 0.5, parked yield on")
     ap.add_argument("--reference", default="sharp", help="the row the ratios are taken to (one of --configs)")
-    ap.add_argument("--states", nargs="+", default=["moving"], choices=("moving", "near"))
+    ap.add_argument("--states", nargs="+", default=["moving"], choices=("moving", "near", "parked"))
     ap.add_argument("--out", default=str(common.RESULTS / "bench_smooth.json"))
     args = ap.parse_args()
     machine = common.machine_info()
@@ -64,6 +68,7 @@ def main() -> None:
         "goal relief on": dataclasses.replace(base, sampler=dataclasses.replace(
             base.sampler, goal_relief=base.safety.human_margin)),
         "finish reach 0.5": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, finish_reach=0.5)),
+        "parked yield on": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, parked_yield=True)),
     }
     unknown = [name for name in args.configs if name not in configs]
     if unknown or args.reference not in args.configs:
@@ -80,6 +85,11 @@ def main() -> None:
         if kind == "near":  # 1.5 m short of the goal, at 0.5 m/s
             state = state.replace(positions=jax.numpy.asarray(np.asarray(state.goals) - 1.5 * heading, np.float32))
             velocity = 0.5 * velocity
+        if kind == "parked":  # every other robot parked on a point of the next one's straight way, at rest
+            pos, goals = np.array(state.positions), np.array(state.goals)
+            pos[1::2] = goals[1::2] = pos[0::2][: len(pos[1::2])] + 0.5 * (goals[0::2] - pos[0::2])[: len(pos[1::2])]
+            state = state.replace(positions=jax.numpy.asarray(pos, np.float32), goals=jax.numpy.asarray(goals, np.float32))
+            velocity[1::2] = 0.0
         prior = np.asarray(state.positions)[:, None] + velocity[:, None] * world.dt * np.arange(world.horizon)[None, :, None]
         s = state.replace(velocities=jax.numpy.asarray(velocity), prior_path=jax.numpy.asarray(prior, np.float32),
                           prior_mask=jax.numpy.ones(robots, bool))

@@ -39,6 +39,11 @@ CELLS = (("t1_empty_6", "empty, 6 robots"), ("t1_empty_9", "empty, 9 robots"), (
          ("t1_empty_15", "empty, 15 robots"), ("t3_empty_10", "10 robots, empty"), ("t3_simple_10", "10 robots, simple"),
          ("t3_spheres_sparse_10", "10 robots, spheres_sparse"), ("t3_spheres_10", "10 robots, spheres"))
 
+# the walk-in constant-velocity folders of the planner as it is and of its opt-ins: (row label, folder)
+SMOOTH_WALK_RUNS = (("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
+                    ("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
+                    ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"))
+
 
 def _load(folder: Path, cell: str):
     f = folder / cell / "summary.json"
@@ -103,10 +108,8 @@ def missed(tables: Path) -> list[str]:
     still on its way), with and without the side step."""
     from diagnose import ARRIVAL_KINDS, missed_arrivals
 
-    runs = (("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
-            ("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
-            ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"), ("sharp", "safety_on_k16_ucy_walk"),
-            ("sharp, side step off", "safety_on_k16_ucy_walk_sidestepoff"))
+    runs = SMOOTH_WALK_RUNS + (("sharp", "safety_on_k16_ucy_walk"),
+                               ("sharp, side step off", "safety_on_k16_ucy_walk_sidestepoff"))
     lines = ["| cell | run | all arrived | robots not arrived | " + " | ".join(ARRIVAL_KINDS) + " |",
              "|---|---|---:|---:|" + "---:|" * len(ARRIVAL_KINDS)]
     for cell, label in CELLS:
@@ -127,9 +130,7 @@ def crawls(tables: Path) -> list[str]:
     constant velocity, the planner as it is and with the opt-ins."""
     from diagnose import STALL_KINDS, stalls
 
-    runs = (("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
-            ("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
-            ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"))
+    runs = SMOOTH_WALK_RUNS
     lines = ["| cell | run | crawl steps | " + " | ".join(STALL_KINDS) + " | missing, held up |",
              "|---|---|---:|" + "---:|" * (len(STALL_KINDS) + 1)]
     for cell, label in CELLS:

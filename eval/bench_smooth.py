@@ -24,7 +24,12 @@ moving near --out eval/results/bench_finish.json``; the goal relief's and the fi
 ``SamplerConfig.parked_yield``): ``--configs smooth "parked yield on" --reference smooth --states
 moving parked --out eval/results/bench_parked_yield.json``, where in the state ``parked`` every
 other robot stands at rest on its goal, half-way along the straight way of the robot before it
-(whose goal stays as drawn). Run it alone on the machine.
+(whose goal stays as drawn); both opt-ins together (``goal relief and parked yield on``, as ``mrrd-jax
+eval --goal-relief on --parked-yield on`` sets them): ``--configs smooth "goal relief and parked yield on"
+--reference smooth --states moving near parked --out eval/results/bench_relief_yield.json``. Run it alone
+on the machine. The timed calls take turns between the configs (call i of every config, then call i + 1),
+so a process that runs slower for a while slows every config alike (since December 2026; the files
+written before timed each config's calls in one block).
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--configs", nargs="+", default=["sharp", "smooth"],
                     help="rows to time: smooth, sharp, smooth, no join term, finish off, goal relief on, "
-                         "finish reach 0.5, parked yield on")
+                         "finish reach 0.5, parked yield on, goal relief and parked yield on")
     ap.add_argument("--reference", default="sharp", help="the row the ratios are taken to (one of --configs)")
     ap.add_argument("--states", nargs="+", default=["moving"], choices=("moving", "near", "parked"))
     ap.add_argument("--out", default=str(common.RESULTS / "bench_smooth.json"))
@@ -69,6 +74,8 @@ def main() -> None:
             base.sampler, goal_relief=base.safety.human_margin)),
         "finish reach 0.5": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, finish_reach=0.5)),
         "parked yield on": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, parked_yield=True)),
+        "goal relief and parked yield on": dataclasses.replace(base, sampler=dataclasses.replace(
+            base.sampler, goal_relief=base.safety.human_margin, parked_yield=True)),
     }
     unknown = [name for name in args.configs if name not in configs]
     if unknown or args.reference not in args.configs:
@@ -93,18 +100,27 @@ def main() -> None:
         prior = np.asarray(state.positions)[:, None] + velocity[:, None] * world.dt * np.arange(world.horizon)[None, :, None]
         s = state.replace(velocities=jax.numpy.asarray(velocity), prior_path=jax.numpy.asarray(prior, np.float32),
                           prior_mask=jax.numpy.ones(robots, bool))
+        compile_s, times, expansions = {}, {name: [] for name in configs}, {name: [] for name in configs}
         for name, config in configs.items():
             t0 = time.perf_counter()
             jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(0), config=config).paths)
-            compile_s = time.perf_counter() - t0
-            times = []
-            for i in range(args.repeats):
+            compile_s[name] = time.perf_counter() - t0
+        # the repeats take turns between the configs: timed one config after the other, a process could
+        # run all of one config's calls 1.5x slower than another's (measured: the same config timed first
+        # or later gave 0.095 or 0.14 s), which the ratios then read as the config's cost
+        for i in range(args.repeats):
+            for name, config in configs.items():
                 t0 = time.perf_counter()
-                jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(100 + i), config=config).paths)
-                times.append(time.perf_counter() - t0)
-            row = {"robots": robots, "humans": 24, "state": kind, "config": name, "first_call_s": round(compile_s, 3),
-                   "median_s": float(np.median(times)), "mean_s": float(np.mean(times)),
-                   "p90_s": float(np.percentile(times, 90)), "repeats": args.repeats}
+                plan = plan_segment(s, planner, key=jax.random.PRNGKey(100 + i), config=config)
+                jax.block_until_ready(plan.paths)
+                times[name].append(time.perf_counter() - t0)
+                expansions[name].append(int(plan.expansions))  # search steps: the calls' cost comes in steps
+        for name in configs:
+            row = {"robots": robots, "humans": 24, "state": kind, "config": name,
+                   "first_call_s": round(compile_s[name], 3),
+                   "median_s": float(np.median(times[name])), "mean_s": float(np.mean(times[name])),
+                   "p90_s": float(np.percentile(times[name], 90)), "repeats": args.repeats,
+                   "expansions_mean": float(np.mean(expansions[name]))}
             rows.append(row)
             print(row, file=sys.stderr, flush=True)
     ratios = {}

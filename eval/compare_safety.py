@@ -7,8 +7,9 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 * ``mrrd/<predictor>/safety_on_k16_<crowd>/`` for perfect and constant-velocity prediction, UCY
   replay and the reactive social-force crowd, the sharp motion (``--motion sharp``; the UCY ones,
   with the recorded entry, ran before the final approach and the side step existed; the
-  social-force ones beside ``..._smooth``, the planner as it is, ``..._sidestepoff``, without the
-  side step, and ``..._finishoff``, without either);
+  social-force ones beside ``..._smooth``, the planner as it is, ``..._smooth_relief_yield``, with
+  ``--goal-relief on --parked-yield on``, ``..._sidestepoff``, without the side step, and
+  ``..._finishoff``, without either);
 * ``orca/perfect/ucy/`` (ORCA ignores the predictor; same UCY trials, every walker kept);
 * ``mrrd/perfect/safety_off_k16_ucy/`` (MRRD without the layer on the same trials);
 * ``mrrd/<predictor>/`` (the earlier runs without the layer, 24 human slots: the later walkers of
@@ -20,7 +21,7 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
   side step and the final approach on), ``..._walk`` (the sharp motion), ``..._sidestepoff`` (sharp,
   the layer before its side step) and ``..._finishoff`` (sharp, before both); ``..._smooth_relief`` is the
   planner as it is with ``--goal-relief on`` (SamplerConfig.goal_relief, opt-in), ``..._smooth_yield`` with
-  ``--parked-yield on`` (SamplerConfig.parked_yield, opt-in).
+  ``--parked-yield on`` (SamplerConfig.parked_yield, opt-in), ``..._smooth_relief_yield`` with both.
 
 and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
 R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
@@ -40,7 +41,8 @@ CELLS = (("t1_empty_6", "empty, 6 robots"), ("t1_empty_9", "empty, 9 robots"), (
          ("t3_spheres_sparse_10", "10 robots, spheres_sparse"), ("t3_spheres_10", "10 robots, spheres"))
 
 # the walk-in constant-velocity folders of the planner as it is and of its opt-ins: (row label, folder)
-SMOOTH_WALK_RUNS = (("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
+SMOOTH_WALK_RUNS = (("smooth, goal relief and parked yield on", "safety_on_k16_ucy_walk_smooth_relief_yield"),
+                    ("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
                     ("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
                     ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"))
 
@@ -63,7 +65,9 @@ def table(tables: Path, crowd: str) -> list[str]:
         runs = []
         for predictor in ("constant_velocity", "perfect"):
             name = predictor.replace("_", " ")
-            runs += [(f"(parked yield on) MRRD + layer, {name}",
+            runs += [(f"(goal relief and parked yield on) MRRD + layer, {name}",
+                      tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief_yield"),
+                     (f"(parked yield on) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_yield"),
                      (f"(goal relief on) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief"),
@@ -80,6 +84,9 @@ def table(tables: Path, crowd: str) -> list[str]:
     if crowd == "social_force":
         runs = [(f"MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / "safety_on_k16_social_force_smooth")
                 for p in ("constant_velocity", "perfect")]
+        runs += [(f"(goal relief and parked yield on) MRRD + layer, {p.replace('_', ' ')}",
+                  tables / "mrrd" / p / "safety_on_k16_social_force_smooth_relief_yield")
+                 for p in ("constant_velocity", "perfect")]
         runs += [(f"(sharp motion) MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / "safety_on_k16_social_force")
                  for p in ("constant_velocity", "perfect")]
         runs += [(f"(sharp, {what}) MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / f"safety_on_k16_social_force{suffix}")
@@ -110,18 +117,26 @@ def missed(tables: Path) -> list[str]:
 
     runs = SMOOTH_WALK_RUNS + (("sharp", "safety_on_k16_ucy_walk"),
                                ("sharp, side step off", "safety_on_k16_ucy_walk_sidestepoff"))
-    lines = ["| cell | run | all arrived | robots not arrived | " + " | ".join(ARRIVAL_KINDS) + " |",
-             "|---|---|---:|---:|" + "---:|" * len(ARRIVAL_KINDS)]
+    lines = ["| cell | run | all arrived | robots not arrived | " + " | ".join(ARRIVAL_KINDS)
+             + " | all arrived or only goals taken missing |",
+             "|---|---|---:|---:|" + "---:|" * (len(ARRIVAL_KINDS) + 1)]
     for cell, label in CELLS:
         for name, variant in runs:
             folder = tables / "mrrd" / "constant_velocity" / variant
             s = _load(folder, cell)
             if s is None or not (folder / cell / "trials.npz").exists():
-                lines.append(f"| {label} | {name} | - | - | " + " | ".join("-" for _ in ARRIVAL_KINDS) + " |")
+                lines.append(f"| {label} | {name} | - | - | " + " | ".join("-" for _ in ARRIVAL_KINDS) + " | - |")
                 continue
-            rows = missed_arrivals(folder / cell)["rows"]
+            found = missed_arrivals(folder / cell)
+            rows = found["rows"]
+            kinds: dict = {}
+            for r in rows:
+                kinds.setdefault(r["trial"], []).append(r["kind"])
+            only_taken = sum(all(k == "goal taken" for k in ks) for ks in kinds.values())
+            short = len(kinds)  # trials with a robot missing
             lines.append(f"| {label} | {name} | {_fmt(s, 'arrival')} | {len(rows)} | "
-                         + " | ".join(str(sum(r["kind"] == k for r in rows)) for k in ARRIVAL_KINDS) + " |")
+                         + " | ".join(str(sum(r["kind"] == k for r in rows)) for k in ARRIVAL_KINDS)
+                         + f" | {(found['trials'] - short + only_taken) / found['trials']:.2f} |")
     return lines
 
 
@@ -196,7 +211,8 @@ def main() -> None:
              "The first two rows run the planner as it is (the smooth motion, the final approach and the layer's "
              "side step on); '(sharp motion)' is `--motion sharp`, the motion before the smooth default; "
              "'(sharp, side step off)' also `--side-step off`, '(sharp, final approach off, side step off)' also "
-             "`--finish off`.",
+             "`--finish off`; '(goal relief and parked yield on)' is the planner as it is with `--goal-relief on "
+             "--parked-yield on`.",
              ""] + table(
                  tables, "social_force") + [
              "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
@@ -211,7 +227,9 @@ def main() -> None:
              "(SafetyConfig.side_step_speed = 0, the layer before it), 'final approach off' is `--finish off` "
              "(SamplerConfig.finish_speed = 0, the planner before the final approach existed); 'goal relief on' is "
              "`--goal-relief on` (near a robot's goal the guidance's human radius shrinks to each human's distance "
-             "from the goal, not below the layer's 0.55 m: SamplerConfig.goal_relief).", ""] + table(
+             "from the goal, not below the layer's 0.55 m: SamplerConfig.goal_relief); 'parked yield on' is `--parked-yield "
+             "on` (a robot parked at its goal steps aside for one that needs its place: SamplerConfig.parked_yield).",
+             ""] + table(
                  tables, "ucy_walk") + [
              "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: the smooth motion, side step "
              "and final approach on)", ""] + acceptance(tables, suffix="_smooth") + [
@@ -219,6 +237,8 @@ def main() -> None:
              "human_margin, 0.1 m)", ""] + acceptance(tables, suffix="_smooth_relief") + [
              "", "### The same, parked yield on (`--parked-yield on`: SamplerConfig.parked_yield; a '-' in the "
              "perfect column: not run)", ""] + acceptance(tables, suffix="_smooth_yield") + [
+             "", "### The same, goal relief and parked yield on (`--goal-relief on --parked-yield on`; a '-' in the "
+             "perfect column: not run)", ""] + acceptance(tables, suffix="_smooth_relief_yield") + [
              "", "### The same, sharp motion", ""] + acceptance(tables) + [
              "", "### The same, sharp motion, side step off", ""] + acceptance(tables, suffix="_sidestepoff") + [
              "", "### Why robots did not arrive (walk-in replay, constant velocity)", "",
@@ -226,7 +246,9 @@ def main() -> None:
              "closer to the goal than the clearance the layer keeps (0.55 m) minus the goal tolerance (0.2 m), so no "
              "place within the tolerance can be reached; 'walked away': the robot ended more than 1 m further from its "
              "goal than its closest approach (before the side step: pushed ahead of walkers coming at it); 'on its "
-             "way': neither.", ""] + missed(tables) + [
+             "way': neither. The last column counts a trial as arrived when every robot missing from it had its goal "
+             "taken (no place within the tolerance was reachable at the end): a bound on what the planner could "
+             "have done, not the metric.", ""] + missed(tables) + [
              "", "### What held up robots crawling mid-trip (walk-in replay, constant velocity)", "",
              "`python eval/diagnose.py stalls CELL` per cell: the steps at which a robot moved slower than 0.3 m/s "
              "after its first 5 steps, more than 0.5 m from its goal and before arriving, sorted by what stood there: "

@@ -105,9 +105,9 @@ def main() -> None:
             t0 = time.perf_counter()
             jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(0), config=config).paths)
             compile_s[name] = time.perf_counter() - t0
-        # the repeats take turns between the configs: timed one config after the other, a process could
-        # run all of one config's calls 1.5x slower than another's (measured: the same config timed first
-        # or later gave 0.095 or 0.14 s), which the ratios then read as the config's cost
+        # the repeats take turns between the configs: this machine's speed drifts over minutes (one config
+        # timed alone: 0.095 s per call in one run, 0.135-0.14 s in five runs 40 minutes later), and timed one config
+        # after the other the ratios read such a drift as the later config's cost
         for i in range(args.repeats):
             for name, config in configs.items():
                 t0 = time.perf_counter()

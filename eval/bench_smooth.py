@@ -28,8 +28,9 @@ other robot stands at rest on its goal, half-way along the straight way of the r
 eval --goal-relief on --parked-yield on`` sets them): ``--configs smooth "goal relief and parked yield on"
 --reference smooth --states moving near parked --out eval/results/bench_relief_yield.json``. Run it alone
 on the machine. The timed calls take turns between the configs (call i of every config, then call i + 1),
-so a process that runs slower for a while slows every config alike (since December 2026; the files
-written before timed each config's calls in one block).
+so a drift of the machine's speed slows every config alike (since December 2026; the files written
+before timed each config's calls in one block; the same commands rerun so wrote
+``bench_smooth_turns.json``, ``bench_parked_yield_turns.json`` and ``bench_goal_relief_turns.json``).
 """
 
 from __future__ import annotations

@@ -113,7 +113,7 @@ def missed(tables: Path) -> list[str]:
     in each cell sorted by ``eval/diagnose.py arrivals`` (goal taken by a human standing on it at
     the end / walked away, ending more than 1 m further from the goal than its closest approach /
     still on its way), with and without the side step."""
-    from diagnose import ARRIVAL_KINDS, missed_arrivals
+    from diagnose import ARRIVAL_KINDS, missed_arrivals, missing_by_trial, only_goals_taken
 
     runs = SMOOTH_WALK_RUNS + (("sharp", "safety_on_k16_ucy_walk"),
                                ("sharp, side step off", "safety_on_k16_ucy_walk_sidestepoff"))
@@ -129,14 +129,11 @@ def missed(tables: Path) -> list[str]:
                 continue
             found = missed_arrivals(folder / cell)
             rows = found["rows"]
-            kinds: dict = {}
-            for r in rows:
-                kinds.setdefault(r["trial"], []).append(r["kind"])
-            only_taken = sum(all(k == "goal taken" for k in ks) for ks in kinds.values())
-            short = len(kinds)  # trials with a robot missing
+            trials = missing_by_trial(rows)
+            bound = (found["trials"] - len(trials) + only_goals_taken(trials)) / found["trials"]
             lines.append(f"| {label} | {name} | {_fmt(s, 'arrival')} | {len(rows)} | "
                          + " | ".join(str(sum(r["kind"] == k for r in rows)) for k in ARRIVAL_KINDS)
-                         + f" | {(found['trials'] - short + only_taken) / found['trials']:.2f} |")
+                         + f" | {bound:.2f} |")
     return lines
 
 

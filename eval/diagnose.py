@@ -218,14 +218,24 @@ def arrivals(cell: Path) -> None:
         print(f"trial {r['trial']}: robot {r['robot']} {r['kind']}: final {r['final_m']:.2f} m from its goal "
               f"(closest {r['closest_m']:.2f} m), nearest human to the goal {r['human_to_goal_m']:.2f} m, "
               f"no-feasible horizons {r['no_feasible_horizons']}")
-    trials = {}
-    for r in rows:
-        trials.setdefault(r["trial"], []).append(r["kind"])
+    trials = missing_by_trial(rows)
     counts = {k: sum(r["kind"] == k for r in rows) for k in ARRIVAL_KINDS}
     print(f"{len(rows)} robots never arrived, in {len(trials)} of {missed['trials']} trials: "
           + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    print(f"trials whose only missing robots had their goal taken: "
-          f"{sum(all(k == 'goal taken' for k in kinds) for kinds in trials.values())}")
+    print(f"trials whose only missing robots had their goal taken: {only_goals_taken(trials)}")
+
+
+def missing_by_trial(rows: list[dict]) -> dict:
+    """:func:`missed_arrivals` rows -> {trial: [kind of each robot missing from it]}."""
+    trials: dict = {}
+    for r in rows:
+        trials.setdefault(r["trial"], []).append(r["kind"])
+    return trials
+
+
+def only_goals_taken(trials: dict) -> int:
+    """How many trials of :func:`missing_by_trial` miss only robots whose goal was taken."""
+    return sum(all(k == "goal taken" for k in kinds) for kinds in trials.values())
 
 
 STALL_SPEED = 0.3  # m/s: slower than this mid-trip is a crawl

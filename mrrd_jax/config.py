@@ -300,9 +300,10 @@ class SamplerConfig:
     #                             (without it that child is dropped: a parked robot only holds), and a parked robot
     #                             whose holding breaks one of its sphere constraints steps aside, sampling toward a
     #                             point escape_distance m to the side of the robot that needs its place
-    #                             (sampler.yield_points), and is pulled back by its goal next segment; among nodes with equally many collisions the search pops the one
-    #                             with the lower total urgency (the faster robots) first, so a robot that would crawl
-    #                             behind a parked one is let through instead
+    #                             (sampler.yield_points), and is pulled back by its goal next segment; among nodes
+    #                             with equally many collisions the search pops the one with the lower total urgency
+    #                             (the faster robots) first, so a robot that would crawl behind a parked one is let
+    #                             through instead
 
     @property
     def finish_pace(self) -> float:

@@ -450,6 +450,14 @@ def held_paths(chosen: jax.Array, hold: jax.Array, *, at_goal, hold_hit, any_fea
     return jnp.where(holding[:, None, None], hold, chosen)
 
 
+ASIDE_INSET = 0.5  # m: a point a robot steps aside to stays this far inside the workspace bounds
+
+
+def inside_workspace(points: jax.Array, world_map: Map) -> jax.Array:
+    """(..., 2) m points clipped to ASIDE_INSET m inside the workspace bounds (escape and yield points)."""
+    return jnp.clip(points, world_map.bounds[:2] + ASIDE_INSET, world_map.bounds[2:] - ASIDE_INSET)
+
+
 def yielding_robots(hold: jax.Array, query: RobotQuery, parked: jax.Array, cfg: SamplerConfig) -> jax.Array:
     """(N,) bool: parked robots (``parked`` (N,) bool, at the goal and active) whose held position
     ``hold`` (N, H, 2) m breaks one of their sphere constraints (SamplerConfig.parked_yield: the
@@ -474,9 +482,8 @@ def yield_points(query: RobotQuery, distance: float, world_map: Map) -> jax.Arra
     length = jnp.linalg.norm(approach, axis=-1, keepdims=True)
     unit = jnp.where(length > 1e-3, approach / jnp.maximum(length, 1e-3), jnp.array([1.0, 0.0], approach.dtype))
     normal = jnp.stack([-unit[:, 1], unit[:, 0]], axis=-1)  # (N, 2), +90 degrees
-    lo, hi = world_map.bounds[:2] + 0.5, world_map.bounds[2:] - 0.5
-    left = jnp.clip(query.start + distance * normal, lo, hi)
-    right = jnp.clip(query.start - distance * normal, lo, hi)
+    left = inside_workspace(query.start + distance * normal, world_map)
+    right = inside_workspace(query.start - distance * normal, world_map)
     room_left, room_right = sdf(world_map, left), sdf(world_map, right)
     return jnp.where((room_right > room_left)[:, None], right, left)
 
@@ -505,9 +512,7 @@ def escape_points(start: jax.Array, scene: SceneInputs, distance: float, world_m
         normal = jnp.where(speed > 1e-6, jnp.stack([-v[1], v[0]]) / jnp.maximum(speed, 1e-6), away)
         side = jnp.where(jnp.dot(away, normal) < 0, -1.0, 1.0)
         unit = side * normal / jnp.maximum(jnp.linalg.norm(normal), 1e-6)
-        point = s + distance * unit
-        lo, hi = world_map.bounds[:2] + 0.5, world_map.bounds[2:] - 0.5
-        point = jnp.clip(point, lo, hi)
+        point = inside_workspace(s + distance * unit, world_map)
         return jnp.where(jnp.isfinite(d[j, t]), point, s)
 
     return jax.vmap(one)(start)

@@ -24,7 +24,8 @@ missing robots had their goal taken. ``stalls`` counts the steps at which a robo
 than 0.3 m/s) mid-trip (after its first 5 steps, more than 0.5 m from its goal, not yet arrived)
 and sorts them: a robot already parked at its goal stands ahead of it (within 2 m along the
 direction to its goal and 0.6 m across it), else a present human within 1 m, else neither; with
-the robots that never arrived and crawled at least 2 s with a parked robot ahead.
+the robots that never arrived and crawled at least 2 s with a parked robot ahead, and how many crawl
+steps of each kind the safety layer changed (the others are the plan's own pace).
 ``sample-acceleration`` draws 12 robots x B
 samples with random start velocities (1 m/s, heading within ~0.5 rad of the goal direction),
 with and without the smoother, and prints |acc| at the first waypoints.
@@ -250,7 +251,8 @@ def stalls(cell: Path) -> dict:
     """Mid-trip crawl steps of a finished eval folder, sorted into STALL_KINDS (see the module
     docstring): ``steps`` {kind: count}, ``moving_steps`` (mid-trip steps counted at all), and
     ``blocked_missed`` (trial, robot, crawl steps with a parked robot ahead) of the robots that never
-    arrived and crawled at least 2 s so."""
+    arrived and crawled at least 2 s so, and ``layer_adjusted`` {kind: count} of the crawl steps the
+    safety layer changed (None for a folder that predates ``safety_adjusted``)."""
     world = recorded_world(cell)
     d = np.load(cell / "trials.npz")
     pos, goals, mask, arrival = d["positions"], d["goals"], d["robot_mask"], d["arrival_step"]
@@ -264,7 +266,9 @@ def stalls(cell: Path) -> dict:
     moving = mask[:, :, None] & (step >= STALL_SKIP) & (dist > STALL_GOAL) & (step < arrived_by[:, :, None])
     crawl = moving & (speed < STALL_SPEED)
     heading = to_goal / np.maximum(dist, 1e-9)[..., None]
+    adjusted = d["safety_adjusted"] if "safety_adjusted" in d.files else None  # (T, N, S-1): the layer moved it
     counts = dict.fromkeys(STALL_KINDS, 0)
+    by_layer = dict.fromkeys(STALL_KINDS, 0)
     blocked_missed = []
     for t, i in zip(*np.nonzero(crawl.any(axis=2))):
         ks = np.nonzero(crawl[t, i])[0]
@@ -277,13 +281,14 @@ def stalls(cell: Path) -> dict:
         blocked = ahead.any(axis=1)
         near = np.linalg.norm(hp[t][:, ks] - pos[t, i, ks][None], axis=-1)  # (M, k)
         human = (np.where(present[t][:, ks], near, np.inf) < HUMAN_NEAR).any(axis=0) & ~blocked
-        counts[STALL_KINDS[0]] += int(blocked.sum())
-        counts[STALL_KINDS[1]] += int(human.sum())
-        counts[STALL_KINDS[2]] += int((~blocked & ~human).sum())
+        layer = np.zeros(len(ks), bool) if adjusted is None else adjusted[t, i, ks]
+        for kind, sel in zip(STALL_KINDS, (blocked, human, ~blocked & ~human)):
+            counts[kind] += int(sel.sum())
+            by_layer[kind] += int((sel & layer).sum())
         if arrival[t, i] < 0 and blocked.sum() * world.dt >= 2.0:
             blocked_missed.append({"trial": int(t), "robot": int(i), "blocked_steps": int(blocked.sum())})
     return {"steps": counts, "moving_steps": int(moving.sum()), "blocked_missed": blocked_missed,
-            "trials": int(n_trials), "dt": world.dt}
+            "layer_adjusted": None if adjusted is None else by_layer, "trials": int(n_trials), "dt": world.dt}
 
 
 def print_stalls(cell: Path) -> None:
@@ -291,6 +296,9 @@ def print_stalls(cell: Path) -> None:
     crawling = sum(st["steps"].values())
     print(f"{crawling} of {st['moving_steps']} mid-trip robot steps crawl (< {STALL_SPEED} m/s): "
           + ", ".join(f"{k} {v} ({v / max(crawling, 1):.0%})" for k, v in st["steps"].items()))
+    if st["layer_adjusted"] is not None:  # the rest of each kind is the plan's own pace
+        print("of them moved by the safety layer: " + ", ".join(
+            f"{k} {v} ({v / max(st['steps'][k], 1):.0%})" for k, v in st["layer_adjusted"].items()))
     for r in st["blocked_missed"]:
         print(f"trial {r['trial']}: robot {r['robot']} never arrived and crawled "
               f"{r['blocked_steps'] * st['dt']:.1f} s with a parked robot ahead")

@@ -503,7 +503,15 @@ def test_diagnose_sorts_mid_trip_crawls_by_what_stands_ahead(tmp_path, monkeypat
              arrival_step=np.array([[0, -1, -1, -1, -1]], np.int32), human_positions=humans,
              human_present=np.ones((1, 1, steps), bool))
     (tmp_path / "summary.json").write_text(json.dumps({"config": {"world": dataclasses.asdict(WorldConfig())}}))
+    assert stalls(tmp_path)["layer_adjusted"] is None  # a folder from before safety_adjusted was recorded
+    adjusted = np.zeros((1, 5, steps - 1), bool)
+    adjusted[0, 2, 10:20] = True  # the layer moved robot 2 (beside the human) for 10 of its crawl steps
+    adjusted[0, 2, :5] = True  # and in its first 5 steps, which are no crawl
+    with np.load(tmp_path / "trials.npz") as d:
+        arrays = dict(d)
+    np.savez(tmp_path / "trials.npz", **arrays, safety_adjusted=adjusted)
     st = stalls(tmp_path)
+    assert st["layer_adjusted"] == {"parked robot ahead": 0, "human within 1 m": 10, "neither": 0}
     waits = steps - 1 - 20  # robot 1's steps k -> k+1 from step 20 on
     idle = steps - 1 - 5  # robots 2 and 3: every step after the first 5
     assert st["steps"] == {"parked robot ahead": waits, "human within 1 m": idle, "neither": idle}

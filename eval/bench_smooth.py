@@ -26,7 +26,10 @@ moving parked --out eval/results/bench_parked_yield.json``, where in the state `
 other robot stands at rest on its goal, half-way along the straight way of the robot before it
 (whose goal stays as drawn); both opt-ins together (``goal relief and parked yield on``, as ``mrrd-jax
 eval --goal-relief on --parked-yield on`` sets them): ``--configs smooth "goal relief and parked yield on"
---reference smooth --states moving near parked --out eval/results/bench_relief_yield.json``. Run it alone
+--reference smooth --states moving near parked --out eval/results/bench_relief_yield.json``; the continuous
+motion's (``continuous``: :func:`mrrd_jax.config.continuous_motion` planned with the velocity-context model
+``mrrd_jax.planner.VELOCITY_MODEL``, as ``mrrd-jax eval --motion continuous``): ``--configs smooth continuous
+--reference smooth --states moving near parked --out eval/results/bench_continuous.json``. Run it alone
 on the machine. The timed calls take turns between the configs (call i of every config, then call i + 1),
 so a drift of the machine's speed slows every config alike (since December 2026; the files written
 before timed each config's calls in one block; the same commands rerun so wrote
@@ -49,7 +52,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--configs", nargs="+", default=["sharp", "smooth"],
                     help="rows to time: smooth, sharp, smooth, no join term, finish off, goal relief on, "
-                         "finish reach 0.5, parked yield on, goal relief and parked yield on")
+                         "finish reach 0.5, parked yield on, goal relief and parked yield on, continuous")
     ap.add_argument("--reference", default="sharp", help="the row the ratios are taken to (one of --configs)")
     ap.add_argument("--states", nargs="+", default=["moving"], choices=("moving", "near", "parked"))
     ap.add_argument("--out", default=str(common.RESULTS / "bench_smooth.json"))
@@ -60,11 +63,12 @@ def main() -> None:
     import numpy as np
 
     from bench_cbs import make_trial
-    from mrrd_jax.config import PlanConfig, WorldConfig, sharp_motion
+    from mrrd_jax.config import PlanConfig, WorldConfig, continuous_motion, sharp_motion
+    from mrrd_jax.planner import VELOCITY_MODEL, load_planner
     from mrrd_jax.segment import default_planner, plan_segment
 
     world = WorldConfig()
-    planner = default_planner()
+    bundled = default_planner()
     base = PlanConfig()
     configs = {
         "smooth": base,
@@ -77,7 +81,10 @@ def main() -> None:
         "parked yield on": dataclasses.replace(base, sampler=dataclasses.replace(base.sampler, parked_yield=True)),
         "goal relief and parked yield on": dataclasses.replace(base, sampler=dataclasses.replace(
             base.sampler, goal_relief=base.safety.human_margin, parked_yield=True)),
+        "continuous": continuous_motion(base),  # planned with the velocity-context model (below)
     }
+    planners = {name: load_planner(VELOCITY_MODEL) if name == "continuous" and name in args.configs else bundled
+                for name in configs}
     unknown = [name for name in args.configs if name not in configs]
     if unknown or args.reference not in args.configs:
         raise SystemExit(f"--configs: {unknown or f'--reference {args.reference} missing'}; choose from "
@@ -104,7 +111,7 @@ def main() -> None:
         compile_s, times, expansions = {}, {name: [] for name in configs}, {name: [] for name in configs}
         for name, config in configs.items():
             t0 = time.perf_counter()
-            jax.block_until_ready(plan_segment(s, planner, key=jax.random.PRNGKey(0), config=config).paths)
+            jax.block_until_ready(plan_segment(s, planners[name], key=jax.random.PRNGKey(0), config=config).paths)
             compile_s[name] = time.perf_counter() - t0
         # the repeats take turns between the configs: this machine's speed drifts over minutes (one config
         # timed alone: 0.095 s per call in one run, 0.135-0.14 s in five runs 40 minutes later), and timed one config
@@ -112,7 +119,7 @@ def main() -> None:
         for i in range(args.repeats):
             for name, config in configs.items():
                 t0 = time.perf_counter()
-                plan = plan_segment(s, planner, key=jax.random.PRNGKey(100 + i), config=config)
+                plan = plan_segment(s, planners[name], key=jax.random.PRNGKey(100 + i), config=config)
                 jax.block_until_ready(plan.paths)
                 times[name].append(time.perf_counter() - t0)
                 expansions[name].append(int(plan.expansions))  # search steps: the calls' cost comes in steps

@@ -40,9 +40,10 @@ def machine_with_load(info: dict) -> dict:
     return {**info, "loadavg_before": info.get("load_average_at_start"), "loadavg_after": load_average()}
 
 
-def run_cell(opt, folder_name: str, keep: str | None, config=None) -> tuple[dict, list | None, list | None]:
+def run_cell(opt, folder_name: str, keep: str | None, config=None, planner=None) -> tuple[dict, list | None, list | None]:
     """One tuning cell: ``run_eval(opt)`` in ``keep/folder_name`` (kept, resumable) or a temporary
-    folder; returns (summary, 1-minute-load triple before, after)."""
+    folder, planned by ``planner`` (None: the bundled model); returns (summary, 1-minute-load
+    triple before, after)."""
     import tempfile
 
     from mrrd_jax.evaluation import run_eval
@@ -50,7 +51,7 @@ def run_cell(opt, folder_name: str, keep: str | None, config=None) -> tuple[dict
     with tempfile.TemporaryDirectory() as tmp:
         cell = (Path(keep) if keep else Path(tmp)) / folder_name
         before = load_average()
-        summary = run_eval(opt, cell, config=config, progress=False)
+        summary = run_eval(opt, cell, config=config, progress=False, planner=planner)
         return summary, before, load_average()
 
 

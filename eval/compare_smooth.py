@@ -6,7 +6,8 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 constant-velocity prediction:
 
 * walk-in replay (``--replay-entry walk``), the acceptance tables: ``mrrd/<predictor>/safety_on_k16_ucy_walk_smooth/``
-  (the planner as it is), ``mrrd/<predictor>/safety_on_k16_ucy_walk/`` (the same cells and trials with
+  (the planner as it is), ``mrrd/<predictor>/safety_on_k16_ucy_walk_continuous/`` (``--motion continuous``:
+  the velocity-context model), ``mrrd/<predictor>/safety_on_k16_ucy_walk/`` (the same cells and trials with
   ``--motion sharp``, :func:`mrrd_jax.config.sharp_motion`, the motion before) and ``orca/perfect/ucy_walk/``,
   with issue 14's acceptance checked cell by cell (Acc <= 0.25 m/s^2 and <= ORCA's, p99 <= 3 m/s^2, max
   speed <= 1.8 m/s; R-H and SR no worse than the sharp motion's by more than 0.02, GR no more than
@@ -77,19 +78,25 @@ def table(runs, cells=CELLS) -> list[str]:
     return lines
 
 
+SMOOTH, CONTINUOUS = "smooth (default)", "continuous"
+
+
 def walk_runs(tables: Path, predictor: str):
     mrrd = tables / "mrrd" / predictor
-    return (("smooth (default)", mrrd / "safety_on_k16_ucy_walk_smooth"), ("sharp", mrrd / "safety_on_k16_ucy_walk"),
-            ("ORCA", tables / "orca" / "perfect" / "ucy_walk"))
+    return ((SMOOTH, mrrd / "safety_on_k16_ucy_walk_smooth"),
+            (CONTINUOUS, mrrd / "safety_on_k16_ucy_walk_continuous"),
+            ("sharp", mrrd / "safety_on_k16_ucy_walk"), ("ORCA", tables / "orca" / "perfect" / "ucy_walk"))
 
 
 def _yes(text: str, ok: bool) -> str:
     return f"{text} {'yes' if ok else '**no**'}"
 
 
-def acceptance(tables: Path, predictor: str) -> tuple[list[str], dict]:
-    """Issue 14's targets per cell on the walk-in replay; (table lines, {target: cells met})."""
-    (_, smooth_dir), (_, sharp_dir), (_, orca_dir) = walk_runs(tables, predictor)
+def acceptance(tables: Path, predictor: str, run: str = SMOOTH) -> tuple[list[str], dict]:
+    """Issue 14's targets per cell on the walk-in replay for ``run`` (SMOOTH or CONTINUOUS), against the
+    sharp motion (before issue 14) and ORCA; (table lines, {target: cells met})."""
+    folders = dict(walk_runs(tables, predictor))
+    smooth_dir, sharp_dir, orca_dir = folders[run], folders["sharp"], folders["ORCA"]
     targets = ("Acc <= 0.25", "Acc <= ORCA's", "p99 <= 3", "max speed <= 1.8", "R-H within 0.02",
                "SR within 0.02", "GR within 0.02")
     met = dict.fromkeys(targets, 0)
@@ -167,7 +174,10 @@ def main() -> None:
             "smooth (default): the planner as it is (mrrd_jax.config: Whittaker smoothing 50, warm start from the "
             "previous plan, samples retimed to start at the robot's speed, a gentle return after the safety layer "
             "moved a robot, the layer's 1.8 m/s); sharp: the same "
-            "trials with `--motion sharp` (`mrrd_jax.config.sharp_motion`, the motion before December 2026). "
+            "trials with `--motion sharp` (`mrrd_jax.config.sharp_motion`, the motion before December 2026); "
+            "continuous: the same trials with `--motion continuous` (the bundled velocity-context model "
+            "`mrrd_jax/assets/model_velocity`, whose samples continue the robot's velocity, and the finish's "
+            "pass-by rule; `mrrd_jax.config.continuous_motion`). "
             "Acc: mean |a| in m/s^2 (the humans' own: "
             f"{HUMANS_ACC}); Acc/step: mean |v_(t+1) - v_t| per step, the paper's code convention (the paper "
             f"reports {PAPER_ACC_STEP}); p99: 99th percentile of per-step |a| (per trial, then the mean); max speed: "
@@ -177,12 +187,13 @@ def main() -> None:
     text += ["## Walk-in replay (`--replay-entry walk`): issue 14's acceptance tables", ""]
     for predictor in ("perfect", "constant_velocity"):
         text += [f"### {predictor.replace('_', ' ')} prediction", ""] + table(walk_runs(tables, predictor)) + [""]
-        lines, met = acceptance(tables, predictor)
-        text += [f"Issue 14's targets, {predictor.replace('_', ' ')} prediction (smooth against sharp and ORCA; "
-                 "within 0.02: R-H no more than 0.02 above the sharp motion's, SR no more than 0.02 below, GR no "
-                 "more than 0.02 m above):", ""] + lines + ["",
-                 "Cells meeting each target (of the cells run): " + ", ".join(f"{k}: {v}" for k, v in met.items()) + ".",
-                 ""]
+        for run in (SMOOTH, CONTINUOUS):
+            lines, met = acceptance(tables, predictor, run)
+            text += [f"Issue 14's targets, {predictor.replace('_', ' ')} prediction ({run} against sharp and ORCA; "
+                     "within 0.02: R-H no more than 0.02 above the sharp motion's, SR no more than 0.02 below, GR no "
+                     "more than 0.02 m above):", ""] + lines + ["",
+                     "Cells meeting each target (of the cells run): " + ", ".join(f"{k}: {v}" for k, v in met.items())
+                     + ".", ""]
     text += floor_section(tables)
     text += ["## Reactive social-force crowd (`--crowd social_force`)", "",
              "The humans react to the robots inside the rollout; there is no ORCA row (ORCA runs the precomputed, "

@@ -5,7 +5,8 @@
     python eval/diagnose.py acceleration-floor CELL ... [--out F]  # Acc = speed floor + excess
     python eval/diagnose.py arrivals CELL         # why each robot that never arrived did not
     python eval/diagnose.py stalls CELL           # what stands ahead of robots crawling mid-trip
-    python eval/diagnose.py sample-acceleration   # |acc| along fresh samples of the bundled model
+    python eval/diagnose.py sample-acceleration [--model DIR --out F]  # |acc| along fresh samples
+    python eval/diagnose.py window-acceleration [--data D]  # |acc| of the training windows at the join
 
 ``collisions`` prints, per trial with a robot-human collision, the first colliding (robot, human,
 step) at the waypoints (sub-step-only contacts are reported as such), the horizon and the robot's
@@ -27,8 +28,9 @@ direction to its goal and 0.6 m across it), else a present human within 1 m, els
 the robots that never arrived and crawled at least 2 s with a parked robot ahead, and how many crawl
 steps of each kind the safety layer changed (the others are the plan's own pace).
 ``sample-acceleration`` draws 12 robots x B
-samples with random start velocities (1 m/s, heading within ~0.5 rad of the goal direction),
-with and without the smoother, and prints |acc| at the first waypoints.
+samples at 1 m/s, heading off the goal direction by ~0.5 rad or straight at it, with the default
+sampler, without its smoother, and raw (no smoother, warm start or retiming), and prints |acc|
+at the first waypoints (of the bundled model or ``--model DIR``).
 """
 
 from __future__ import annotations
@@ -304,49 +306,124 @@ def print_stalls(cell: Path) -> None:
               f"{r['blocked_steps'] * st['dt']:.1f} s with a parked robot ahead")
 
 
-def sample_acceleration(seed: int = 0) -> None:
+SAMPLE_STARTS = ("heading off by ~0.5 rad", "heading at the goal")
+SAMPLE_SAMPLERS = (("default", {}), ("no smoothing", {"smoothing": 0.0}),
+                   ("raw", {"smoothing": 0.0, "warm_start_weight": 0.0, "start_acceleration": 0.0}))
+
+
+def sample_acceleration(model: str | None = None, out: Path | None = None, seed: int = 0) -> list[dict]:
+    """Mean |acc| (m/s^2) centred at waypoints 1..6 and beyond, of fresh samples of a planner model.
+
+    12 robots at 1 m/s, 8 m from their goals on the empty map, no humans, B samples each (the
+    sampler's default). Two starts: the velocity's heading off the goal direction by N(0, 0.5)
+    rad (the model must turn) and pointing at the goal (a smooth continuation needs no
+    acceleration at the join). Three samplers: the default, the default without the smoother, and
+    raw (no smoother, no warm start, no start retiming: the model's own samples). Waypoint 1 is
+    the pinned velocity's, so the value centred there is the join's.
+    """
     import dataclasses
 
     import jax
     import jax.numpy as jnp
 
     from mrrd_jax.config import SamplerConfig
+    from mrrd_jax.planner import load_planner
     from mrrd_jax.sampler import SceneInputs, build_generate, make_query
-    from mrrd_jax.segment import default_planner
     from mrrd_jax.world.maps import get_map
 
-    planner = default_planner()
+    from common import machine_info, machine_with_load, write_json
+
+    machine = machine_info()  # at the start: its load is the load before
+    planner = load_planner(model)
     rng = np.random.default_rng(seed)
     n = 12
     start = rng.uniform(-5, 5, (n, 2)).astype(np.float32)
     heading = rng.uniform(0, 2 * np.pi, n)
     goal = (start + 8 * np.stack([np.cos(heading), np.sin(heading)], 1)).clip(-9, 9).astype(np.float32)
-    v_heading = heading + rng.normal(0, 0.5, n)
-    velocity = np.stack([np.cos(v_heading), np.sin(v_heading)], 1).astype(np.float32)
-    query = make_query(start, goal, velocity)
+    off = heading + rng.normal(0, 0.5, n)
+    to_goal = np.arctan2(goal[:, 1] - start[:, 1], goal[:, 0] - start[:, 0])
     scene = SceneInputs(humans=jnp.zeros((0, WORLD.horizon, 2)), human_mask=jnp.zeros((0, WORLD.horizon), bool),
                         world_map=get_map("empty"))
-    for label, changes in (("default", {}), ("no smoothing", {"smoothing": 0.0})):
-        cfg = dataclasses.replace(SamplerConfig(), **changes)
-        batch = jax.jit(build_generate(planner.graphdef, planner.config, cfg, WORLD))(
-            planner.params, jax.random.PRNGKey(1), query, scene)
-        p = np.asarray(batch.paths)
-        acc = np.linalg.norm(p[:, :, 2:] - 2 * p[:, :, 1:-1] + p[:, :, :-2], axis=-1) / WORLD.dt**2
-        mean = acc.mean(axis=(0, 1))
-        first = ", ".join(f"{a:.2f}" for a in mean[:6])
-        print(f"{label}: mean |acc| centred at waypoints 1..6: {first} m/s^2; later waypoints {mean[6:].mean():.3f}")
+    rows = []
+    for start_name, v_heading in zip(SAMPLE_STARTS, (off, to_goal)):
+        velocity = np.stack([np.cos(v_heading), np.sin(v_heading)], 1).astype(np.float32)
+        query = make_query(start, goal, velocity)
+        for label, changes in SAMPLE_SAMPLERS:
+            cfg = dataclasses.replace(SamplerConfig(), **changes)
+            batch = jax.jit(build_generate(planner.graphdef, planner.config, cfg, WORLD))(
+                planner.params, jax.random.PRNGKey(1), query, scene)
+            p = np.asarray(batch.paths)
+            acc = np.linalg.norm(p[:, :, 2:] - 2 * p[:, :, 1:-1] + p[:, :, :-2], axis=-1) / WORLD.dt**2
+            mean = acc.mean(axis=(0, 1))
+            rows.append({"start": start_name, "sampler": label, "overrides": changes,
+                         "acc_at_waypoints_1_to_6": [round(float(a), 3) for a in mean[:6]],
+                         "acc_later": round(float(mean[6:].mean()), 3)})
+            first = ", ".join(f"{a:.2f}" for a in mean[:6])
+            print(f"{start_name}, {label}: mean |acc| centred at waypoints 1..6: {first} m/s^2; "
+                  f"later waypoints {mean[6:].mean():.3f}")
+    if out is not None:
+        write_json(out, {"model": str(model) if model else "bundled", "seed": seed, "robots": n,
+                         "samples_per_robot": SamplerConfig().samples, "rows": rows,
+                         "command": f"python eval/diagnose.py sample-acceleration"
+                                    f"{' --model ' + str(model) if model else ''} --out {out}",
+                         "machine": machine_with_load(machine)})
+    return rows
+
+
+def window_acceleration(data: str, seed: int = 0, n: int = 20000) -> list[dict]:
+    """|acc| (m/s^2) of the planner's training windows at waypoints 1 (the join), 2 and later, binned by
+    the heading of their first step off the direction to their goal (walkers faster than 0.5 m/s):
+    how the humans the model learned from continue a velocity, against which ``sample-acceleration``
+    reads the model's samples."""
+    import jax
+
+    from mrrd_jax.config import TrainedModelConfig
+    from mrrd_jax.data.windows import sample_windows
+    from mrrd_jax.training_data import training_banks
+
+    cfg = TrainedModelConfig()
+    bank, _, _ = training_banks(data, horizon=cfg.model.horizon, u_max=cfg.model.u_max, extra=True)
+    w = sample_windows(jax.random.PRNGKey(seed), bank, n, cfg.model.horizon, cfg.model.u_max,
+                       float(np.deg2rad(cfg.train.max_turn_deg)), cfg.train.balance_urgency)
+    p, g, dt = np.asarray(w.paths), np.asarray(w.goals), WORLD.dt
+    v = (p[:, 1] - p[:, 0]) / dt
+    off = np.abs(np.angle(np.exp(1j * (np.arctan2(v[:, 1], v[:, 0])
+                                      - np.arctan2(g[:, 1] - p[:, 0, 1], g[:, 0] - p[:, 0, 0])))))
+    acc = np.linalg.norm(p[:, 2:] - 2 * p[:, 1:-1] + p[:, :-2], axis=-1) / dt**2
+    moving = np.linalg.norm(v, axis=1) > 0.5
+    rows = []
+    for lo, hi in ((0.0, 0.15), (0.15, 0.3), (0.3, 0.45), (0.45, 0.6), (0.6, 1.0), (1.0, np.pi + 0.01)):
+        sel = moving & (off >= lo) & (off < hi)
+        rows.append({"offset_rad": [lo, round(float(hi), 2)], "windows": int(sel.sum()),
+                     "acc_join": float(acc[sel, 0].mean()), "acc_next": float(acc[sel, 1].mean()),
+                     "acc_later": float(acc[sel, 5:].mean())})
+        print(f"heading off the goal by {lo:.2f}-{hi:.2f} rad: {sel.sum()} windows, |acc| at the join "
+              f"{acc[sel, 0].mean():.2f}, next {acc[sel, 1].mean():.2f}, later {acc[sel, 5:].mean():.2f} m/s^2")
+    return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=("collisions", "acceleration", "acceleration-floor", "arrivals", "stalls",
-                                     "sample-acceleration"))
+                                     "sample-acceleration", "window-acceleration"))
     ap.add_argument("cell", nargs="*", help="a finished eval folder (trials.jsonl and trials.npz); "
                                             "acceleration-floor takes several")
-    ap.add_argument("--out", default=None, help="acceleration-floor: also write the rows to this JSON file")
+    ap.add_argument("--out", default=None, help="acceleration-floor, sample-acceleration: also write the rows to "
+                                                "this JSON file")
+    ap.add_argument("--model", default=None, help="sample-acceleration: a planner directory (default: the bundled model)")
+    ap.add_argument("--data", default=None, help="window-acceleration: the ETH/UCY folder (default: MRRD_DATA or "
+                                                 "../shared/data/eth_ucy)")
     args = ap.parse_args()
+    if args.what == "window-acceleration":
+        from mrrd_jax.data.eth_ucy import find_data_root
+
+        root = find_data_root(args.data)
+        if root is None:
+            ap.error("window-acceleration: no ETH/UCY data folder found (pass --data)")
+        window_acceleration(str(root))
+        return
     if args.what == "sample-acceleration":
-        sample_acceleration()
+        sample_acceleration(args.model, None if args.out is None else Path(args.out))
         return
     if not args.cell or (len(args.cell) > 1 and args.what != "acceleration-floor"):
         wanted = "one or more eval folders" if args.what == "acceleration-floor" else "one eval folder"

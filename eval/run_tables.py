@@ -159,19 +159,22 @@ def machine_line(summaries: dict, loads: dict) -> str:
 
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
                  motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
-                 side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off") -> str:
+                 side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off",
+                 model: str | None = None) -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
     replay, None for the evaluation mix; ``motion``: the MRRD planners' --motion, named unless sharp (the
     motion of every table made before the smooth one became the default, named as they were then);
     ``replay_entry``: the --replay-entry of a replay, named unless recorded; ``finish``: the MRRD
     planners' --finish, named when off; ``side_step``: their --side-step, named when off; ``goal_relief``: their
-    --goal-relief, named ``_relief`` when on; ``parked_yield``: their --parked-yield, named ``_yield`` when on)."""
+    --goal-relief, named ``_relief`` when on; ``parked_yield``: their --parked-yield, named ``_yield`` when on;
+    ``model``: their --model, named by the directory's own name when given)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
         return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion in ("sharp", None) else f"_{motion}")
                 + ("" if finish == "on" else "_finishoff") + ("" if side_step == "on" else "_sidestepoff")
-                + ("_relief" if goal_relief == "on" else "") + ("_yield" if parked_yield == "on" else ""))
+                + ("_relief" if goal_relief == "on" else "") + ("_yield" if parked_yield == "on" else "")
+                + ("" if model is None else f"_{Path(model).name}"))
     return crowd
 
 
@@ -193,7 +196,8 @@ def crowd_description(crowd: str, scene: str | None, planner: str, replay_entry:
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
                   motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
-                  side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off") -> None:
+                  side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off",
+                  model: str | None = None) -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -215,12 +219,18 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                f"({execute * WorldConfig().dt:.1f} s), final approach {finish}"
                + (f", side step {side_step}" if (safety or "on") == "on" else "")
                + (", goal relief on" if goal_relief == "on" else "")
-               + (", parked robots yield" if parked_yield == "on" else "") + "." if planner.startswith("mrrd") else "")
+               + (", parked robots yield" if parked_yield == "on" else "")
+               + "." if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
-             + (("bundled model, default PlanConfig (the smooth motion)." if motion in ("smooth", None) else
-                 "bundled model, default PlanConfig with the sharp motion of the planner before December 2026 "
-                 "(--motion sharp, mrrd_jax.config.sharp_motion).")
+             + (("the bundled velocity-context model (`mrrd_jax/assets/model_velocity`)" if model is None else
+                 f"the model in `{model}`") + ", the smooth motion with the finish's pass-by rule (--motion "
+                "continuous, mrrd_jax.config.continuous_motion: SamplerConfig.finish_reach 0.5 m, finish_pass)."
+                if motion == "continuous" and planner.startswith("mrrd") else
+                (("bundled model, " if model is None else f"the model in `{model}`, ")
+                + ("default PlanConfig (the smooth motion)." if motion in ("smooth", None) else
+                 "default PlanConfig with the sharp motion of the planner before December 2026 "
+                 "(--motion sharp, mrrd_jax.config.sharp_motion)."))
                 if planner.startswith("mrrd") else
                 "the baseline's default configuration (recorded in each cell's summary.json).") + setting,
              "R-H and SR count robot-human collisions until the last robot arrives (the paper's window); "
@@ -275,6 +285,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     flags += "" if side_step == "on" or not planner.startswith("mrrd") else f" --side-step {side_step}"
     flags += "" if goal_relief == "off" or not planner.startswith("mrrd") else f" --goal-relief {goal_relief}"
     flags += "" if parked_yield == "off" or not planner.startswith("mrrd") else f" --parked-yield {parked_yield}"
+    flags += "" if model is None or not planner.startswith("mrrd") else f" --model {model}"
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -308,6 +319,8 @@ def main() -> None:
     ap.add_argument("--parked-yield", default="off", choices=("on", "off"),
                     help="MRRD planners' search lets a robot parked at its goal step aside (on: "
                          "SamplerConfig.parked_yield; folders end in _yield)")
+    ap.add_argument("--model", default=None, help="MRRD planners: a planner directory (default: the bundled model; "
+                                                  "folders end in _<its name>)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
@@ -324,13 +337,14 @@ def main() -> None:
         ap.error(f"--replay-entry sets how a replay's walkers enter (--crowd ucy); --crowd {args.crowd} replays none")
     try:
         variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, motion,
-                               args.replay_entry, args.finish, side_step, args.goal_relief, args.parked_yield)
+                               args.replay_entry, args.finish, side_step, args.goal_relief, args.parked_yield,
+                               args.model)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
     report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=motion,
                   replay_entry=args.replay_entry, finish=args.finish, side_step=side_step,
-                  goal_relief=args.goal_relief, parked_yield=args.parked_yield)
+                  goal_relief=args.goal_relief, parked_yield=args.parked_yield, model=args.model)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -346,7 +360,7 @@ def main() -> None:
                           planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene,
                           motion=args.motion, replay_entry=args.replay_entry, finish=args.finish,
                           side_step=args.side_step, goal_relief=args.goal_relief,
-                          parked_yield=args.parked_yield)
+                          parked_yield=args.parked_yield, model=args.model)
         load_before = common.load_average()
         t0 = time.perf_counter()
         try:

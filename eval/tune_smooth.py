@@ -2,7 +2,7 @@
 
     python eval/tune_smooth.py [--seed 1000] [--trials 20] [--robots 10] [--map empty]
                                [--predictor constant_velocity] [--safety on] [--replay-entry recorded|walk]
-                               [--variant NAME:SECTION.FIELD=VALUE,... ...] [--keep DIR]
+                               [--variant NAME:SECTION.FIELD=VALUE,... ...] [--keep DIR] [--model DIR]
                                [--out eval/results/tune_smooth.json]
 
 Each variant is a `run_eval` cell (UCY replay) with fields of the evaluation's default
@@ -11,7 +11,9 @@ PlanConfig overridden; SECTION is ``sampler`` (the default when omitted), ``safe
 timeline, SR, GR, all-arrived), T_P, and the smoothness figures: Acc (m/s^2), Acc per step in
 the paper's code convention (m/s), p99 per-step |a| (m/s^2), mean jerk (m/s^3) and the mean of
 per-trial maximum speeds (m/s), with the 1-minute load before and after each cell. Rows of the
-same (variant, predictor, robots, map, seed, safety) replace earlier ones in the output file.
+same (variant, predictor, robots, map, seed, safety, replay entry, model) replace earlier ones in
+the output file. ``--model DIR`` plans with another planner directory (a retrained model): its rows
+carry ``model`` (the directory as given), rows without it used the bundled model.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ def main() -> None:
                     help="how the replayed walkers enter (walk: from beyond the map's bounds; rows name it)")
     ap.add_argument("--keep", default=None, help="keep (and resume) each cell's run folder under this directory")
     ap.add_argument("--out", default=str(common.RESULTS / "tune_smooth.json"))
+    ap.add_argument("--model", default=None, help="planner directory to plan with (default: the bundled model)")
     args = ap.parse_args()
     if args.seed == 0:
         raise SystemExit("seed 0 is the evaluation seed: tune on another one")
@@ -79,20 +82,27 @@ def main() -> None:
     base = ev.eval_plan_config(opt)
     variants = [parse_variant(v, base) for v in args.variant]
     out = Path(args.out)
+    planner = None
+    if args.model is not None:
+        from mrrd_jax.planner import load_planner
+
+        planner = load_planner(args.model)
+    model_tag = "" if args.model is None else f"_{Path(args.model).name}"
     machine = common.machine_info()  # at the start: its load average is the load before
     for name, overrides in variants:
         config = apply(base, overrides)
         entry = "" if args.replay_entry == "recorded" else f"_{args.replay_entry}"
-        s, load_before, load_after = common.run_cell(opt, f"{args.predictor}_{args.map}_{args.robots}_{name}{entry}_s{args.seed}",
-                                                     args.keep, config)
+        s, load_before, load_after = common.run_cell(opt, f"{args.predictor}_{args.map}_{args.robots}_{name}{entry}{model_tag}"
+                                                     f"_s{args.seed}", args.keep, config, planner)
         row = {"variant": name, "overrides": overrides, "robots": args.robots, "predictor": args.predictor,
                "map": args.map, "seed": args.seed, "trials": args.trials, "safety": args.safety,
                **({} if args.replay_entry == "recorded" else {"replay_entry": args.replay_entry}),  # older rows: recorded
+               **({} if args.model is None else {"model": args.model}),  # rows without: the bundled model
                **{k: s.get(k) for k in FIGURES},
                "loadavg_start": load_before[0] if load_before else None,
                "loadavg_end": load_after[0] if load_after else None}
         print(json.dumps(row), flush=True)
-        common.upsert_row(out, row, ("variant", "predictor", "robots", "map", "seed", "safety", "replay_entry"),
+        common.upsert_row(out, row, ("variant", "predictor", "robots", "map", "seed", "safety", "replay_entry", "model"),
                           " ".join(sys.argv),
                           machine)
 

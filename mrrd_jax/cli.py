@@ -163,7 +163,9 @@ def _add_eval(sub) -> None:
     p.add_argument("--motion", default=None, choices=MOTIONS,
                    help="MRRD planners' motion: smooth (default; plans that continue the executed motion, a "
                         "walking pace, a gentle return after the safety layer) or sharp (the motion before "
-                        "December 2026: mrrd_jax.config.sharp_motion)")
+                        "December 2026: mrrd_jax.config.sharp_motion) or continuous (the smooth motion planned "
+                        "with the bundled velocity-context model, whose samples continue the robot's velocity: "
+                        "mrrd_jax.config.continuous_motion, mrrd_jax.planner.VELOCITY_MODEL)")
     p.add_argument("--finish", default="on", choices=("on", "off"),
                    help="the final approach: a plan that reaches the goal within its segment is driven at a "
                         "walking pace along its route and brakes at the goal (default on; off: the plan's own "
@@ -188,6 +190,9 @@ def _add_eval(sub) -> None:
                    help="--crowd ucy only: recorded (default): walkers appear and vanish where the recording "
                         "tracked them, often 2-3 m inside the map; walk: they walk in from the map's edge (or "
                         "an obstacle) and out again at their entry and exit velocities (same windows)")
+    p.add_argument("--model", default=None,
+                   help="MRRD planners: a planner directory to plan with (default: the bundled model; with "
+                        "--motion continuous the bundled velocity-context model), e.g. an export of `mrrd-jax train`")
     p.add_argument("--out", required=True, help="result folder; rerun with the same options to resume")
     p.add_argument("--no-progress", action="store_true")
 
@@ -207,7 +212,7 @@ def cmd_eval(args) -> int:
                       reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene,
                       motion=args.motion, replay_entry=args.replay_entry,
                       finish=args.finish, side_step=args.side_step, goal_relief=args.goal_relief,
-                      parked_yield=args.parked_yield)
+                      parked_yield=args.parked_yield, model=args.model)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")

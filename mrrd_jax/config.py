@@ -125,6 +125,11 @@ class ModelConfig:
     u_max: int = 200  # one past the largest urgency (waypoints); = T
     position_scale: float = 4.0  # m; path offsets from the start are divided by this
     goal_scale: float = 10.0  # m; goal offsets from the start are divided by this
+    velocity_context: bool = False  # the pinned velocity (waypoint 1 - waypoint 0 of the pinned input) also enters
+    #                                 the context vector, not only the inpainted waypoint (issue 14's join; False:
+    #                                 the architecture of every model trained before, whose directories say nothing)
+    velocity_context_gain: float = 25.0  # the normalised pin displacement x this enters the context (~1 at 1.6 m/s
+    #                                      with position_scale 4 m and dt 0.1 s)
 
     @property
     def num_urgencies(self) -> int:
@@ -144,6 +149,22 @@ class DiffusionConfig:
     clip_denoised: float = 0.0  # clip predicted x0 to +-this (normalised units); 0 disables
     pin_goal: bool = False  # fixed-time models: the LAST waypoint is pinned to the goal too (training
     #                         windows then end exactly at their goal; it is excluded from the loss)
+    early_loss_weight: float = 0.0  # training: extra loss weight on the first free waypoints after the pins,
+    #                                 1 + this at the first, falling linearly to 1 over early_loss_span (0: the
+    #                                 plain loss, bit for bit); what a segment's join is sampled from
+    early_loss_span: int = 4  # waypoints over which that extra weight falls to 0
+    p_velocity_context: float = 0.5  # training, models with model.velocity_context: share of the velocity-pinned
+    #                                  windows whose velocity also enters the context (n_pins 3; the others 2)
+
+    def __post_init__(self):
+        if not 0.0 <= self.p_velocity <= 1.0:
+            raise ConfigError(f"diffusion.p_velocity must be in [0, 1], got {self.p_velocity!r}")
+        if not 0.0 <= self.p_velocity_context <= 1.0:
+            raise ConfigError(f"diffusion.p_velocity_context must be in [0, 1], got {self.p_velocity_context!r}")
+        if not self.early_loss_weight >= 0.0:
+            raise ConfigError(f"diffusion.early_loss_weight must be >= 0, got {self.early_loss_weight!r}")
+        if isinstance(self.early_loss_span, bool) or not isinstance(self.early_loss_span, int) or self.early_loss_span < 1:
+            raise ConfigError(f"diffusion.early_loss_span must be an int >= 1, got {self.early_loss_span!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,6 +274,16 @@ class SamplerConfig:
     #                            feasible. The model's end lands 0.1-0.3 m from the goal it is conditioned on, and a
     #                            robot whose samples all end just outside the 0.2 m tolerance creeps half of what is
     #                            left per plan and can end a trial 0.22 m away. 0: off (the default)
+    context_urgency: float | None = None  # models with model.velocity_context: a sample of urgency above this (waypoints)
+    #                                     is drawn with the pinned velocity in the model's context (n_pins 3), so it
+    #                                     continues the robot's motion; one at or below it, which should reach the
+    #                                     goal within the segment, without (n_pins 2: such a model walks on past a
+    #                                     goal at the speed it is given, as people do). None: the model's horizon H
+    finish_pass: bool = False  # finish_reach also takes a sample whose route passes within finish_reach of the goal
+    #                          and goes on (its closest waypoint, not only its end): cut there, held, bent onto the
+    #                          goal and given the final approach (:func:`mrrd_jax.sampler.cut_at_closest`). A model
+    #                          that continues the pinned velocity (ModelConfig.velocity_context) walks on past a
+    #                          goal as people do; False: only the end counts (the default)
     finish_arrival_speed: float = 0.3  # m/s, its speed over the last goal-tolerance metres of route (the execution
     #                                    stops a robot where it comes within the tolerance: a stop from this speed)
     weight_constraint: float = 1.0  # lambda for the CBS sphere constraints
@@ -323,8 +354,16 @@ class SamplerConfig:
             raise ConfigError(f"sampler.finish_speed must be None or >= 0 m/s, got {self.finish_speed}")
         if not self.finish_arrival_speed > 0.0:
             raise ConfigError(f"sampler.finish_arrival_speed must be > 0 m/s, got {self.finish_arrival_speed}")
+        if self.context_urgency is not None and (isinstance(self.context_urgency, bool)
+                                                 or not isinstance(self.context_urgency, (int, float))
+                                                 or not self.context_urgency >= 0):
+            raise ConfigError(f"sampler.context_urgency must be None or a number of waypoints >= 0, "
+                              f"got {self.context_urgency!r}")
         if not self.finish_reach >= 0.0:
             raise ConfigError(f"sampler.finish_reach must be >= 0 m, got {self.finish_reach!r}")
+        if self.finish_pass and not self.finish_reach > 0.0:
+            raise ConfigError("sampler.finish_pass takes samples that pass within finish_reach of the goal: set "
+                              f"finish_reach > 0 m too (got {self.finish_reach!r})")
         if not self.finish_acceleration > 0.0:
             raise ConfigError(f"sampler.finish_acceleration must be > 0 m/s^2, got {self.finish_acceleration}")
         if isinstance(self.join_weight, bool) or not self.join_weight >= 0.0:
@@ -606,8 +645,14 @@ class PredictorConfig(_JsonSections):
 
 
 # the execution presets of ``mrrd-jax eval --motion``: "smooth" is the default configuration itself,
-# "sharp" the motion before December 2026 (:func:`sharp_motion`)
-MOTIONS = ("smooth", "sharp")
+# "sharp" the motion before December 2026 (:func:`sharp_motion`), "continuous" the smooth motion planned
+# with the bundled velocity-context model (:func:`continuous_motion`, mrrd_jax.planner.VELOCITY_MODEL)
+MOTIONS = ("smooth", "sharp", "continuous")
+# What the continuous motion changes in the sampler besides the model: a sample that passes within 0.5 m
+# of the goal and walks on is cut there and given the final approach (the velocity-context model keeps its
+# pace past a goal, as people do). Measured on the walk-in tuning cells, seeds 1000 / 1002 / 1003
+# (eval/results/tune_join_model.json).
+CONTINUOUS_MOTION = {"sampler": {"finish_reach": 0.5, "finish_pass": True}}
 # What the sharp motion gives back, section -> field -> value: every default that the smooth motion changed.
 # A plan configuration saved before a field existed ran with this value (mrrd_jax.evaluation reads it so).
 SHARP_MOTION = {"sampler": {"smoothing": 10.0, "warm_start_weight": 0.0, "start_acceleration": 0.0},
@@ -625,3 +670,12 @@ def sharp_motion(config: "PlanConfig") -> "PlanConfig":
     return dataclasses.replace(
         config, sampler=dataclasses.replace(config.sampler, **SHARP_MOTION["sampler"]),
         safety=dataclasses.replace(config.safety, **SHARP_MOTION["safety"]))
+
+
+def continuous_motion(config: "PlanConfig") -> "PlanConfig":
+    """``config`` with the sampler settings of :data:`CONTINUOUS_MOTION`, for planning with a model
+    trained with ``ModelConfig.velocity_context`` (``--motion continuous``; the bundled one is
+    ``mrrd_jax.planner.VELOCITY_MODEL``, load it with ``load_planner(VELOCITY_MODEL)``). Every other
+    field is kept: it is the smooth motion otherwise.
+    """
+    return dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **CONTINUOUS_MOTION["sampler"]))

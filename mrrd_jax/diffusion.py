@@ -11,6 +11,10 @@ continuous from one rolling-horizon segment to the next (the paper pins only the
 ``n_pins`` at random so one model serves both, and the model is told which (a flag in its
 context), since a velocity of zero "known" differs from "unknown".
 
+``n_pins`` = 3 (:data:`VELOCITY_IN_CONTEXT`, models with ``ModelConfig.velocity_context`` only)
+pins the same two waypoints as 2 and also hands the velocity to the model's context vector
+(:mod:`mrrd_jax.model`): a mode of its own, so one such model samples both ways.
+
 Fixed-time models (``DiffusionConfig.pin_goal``) also pin the LAST waypoint, to the goal:
 ``end_pin`` (B, 2) normalised is written into waypoint H-1 of the noisy input at every step
 (training and sampling) and that waypoint is excluded from the loss. Without ``end_pin``
@@ -39,6 +43,14 @@ import numpy as np
 from flax import struct
 
 from mrrd_jax.config import SOLVERS, DiffusionConfig
+
+
+VELOCITY_IN_CONTEXT = 3  # n_pins of a row whose pinned velocity the model also reads in its context
+
+
+def pinned_waypoints(n_pins: jax.Array) -> jax.Array:
+    """(...,) int: the leading waypoints a row's ``n_pins`` fixes (1 or 2; mode 3 pins 2)."""
+    return jnp.minimum(jnp.asarray(n_pins), 2)
 
 
 @struct.dataclass
@@ -147,14 +159,20 @@ def diffusion_loss(
     sched: Schedule,
     max_pins: int,
     pin_end: bool = False,
+    early_weight: float = 0.0,
+    early_span: int = 4,
 ) -> jax.Array:
     """Epsilon-prediction MSE over the non-pinned waypoints (scalar).
 
     x0: (B, H, 2) clean normalised paths; goal: (B, 2) normalised; urgency: (B,) int32;
-    n_pins: (B,) int32 in [1, max_pins], how many leading waypoints are given to the model.
+    n_pins: (B,) int32 in [1, max_pins], how many leading waypoints are given to the model (or
+    :data:`VELOCITY_IN_CONTEXT`: 2 pinned, the velocity in the context too).
     ``eps_fn`` receives ``n_pins`` too (it tells the model whether the velocity is known).
     pin_end (static): also pin the last waypoint to its clean value x0[:, -1] (fixed-time
     models, whose training windows end at their goal) and leave it out of the loss.
+    early_weight, early_span (static): the first free waypoint of each path weighs
+    1 + early_weight in the mean, falling linearly to 1 at ``early_span`` waypoints after it
+    (``DiffusionConfig.early_loss_weight``); 0 gives the plain mean.
     """
     k_step, k_noise = jax.random.split(key)
     b, h, _ = x0.shape
@@ -163,10 +181,15 @@ def diffusion_loss(
     x_t = apply_pins(q_sample(x0, k, noise, sched), x0[:, :max_pins], n_pins)
     x_t = apply_end_pin(x_t, x0[:, -1] if pin_end else None)
     eps = eps_fn(x_t, sched.timesteps[k], goal, urgency, n_pins)
-    free = jnp.arange(h)[None, :] >= n_pins[:, None]  # (B, H)
+    fixed = pinned_waypoints(n_pins)  # (B,)
+    free = jnp.arange(h)[None, :] >= fixed[:, None]  # (B, H)
     if pin_end:
         free = free & (jnp.arange(h)[None, :] < h - 1)
-    weight = free.astype(x0.dtype)[..., None]  # (B, H, 1)
+    weight = free.astype(x0.dtype)  # (B, H)
+    if early_weight > 0.0:
+        after_pins = (jnp.arange(h)[None, :] - fixed[:, None]).astype(x0.dtype)  # (B, H), 0 at the first free
+        weight = weight * (1.0 + early_weight * jnp.clip(1.0 - after_pins / early_span, 0.0, 1.0))
+    weight = weight[..., None]  # (B, H, 1)
     return jnp.sum(weight * (eps - noise) ** 2) / (2.0 * jnp.sum(weight))
 
 

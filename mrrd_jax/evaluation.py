@@ -49,7 +49,7 @@ from mrrd_jax import jsonl
 
 # JAX-free: the CLI's --help reads them
 from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION, SOLVERS,
-                             sharp_motion)
+                             continuous_motion, sharp_motion)
 
 
 def _predictor_names() -> tuple:
@@ -86,7 +86,9 @@ class EvalOptions:
     #                               precomputed, non-reactive crowd; a UCY replay cannot react)
     scene: str | None = None  # --crowd ucy: the replayed ETH/UCY scenes, comma-separated, from REPLAY_SCENES
     #                           (None: the evaluation mix zara1,zara2,univ; recorded explicitly)
-    motion: str | None = None  # "smooth" | "sharp": the MRRD planners' motion (sharp: config.sharp_motion, the
+    motion: str | None = None  # "smooth" | "sharp" | "continuous": the MRRD planners' motion (continuous:
+    #                            config.continuous_motion with the bundled velocity-context model unless --model
+    #                            names another; sharp: config.sharp_motion, the
     #                            motion before December 2026). None: smooth for an MRRD planner (the default
     #                            configuration); recorded as None for the baselines, which have neither
     replay_entry: str = "recorded"  # --crowd ucy: "recorded" | "walk", how replayed walkers enter and leave
@@ -101,6 +103,7 @@ class EvalOptions:
     #                           reachable down to the layer's clearance; off: None, the default configuration)
     parked_yield: str = "off"  # "on" | "off": the MRRD planners' search lets a robot parked at its goal step aside
     #                            for one that would crawl behind it (SamplerConfig.parked_yield; off: the default)
+    model: str | None = None  # the MRRD planners' model directory, as given (None: the bundled model)
 
 
 SAFETY_CHOICES = ("on", "off")
@@ -237,6 +240,11 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--parked-yield {opt.parked_yield!r}: choose one of {', '.join(PARKED_YIELD_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.parked_yield != "off":
         raise EvalError(f"--parked-yield sets the MRRD planners' search; --planner {opt.planner} has none")
+    if opt.model is not None:
+        if opt.planner not in MRRD_PLANNERS:
+            raise EvalError(f"--model sets the MRRD planners' model; --planner {opt.planner} brings its own")
+        if not (Path(opt.model) / "config.json").is_file():
+            raise EvalError(f"--model {opt.model}: not a planner directory (no config.json there)")
     if opt.side_step is not None and opt.side_step not in SIDE_STEP_CHOICES:
         raise EvalError(f"--side-step {opt.side_step!r}: choose one of {', '.join(SIDE_STEP_CHOICES)}")
     if opt.side_step is not None and (opt.planner not in MRRD_PLANNERS or opt.safety == "off"):
@@ -354,6 +362,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
         safety = dataclasses.replace(safety, side_step_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
     config = dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
+    if opt.motion == "continuous":
+        return continuous_motion(config)
     return sharp_motion(config) if opt.motion == "sharp" else config
 
 
@@ -475,6 +485,10 @@ def trial_runner(opt: EvalOptions, *, config=None, planner=None, data_root=None)
         config = eval_plan_config(opt) if config is None else config
         if not isinstance(config, PlanConfig):
             raise EvalError(f"config: expected a PlanConfig, got {type(config).__name__}")
+        if planner is None and (opt.model is not None or opt.motion == "continuous"):
+            from mrrd_jax.planner import VELOCITY_MODEL, load_planner
+
+            planner = load_planner(VELOCITY_MODEL if opt.model is None else opt.model)
         planner = default_planner() if planner is None else planner
         sequential = opt.planner == "mrrd_sequential"
 

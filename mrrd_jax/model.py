@@ -7,10 +7,20 @@ Inputs, all batched on a leading axis B:
 - ``goal``: (B, 2) goal offset from the start divided by ``ModelConfig.goal_scale``;
 - ``urgency``: (B,) int32 urgency in waypoints, clamped to [u_min, u_max) by
   :func:`urgency_index` before the table lookup (never indexed out of range);
-- ``n_pins``: (B,) int32, 1 if only the start is pinned, 2 if waypoint 1 (the velocity) is too.
+- ``n_pins``: (B,) int32, 1 if only the start is pinned, 2 if waypoint 1 (the velocity) is too,
+  3 (velocity-context models) if it is and the context reads it as well.
 
 A context vector (step embedding + goal MLP + urgency embedding, merged by a context MLP) is
 injected into every residual block by FiLM (per-channel scale and shift).
+
+With ``ModelConfig.velocity_context`` the goal MLP also reads the pinned velocity, as the
+displacement of the (always pinned, so clean) waypoints 0 -> 1 of ``x`` times
+``velocity_context_gain``, and a flag, where ``n_pins`` is 3 (``diffusion.VELOCITY_IN_CONTEXT``;
+zeros otherwise: with 2 the velocity is pinned but left out of the context, as in a model
+without the option, so one model samples both ways). Inpainting alone hands the model the
+velocity as a 0.025-per-m/s offset of one waypoint, invisible under the noise of the early
+denoising steps, so the sample's shape is set before its heading is known and the first free
+waypoint then snaps to it (issue 14's join); the context carries it at every step.
 """
 
 from __future__ import annotations
@@ -23,6 +33,7 @@ import numpy as np
 from flax import nnx
 
 from mrrd_jax.config import ModelConfig
+from mrrd_jax.diffusion import VELOCITY_IN_CONTEXT
 
 
 def mish(x: jax.Array) -> jax.Array:
@@ -134,7 +145,8 @@ class TemporalUNet(nnx.Module):
         d = cfg.context_dim
         self.step_dim = 32
         self.step_mlp = MLP2(self.step_dim, d, d, rngs=rngs)
-        self.goal_mlp = MLP2(3, d, d, rngs=rngs)  # goal (2) + velocity-known flag (1)
+        # goal (2) + velocity-known flag (1) [+ the pinned velocity (2) and its in-context flag (1)]
+        self.goal_mlp = MLP2(6 if cfg.velocity_context else 3, d, d, rngs=rngs)
         self.urgency_table = nnx.Embed(cfg.num_urgencies, d, rngs=rngs)
         self.context = MLP2(3 * d, d, d, rngs=rngs)
 
@@ -169,18 +181,25 @@ class TemporalUNet(nnx.Module):
         self.out_block = ResidualBlock(c_prev, chans[0], cfg, rngs=rngs)
         self.out = nnx.Conv(chans[0], 2, kernel_size=(1,), rngs=rngs, kernel_init=nnx.initializers.zeros)
 
-    def embed_context(self, t: jax.Array, goal: jax.Array, urgency: jax.Array, n_pins: jax.Array) -> jax.Array:
-        """(B,), (B, 2), (B,), (B,) -> (B, context_dim)."""
+    def embed_context(self, t: jax.Array, goal: jax.Array, urgency: jax.Array, n_pins: jax.Array,
+                      x: jax.Array | None = None) -> jax.Array:
+        """(B,), (B, 2), (B,), (B,) [, x (B, H, 2) pinned input] -> (B, context_dim)."""
         e_t = self.step_mlp(sinusoidal_embedding(t, self.step_dim))
         vel_known = (jnp.asarray(n_pins) >= 2).astype(goal.dtype)[:, None]
-        e_g = self.goal_mlp(jnp.concatenate([goal, vel_known], axis=-1))
+        parts = [goal, vel_known]
+        if self.cfg.velocity_context:
+            if x is None:
+                raise ValueError("a velocity_context model needs the pinned input x to embed its context")
+            shown = (jnp.asarray(n_pins) >= VELOCITY_IN_CONTEXT).astype(goal.dtype)[:, None]
+            parts += [shown * (x[:, 1] - x[:, 0]) * self.cfg.velocity_context_gain, shown]
+        e_g = self.goal_mlp(jnp.concatenate(parts, axis=-1))
         e_u = self.urgency_table(urgency_index(urgency, self.cfg))
         return self.context(jnp.concatenate([e_t, e_g, e_u], axis=-1))
 
     def __call__(
         self, x: jax.Array, t: jax.Array, goal: jax.Array, urgency: jax.Array, n_pins: jax.Array
     ) -> jax.Array:
-        ctx = self.embed_context(t, goal, urgency, n_pins)
+        ctx = self.embed_context(t, goal, urgency, n_pins, x)
         h = self.inp(x)
         skips = []
         for i, blocks in enumerate(self.down):

@@ -52,6 +52,62 @@ def sample_statistics(planner, *, urgencies=DEFAULT_URGENCIES, n: int = 256, goa
     return {"start": start.tolist(), "goal": goal.tolist(), "samples_per_urgency": n, "rows": rows, "checks": checks}
 
 
+JOIN_URGENCIES = (50, 80, 120)  # waypoints to the goal; at 8 m: 1.6, 1.0 and 0.67 m/s
+JOIN_TURN = 0.5  # rad, the heading of the pinned velocity off the goal direction in the "turned" rows
+
+
+def join_statistics(planner, *, urgencies=JOIN_URGENCIES, n: int = 256, goal=(8.0, 0.0), seed: int = 0,
+                    dt: float = WorldConfig.dt) -> dict:
+    """How raw samples continue a pinned velocity: |acc| (m/s^2) at the join, per urgency.
+
+    Start (0, 0), goal 8 m away; the velocity pinned at the urgency's promised speed d / (u dt),
+    heading at the goal ("straight") or JOIN_TURN rad off it ("turned"). Raw unguided samples
+    (no smoother). ``acc_join`` is centred at waypoint 1 (the pinned velocity's, so it holds the
+    first free waypoint's jump), ``acc_next`` at waypoint 2, ``acc_later`` the mean from waypoint 6
+    on (the samples' own jitter). A model that continues the velocity smoothly has
+    ``acc_join`` near ``acc_later``. A model with ``ModelConfig.velocity_context`` is measured
+    with the velocity in its context and without (``velocity_in_context``).
+    """
+    goal = np.asarray(goal, np.float32)
+    dist = float(np.linalg.norm(goal))
+    heading = float(np.arctan2(goal[1], goal[0]))
+    rows = []
+    key = jax.random.PRNGKey(seed)
+    modes = (True, False) if planner.config.model.velocity_context else (False,)
+    for u in urgencies:
+        speed = dist / (u * dt)
+        for name, turn in (("straight", 0.0), ("turned", JOIN_TURN)):
+            for in_context in modes:
+                key, sub = jax.random.split(key)
+                velocity = speed * np.array([np.cos(heading + turn), np.sin(heading + turn)], np.float32)
+                paths = planner.sample(sub, np.zeros(2, np.float32), goal, int(u), n, velocity=velocity,
+                                       velocity_in_context=in_context)
+                acc = np.linalg.norm(paths[:, 2:] - 2 * paths[:, 1:-1] + paths[:, :-2], axis=-1).mean(axis=0) / dt**2
+                rows.append({"urgency": int(u), "start": name, "velocity_in_context": in_context,
+                             "speed_mps": round(speed, 3), "acc_join": float(acc[0]), "acc_next": float(acc[1]),
+                             "acc_later": float(acc[5:].mean())})
+    return {"goal": goal.tolist(), "samples": n, "turn_rad": JOIN_TURN, "rows": rows}
+
+
+def refresh_card_statistics(export_dir) -> dict:
+    """Recompute the sample and join statistics of an exported planner in place (weights untouched):
+    ``model_card.json`` and ``MODEL_CARD.md`` rewritten, the manifest refreshed."""
+    import json
+    from pathlib import Path
+
+    from mrrd_jax.planner import load_planner
+
+    export_dir = Path(export_dir)
+    card_file = export_dir / "model_card.json"
+    card = json.loads(card_file.read_text())
+    planner = load_planner(export_dir)
+    card["sample_statistics"] = sample_statistics(planner)
+    card["join_statistics"] = join_statistics(planner)
+    card_file.write_text(json.dumps(card, indent=2))
+    write_markdown_card(export_dir)
+    return card
+
+
 def write_markdown_card(export_dir) -> None:
     """Render ``model_card.json`` of an exported planner as ``MODEL_CARD.md`` beside it."""
     import json
@@ -78,6 +134,11 @@ def write_markdown_card(export_dir) -> None:
         f"(compile {t['compile_s'] and round(t['compile_s'], 1)} s) on {card['machine']['processor'] or card['machine']['platform']}",
         f"- final train loss {t['final_train_loss']:.4f}, final validation loss {t['final_val_loss']:.4f} "
         f"(predicting zero noise: {t['zero_noise_baseline_loss']})",
+        f"- the pinned velocity in the context: {'yes' if card['config']['model'].get('velocity_context') else 'no'} "
+        "(model.velocity_context; otherwise only as the inpainted waypoint 1)",
+        f"- windows with the velocity pinned: {card['config']['diffusion'].get('p_velocity', 0.5):.0%}; extra loss weight on "
+        f"the first free waypoints: {card['config']['diffusion'].get('early_loss_weight', 0.0)} (falling to 0 over "
+        f"{card['config']['diffusion'].get('early_loss_span', 4)} waypoints; with it the losses are weighted means)",
         "",
         "## Unguided samples",
         f"start {s['start']}, goal {s['goal']}, {s['samples_per_urgency']} samples per urgency, only the start pinned.",
@@ -91,9 +152,31 @@ def write_markdown_card(export_dir) -> None:
             f"{r['median_step_speed_mps']:.2f} | {r['frac_samples_step_over_3mps']:.3f} |"
         )
     lines += ["", "Checks: " + ", ".join(f"{k}: {'pass' if v else 'FAIL'}" for k, v in s["checks"].items()), ""]
+    j = card.get("join_statistics")
+    if j is not None:
+        lines += [
+            "## The join: raw samples continuing a pinned velocity",
+            f"start [0, 0], goal {j['goal']}, {j['samples']} raw samples per row (no smoother), start and velocity "
+            f"pinned, the velocity at the urgency's speed heading at the goal (straight) or {j['turn_rad']} rad off it "
+            "(turned). Mean |acceleration| centred at the pinned waypoint 1 (the first free waypoint's jump), at "
+            "waypoint 2, and from waypoint 6 on.",
+            "",
+            "| u | start | velocity in the context | speed (m/s) | at the join (m/s^2) | next (m/s^2) | later (m/s^2) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in j["rows"]:
+            ctx = "yes" if r.get("velocity_in_context") else "no"
+            lines.append(f"| {r['urgency']} | {r['start']} | {ctx} | {r['speed_mps']:.2f} | {r['acc_join']:.2f} | "
+                         f"{r['acc_next']:.2f} | {r['acc_later']:.2f} |")
+        lines.append("")
     if (export_dir / "loss.png").exists():
         lines += ["![loss curve](loss.png)", ""]
-    lines += ["Reproduce: `python train/train_bundled.py` (about 30 min on 2 CPU cores).", ""]
+    dc = card["config"]["diffusion"]
+    flags = "".join(f" --{name.replace('_', '-')} {dc[name]}" for name, default in
+                    (("p_velocity", 0.5), ("early_loss_weight", 0.0), ("early_loss_span", 4))
+                    if name in dc and dc[name] != default)
+    flags += " --velocity-context" if card["config"]["model"].get("velocity_context") else ""
+    lines += [f"Reproduce: `python train/train_bundled.py{flags}` (about 30 min on 2 CPU cores).", ""]
     (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))
     refresh_manifest(export_dir)  # list MODEL_CARD.md in the export's sha256 manifest
 
@@ -198,6 +281,11 @@ def write_fixed_time_markdown_card(export_dir) -> None:
     lines += [
         f"- final train loss {t['final_train_loss']:.4f}, final validation loss {t['final_val_loss']:.4f} "
         f"(predicting zero noise: {t['zero_noise_baseline_loss']})",
+        f"- the pinned velocity in the context: {'yes' if card['config']['model'].get('velocity_context') else 'no'} "
+        "(model.velocity_context; otherwise only as the inpainted waypoint 1)",
+        f"- windows with the velocity pinned: {card['config']['diffusion'].get('p_velocity', 0.5):.0%}; extra loss weight on "
+        f"the first free waypoints: {card['config']['diffusion'].get('early_loss_weight', 0.0)} (falling to 0 over "
+        f"{card['config']['diffusion'].get('early_loss_span', 4)} waypoints; with it the losses are weighted means)",
         "",
         "## Unguided samples",
         f"start {s['start']}, goal (d, 0), {s['samples_per_distance']} samples per distance, both ends pinned.",

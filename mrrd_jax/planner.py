@@ -15,11 +15,13 @@ from flax import nnx
 
 from mrrd_jax.checkpoint import CARD_FILE, CheckpointError, load_params
 from mrrd_jax.config import TrainedModelConfig, WorldConfig
-from mrrd_jax.diffusion import Schedule, make_schedule
+from mrrd_jax.diffusion import VELOCITY_IN_CONTEXT, Schedule, make_schedule
 from mrrd_jax.denoiser import denoise
 from mrrd_jax.model import model_graphdef
 
 BUNDLED_MODEL = Path(__file__).resolve().parent / "assets" / "model"
+# the same U-net trained with ModelConfig.velocity_context (issue 14's join; `--motion continuous`)
+VELOCITY_MODEL = Path(__file__).resolve().parent / "assets" / "model_velocity"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -52,14 +54,21 @@ class Planner:
         n: int,
         velocity=None,
         steps: int | None = None,
+        velocity_in_context: bool | None = None,
     ) -> np.ndarray:
         """Unguided samples for inspection: (n, H, 2) paths in metres.
 
         start, goal: (2,) m; urgency: waypoints to the goal (clamped to the trained range);
         velocity: (2,) m/s or None (None pins only the start; a velocity also pins waypoint 1
         at start + velocity * dt, dt = WorldConfig.dt); steps: denoising steps (None = the
-        training steps).
+        training steps); velocity_in_context: with a velocity, whether a model with
+        ``ModelConfig.velocity_context`` also reads it in its context (n_pins 3; None: yes for
+        such a model; ValueError for a model without the option).
         """
+        if velocity_in_context and not self.config.model.velocity_context:
+            raise ValueError("velocity_in_context=True needs a model trained with model.velocity_context")
+        if velocity_in_context is None:
+            velocity_in_context = self.config.model.velocity_context
         start = _vec2("start", start)
         goal = _vec2("goal", goal)
         if not isinstance(n, (int, np.integer)) or n < 1:
@@ -71,7 +80,7 @@ class Planner:
         dt = WorldConfig().dt
         pins = np.stack([np.zeros(2, np.float32), vel * dt / mc.position_scale])
         pins = jnp.broadcast_to(jnp.asarray(pins), (n, 2, 2))
-        n_pins = jnp.full((n,), 1 if velocity is None else 2, jnp.int32)
+        n_pins = jnp.full((n,), 1 if velocity is None else VELOCITY_IN_CONTEXT if velocity_in_context else 2, jnp.int32)
         goal_n = jnp.broadcast_to(jnp.asarray((goal - start) / mc.goal_scale), (n, 2))
         urg = jnp.full((n,), int(urgency), jnp.int32)
         keys = jax.random.split(key, n)

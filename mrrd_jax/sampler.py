@@ -25,7 +25,7 @@ from mrrd_jax.costs import (CostParams, GuidanceWeights, batched_total_cost, con
                             goal_relieved_radius, prepare_scene)
 from mrrd_jax.denoiser import (GuidanceSettings, guided_sample, make_guidance, movable_mask, pinned_smoother,
                                prior_smoother, warm_start_weights)
-from mrrd_jax.diffusion import make_schedule
+from mrrd_jax.diffusion import VELOCITY_IN_CONTEXT, make_schedule
 from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, robot_arrays
 from mrrd_jax.world.maps import Map, inside_bounds, sdf
@@ -111,6 +111,19 @@ def urgency_spread(start: jax.Array, goal: jax.Array, cfg: SamplerConfig, mc: Mo
     frac = jnp.arange(cfg.samples, dtype=jnp.float32) / cfg.samples
     u = jnp.floor(u_lo[:, None] + (u_max - u_lo[:, None]) * frac[None, :]).astype(jnp.int32)
     return jnp.clip(u, mc.u_min, mc.u_max - 1)
+
+
+def pin_modes(urgency: jax.Array, max_pins: int, velocity_context: bool, context_urgency: float) -> jax.Array:
+    """(R,) int32 n_pins of each sample row from its urgency (R,) int32: ``max_pins`` (1: the start;
+    2: the start and the velocity), or for a model with ``ModelConfig.velocity_context`` 3
+    (``diffusion.VELOCITY_IN_CONTEXT``: the velocity also in the context) where the urgency is above
+    ``context_urgency`` waypoints. A sample that should reach the goal within the segment is drawn
+    without it: such a model, like the walkers it learned from, keeps the speed it is given past a
+    goal (``SamplerConfig.context_urgency``)."""
+    n_pins = jnp.full(urgency.shape, max_pins, jnp.int32)
+    if velocity_context and max_pins >= 2:
+        n_pins = jnp.where(urgency > context_urgency, VELOCITY_IN_CONTEXT, n_pins).astype(jnp.int32)
+    return n_pins
 
 
 def sampling_steps(cfg: SamplerConfig, pcfg: TrainedModelConfig) -> int:
@@ -248,6 +261,7 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
     prior_smooth = (prior_smoother(horizon, max_pins, cfg.smoothing, cfg.smoothing_start_boost,
                                    cfg.smoothing_start_decay, warm_weights) if warm_on else None)
     ramp_steps = (cfg.max_speed / cfg.start_acceleration / world.dt) if cfg.start_acceleration > 0 else 0.0
+    context_urgency = horizon if cfg.context_urgency is None else cfg.context_urgency
 
     def generate(params, key, query: RobotQuery, scene: SceneInputs) -> SampleBatch:
         model = nnx.merge(graphdef, params)
@@ -276,7 +290,7 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
         keys = jax.vmap(lambda k: jax.random.split(k, b))(robot_keys).reshape((n * b,) + robot_keys.shape[1:])
         pin1 = rows(query.velocity) * world.dt / scale
         pins = jnp.stack([jnp.zeros_like(pin1), pin1], axis=1)[:, :max_pins]  # (R, P, 2)
-        n_pins = jnp.full((n * b,), max_pins, jnp.int32)
+        n_pins = pin_modes(urg.reshape(-1), max_pins, mc.velocity_context, context_urgency)
         goal_n = (goal_r - start_r) / mc.goal_scale
 
         guidance = (make_guidance(guidance_gradient(scene, start_r, centres_r, times_r, cmask_r, scale, cfg, world, goal_r),
@@ -308,8 +322,9 @@ def build_generate(graphdef, pcfg: TrainedModelConfig, cfg: SamplerConfig, world
             finishing = (urg.reshape(-1) <= horizon) & ends_at_goal & moving
             route = flat
             if cfg.finish_reach > 0:  # a sample that ends just short of the goal is bent onto it first
-                short = ~ends_at_goal & within_goal(flat[:, -1], goal_r, cfg.finish_reach) & moving
-                route = jnp.where(short[:, None, None], bend_to_goal(flat, goal_r), flat)
+                near = cut_at_closest(flat, goal_r) if cfg.finish_pass else flat  # or one that passes it by
+                short = ~ends_at_goal & within_goal(near[:, -1], goal_r, cfg.finish_reach) & moving
+                route = jnp.where(short[:, None, None], bend_to_goal(near, goal_r), flat)
                 finishing = finishing | short
             quick, faster = retime_finish(route, finishing, cfg.finish_pace, cfg.finish_acceleration, world.dt,
                                           cfg.finish_arrival_speed, world.goal_tolerance)
@@ -364,6 +379,17 @@ def retime_start(x: jax.Array, ratio: jax.Array, use: jax.Array, ramp_steps: flo
     retimed = at(lo) * (1 - frac) + at(hi) * frac
     x = jnp.where(use[:, None, None], retimed, x)
     return x if smooth is None else smooth(x)
+
+
+def cut_at_closest(paths: jax.Array, goals: jax.Array) -> jax.Array:
+    """(R, H, 2) m: each path up to its waypoint closest to its goal (R, 2) m (from waypoint 1 on;
+    the first of equals), held there to the end. A path that ends closest is unchanged."""
+    h = paths.shape[1]
+    dist = jnp.linalg.norm(paths[:, 1:] - goals[:, None, :], axis=-1)  # (R, H - 1)
+    k = 1 + jnp.argmin(dist, axis=1)  # (R,)
+    closest = jnp.take_along_axis(paths, k[:, None, None], axis=1)  # (R, 1, 2)
+    after = jnp.arange(h)[None, :, None] > k[:, None, None]
+    return jnp.where(after, closest, paths)
 
 
 def bend_to_goal(paths: jax.Array, goals: jax.Array) -> jax.Array:

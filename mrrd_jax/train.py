@@ -31,7 +31,7 @@ from mrrd_jax.checkpoint import (CHECKPOINT_DIR, CONFIG_FILE, CheckpointError, c
                                   restore_training_state, save_training_state, write_config)
 from mrrd_jax.config import TrainedModelConfig
 from mrrd_jax.data.windows import TrackBank, sample_windows
-from mrrd_jax.diffusion import diffusion_loss, make_schedule
+from mrrd_jax.diffusion import VELOCITY_IN_CONTEXT, diffusion_loss, make_schedule
 from mrrd_jax.model import model_graphdef
 from mrrd_jax.train_state import TrainState, init_state, make_optimizer
 
@@ -49,7 +49,12 @@ def batch_to_model(windows, cfg: TrainedModelConfig, key: jax.Array):
     goal = windows.goals / cfg.model.goal_scale
     dc = cfg.diffusion
     if dc.pinned >= 2:
-        n_pins = jnp.where(jax.random.uniform(key, (x0.shape[0],)) < dc.p_velocity, 2, 1).astype(jnp.int32)
+        k_vel, k_ctx = jax.random.split(key)
+        n_pins = jnp.where(jax.random.uniform(k_vel if cfg.model.velocity_context else key, (x0.shape[0],))
+                           < dc.p_velocity, 2, 1).astype(jnp.int32)
+        if cfg.model.velocity_context:  # some velocity-pinned windows also show it to the context
+            shown = jax.random.uniform(k_ctx, (x0.shape[0],)) < dc.p_velocity_context
+            n_pins = jnp.where((n_pins == 2) & shown, VELOCITY_IN_CONTEXT, n_pins).astype(jnp.int32)
     else:
         n_pins = jnp.ones((x0.shape[0],), jnp.int32)
     return x0, goal, n_pins
@@ -64,7 +69,8 @@ def make_train_step(cfg: TrainedModelConfig) -> Callable[[TrainState, TrackBank]
 
     def loss_fn(params, key, x0, goal, urgency, n_pins):
         eps_fn = make_eps_fn(graphdef, params)
-        return diffusion_loss(eps_fn, key, x0, goal, urgency, n_pins, sched, cfg.diffusion.pinned, cfg.diffusion.pin_goal)
+        return diffusion_loss(eps_fn, key, x0, goal, urgency, n_pins, sched, cfg.diffusion.pinned, cfg.diffusion.pin_goal,
+                              cfg.diffusion.early_loss_weight, cfg.diffusion.early_loss_span)
 
     def step(state: TrainState, bank: TrackBank):
         k_next, k_data, k_pins, k_loss = jax.random.split(state.key, 4)
@@ -98,7 +104,7 @@ def make_eval_loss(cfg: TrainedModelConfig) -> Callable[[Any, jax.Array, TrackBa
         x0, goal, n_pins = batch_to_model(windows, cfg, k_pins)
         eps_fn = make_eps_fn(graphdef, params)
         return diffusion_loss(eps_fn, k_loss, x0, goal, windows.urgency, n_pins, sched, cfg.diffusion.pinned,
-                              cfg.diffusion.pin_goal)
+                              cfg.diffusion.pin_goal, cfg.diffusion.early_loss_weight, cfg.diffusion.early_loss_span)
 
     def evaluate(params, key, bank):
         keys = jax.random.split(key, tc.val_batches)

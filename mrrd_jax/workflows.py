@@ -20,7 +20,7 @@ def train_and_export(cfg: TrainedModelConfig, train_bank, val_bank, data_info: d
     card_extra: entries added to (or replacing) the card's top-level keys, e.g. "name".
     A fixed-time model (``cfg.diffusion.pin_goal``) gets the fixed-time sample statistics.
     """
-    from mrrd_jax.model_card import fixed_time_statistics, sample_statistics
+    from mrrd_jax.model_card import fixed_time_statistics, join_statistics, sample_statistics
     from mrrd_jax.planner import planner_from_params
     from mrrd_jax.train import train
 
@@ -51,6 +51,8 @@ def train_and_export(cfg: TrainedModelConfig, train_bank, val_bank, data_info: d
             "sample_statistics": fixed_time_statistics(planner) if cfg.diffusion.pin_goal else sample_statistics(planner),
             "machine": machine_info(),
         }
+        if not cfg.diffusion.pin_goal:
+            card["join_statistics"] = join_statistics(planner)
         card.update(card_extra or {})
         path = export_params(export, ema, cfg, card)
         summary["exported_to"] = str(path)

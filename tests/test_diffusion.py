@@ -224,6 +224,45 @@ def test_loss_of_zero_prediction_is_mean_square_noise_on_free_waypoints():
     assert 0.8 < loss < 1.2
 
 
+def test_early_loss_weight_is_a_weighted_mean_that_favours_the_first_free_waypoints():
+    # epsilon = 0: the loss is a weighted mean of noise**2; weight 1 + w at the first free waypoint,
+    # falling linearly to 1 at `span` waypoints after it; w = 0 is the plain loss bit for bit
+    sched = make_schedule(DiffusionConfig(steps=10))
+    x0, goal, urgency, n_pins = _loss_inputs(b=8)
+    zero = lambda x, t, g, u, n: jnp.zeros_like(x)
+    key = jax.random.PRNGKey(0)
+    plain = float(diffusion_loss(zero, key, x0, goal, urgency, n_pins, sched, 2))
+    assert float(diffusion_loss(zero, key, x0, goal, urgency, n_pins, sched, 2, early_weight=0.0, early_span=3)) == plain
+    w, span = 4.0, 3
+    loss = float(diffusion_loss(zero, key, x0, goal, urgency, n_pins, sched, 2, early_weight=w, early_span=span))
+    _, k_noise = jax.random.split(key)
+    noise2 = np.asarray(jax.random.normal(k_noise, x0.shape, x0.dtype)) ** 2  # (B, H, 2)
+    weight = np.zeros((x0.shape[0], H))
+    for b, n in enumerate(np.asarray(n_pins)):
+        for i in range(n, H):
+            weight[b, i] = 1.0 + w * max(0.0, 1.0 - (i - n) / span)
+    expected = np.sum(weight[..., None] * noise2) / (2.0 * np.sum(weight))
+    np.testing.assert_allclose(loss, expected, rtol=1e-5)
+    # an error only at the first free waypoint counts more with the weight, one far from the pins less
+    first_free = lambda x, t, g, u, n: jnp.where((jnp.arange(H)[None, :] == n[:, None])[..., None], 10.0, 0.0) + 0 * x
+    late = lambda x, t, g, u, n: jnp.where((jnp.arange(H) == H - 1)[None, :, None], 10.0, 0.0) + 0 * x
+    for fn, more in ((first_free, True), (late, False)):
+        a = float(diffusion_loss(fn, key, x0, goal, urgency, n_pins, sched, 2)) - plain
+        b = float(diffusion_loss(fn, key, x0, goal, urgency, n_pins, sched, 2, early_weight=w, early_span=span)) - loss
+        assert (b > a) == more
+
+
+def test_early_loss_config_is_checked():
+    from mrrd_jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match="early_loss_weight"):
+        DiffusionConfig(early_loss_weight=-1.0)
+    with pytest.raises(ConfigError, match="early_loss_span"):
+        DiffusionConfig(early_loss_span=0)
+    with pytest.raises(ConfigError, match="p_velocity"):
+        DiffusionConfig(p_velocity=1.5)
+
+
 def test_loss_feeds_the_model_the_pinned_clean_waypoints():
     sched = make_schedule(DiffusionConfig(steps=10))
     x0, goal, urgency, n_pins = _loss_inputs()

@@ -380,6 +380,10 @@ def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk_smooth"
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", "zara1, univ") == "safety_on_k16_ucy_zara1+univ_smooth"
     assert run_tables.variant_name("orca", None, 16, "ucy", "eth") == "ucy_eth"
+    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="continuous")
+            == "safety_on_k16_ucy_walk_continuous")
+    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", model="runs/x/my_model")
+            == "safety_on_k16_ucy_walk_smooth_my_model")  # --model names its folder by the directory's name
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="sharp") == \
         "safety_on_k16_ucy_walk"
     assert run_tables.variant_name("orca", None, 16, "ucy", "zara1", replay_entry="walk") == "ucy_zara1_walk"

@@ -216,3 +216,61 @@ def test_group_norm_rewrite_equals_the_library_layer_on_the_bundled_weights(monk
     reference = model(*args)
     assert _max_diff(fast, reference) < 1e-5
     assert _max_diff(fast, jnp.zeros_like(fast)) > 1e-2  # the bundled model predicts real noise
+
+
+# ---------------------------------------------------------------------------------------
+# The pinned velocity in the context (ModelConfig.velocity_context, issue 14's join)
+# ---------------------------------------------------------------------------------------
+
+
+def _context(cfg, x, n_pins):
+    model = create_model(cfg, jax.random.PRNGKey(0))
+    t = jnp.array([3, 3, 3, 3], jnp.int32)
+    goal = jnp.ones((B, 2)) * 0.2
+    urgency = jnp.full((B,), 30, jnp.int32)
+    return np.asarray(model.embed_context(t, goal, urgency, n_pins, x))
+
+
+def test_velocity_context_reads_the_pinned_velocity_only_in_its_own_mode():
+    from mrrd_jax.diffusion import VELOCITY_IN_CONTEXT
+
+    cfg = tiny_model_config(velocity_context=True)
+    x = jax.random.normal(jax.random.PRNGKey(2), (B, TINY_HORIZON, 2)).at[:, 0].set(0.0)
+    shown = jnp.full((B,), VELOCITY_IN_CONTEXT, jnp.int32)
+    two, one = jnp.full((B,), 2, jnp.int32), jnp.full((B,), 1, jnp.int32)
+    turned = x.at[:, 1].add(jnp.array([0.01, -0.02]))  # another pinned velocity
+    later = x.at[:, 2:].add(0.5)  # free waypoints only
+    base = _context(cfg, x, shown)
+    assert np.max(np.abs(_context(cfg, turned, shown) - base)) > 1e-6
+    np.testing.assert_array_equal(_context(cfg, later, shown), base)
+    # pinned but not shown (2), or only the start pinned (1: waypoint 1 is noise): not read
+    for n in (two, one):
+        np.testing.assert_array_equal(_context(cfg, turned, n), _context(cfg, x, n))
+    # the three modes are told apart
+    assert np.max(np.abs(_context(cfg, x, two) - base)) > 1e-6
+    assert np.max(np.abs(_context(cfg, x, one) - _context(cfg, x, two))) > 1e-6
+
+
+def test_default_model_has_no_velocity_context_and_ignores_x():
+    cfg = tiny_model_config()
+    assert cfg.velocity_context is False
+    x = jax.random.normal(jax.random.PRNGKey(2), (B, TINY_HORIZON, 2))
+    two = jnp.full((B,), 2, jnp.int32)
+    np.testing.assert_array_equal(_context(cfg, x.at[:, 1].add(0.3), two), _context(cfg, x, two))
+    # the context MLP of the goal keeps its input width (goal + flag): old checkpoints load unchanged
+    model = create_model(cfg, jax.random.PRNGKey(0))
+    widened = create_model(tiny_model_config(velocity_context=True), jax.random.PRNGKey(0))
+    assert count_params(nnx.state(widened, nnx.Param)) - count_params(nnx.state(model, nnx.Param)) == 3 * cfg.context_dim
+
+
+def test_bundled_model_directory_predates_the_join_options_and_loads_as_before():
+    # config.json written before ModelConfig.velocity_context / DiffusionConfig.early_loss_weight
+    import json
+
+    from mrrd_jax.checkpoint import read_config
+    from mrrd_jax.planner import BUNDLED_MODEL
+
+    stored = json.loads((BUNDLED_MODEL / "config.json").read_text())
+    assert "velocity_context" not in stored["model"] and "early_loss_weight" not in stored["diffusion"]
+    cfg = read_config(BUNDLED_MODEL)
+    assert cfg.model.velocity_context is False and cfg.diffusion.early_loss_weight == 0.0

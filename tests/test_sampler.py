@@ -1,5 +1,7 @@
 """Guided sampler: pins, urgencies, batch independence, determinism, selection, retracing, bad input."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -390,3 +392,61 @@ def test_parked_yield_lets_a_robot_past_one_parked_on_its_line(bundled):
         moved = float(np.linalg.norm(paths[1] - [1.15, 0.0], axis=-1).max())
         assert (moved > 0.5) if flag else (moved < 1e-5)  # held in place without the yield
     assert ends[False] > 1.0 and ends[True] < WORLD.goal_tolerance
+
+
+# ---------------------------------------------------------------------------------------
+# Velocity-context models (issue 14's join) and the finish's pass-by rule
+# ---------------------------------------------------------------------------------------
+
+
+def test_pin_modes_show_the_velocity_only_above_the_context_urgency():
+    from mrrd_jax.diffusion import VELOCITY_IN_CONTEXT
+    from mrrd_jax.sampler import pin_modes
+
+    urgency = jnp.array([32, 33, 60, 199], jnp.int32)
+    np.testing.assert_array_equal(pin_modes(urgency, 2, False, 32), [2, 2, 2, 2])  # a model without the option
+    np.testing.assert_array_equal(pin_modes(urgency, 2, True, 32), [2, VELOCITY_IN_CONTEXT, VELOCITY_IN_CONTEXT,
+                                                                   VELOCITY_IN_CONTEXT])
+    np.testing.assert_array_equal(pin_modes(urgency, 2, True, 0), [VELOCITY_IN_CONTEXT] * 4)
+    np.testing.assert_array_equal(pin_modes(urgency, 1, True, 0), [1, 1, 1, 1])  # no velocity pinned, none shown
+
+
+def test_velocity_context_model_samples_keep_the_pins_and_differ_from_mode_two():
+    # a tiny untrained velocity-context model: its output layer randomised, so the context matters
+    cfg = TrainedModelConfig(model=ModelConfig(base_channels=8, channel_mults=(1, 2), context_dim=16, groups=4,
+                                               velocity_context=True))
+    state = init_state(cfg)
+    params = state.params
+    params["out"]["kernel"] = jax.random.normal(jax.random.PRNGKey(3), params["out"]["kernel"].shape) * 0.3
+    planner = planner_from_params(cfg, params)
+    query, scene = _query(n=2), make_scene(_humans())
+    key = jax.random.PRNGKey(0)
+    shown = _fn(planner, SCFG)(planner.params, key, query, scene)  # urgencies > H: velocity in the context
+    hidden = _fn(planner, dataclasses.replace(SCFG, context_urgency=1000))(planner.params, key, query, scene)
+    for batch in (shown, hidden):
+        paths = np.asarray(batch.paths)  # (N, B, H, 2)
+        start = np.broadcast_to(np.asarray(query.start)[:, None], paths[:, :, 0].shape)
+        step = np.broadcast_to(np.asarray(query.velocity)[:, None] * WORLD.dt, paths[:, :, 0].shape)
+        np.testing.assert_allclose(paths[:, :, 0], start, atol=1e-5)
+        np.testing.assert_allclose(paths[:, :, 1] - paths[:, :, 0], step, atol=1e-5)
+    assert np.max(np.abs(np.asarray(shown.paths) - np.asarray(hidden.paths))) > 1e-4
+
+
+def test_cut_at_closest_holds_a_path_at_its_closest_waypoint():
+    from mrrd_jax.sampler import cut_at_closest
+
+    t = np.arange(32, dtype=np.float32)
+    passing = np.stack([0.1 * t, np.zeros(32, np.float32)], -1)  # straight along x, past the goal at x = 1
+    ending = passing * 0.3  # still short of it at the end
+    paths = jnp.asarray(np.stack([passing, ending]))
+    goals = jnp.array([[1.0, 0.2], [1.0, 0.0]])
+    cut = np.asarray(cut_at_closest(paths, goals))
+    np.testing.assert_array_equal(cut[0, :11], passing[:11])
+    np.testing.assert_allclose(cut[0, 11:], np.broadcast_to(passing[10], (21, 2)))  # held where it was closest
+    np.testing.assert_array_equal(cut[1], ending)  # a path that ends closest is unchanged
+
+
+def test_finish_pass_without_a_reach_is_refused():
+    with pytest.raises(ConfigError, match="finish_pass"):
+        SamplerConfig(finish_pass=True)
+    assert SamplerConfig(finish_pass=True, finish_reach=0.5).finish_pass

@@ -173,9 +173,23 @@ def test_train_and_export_python_api(tmp_path, trained_run, tiny_cfg, train_bank
     card = json.loads((tmp_path / "export" / "model_card.json").read_text())
     assert card["parameters"] > 0 and card["data"] == {"source": "test"}
     assert card["sample_statistics"]["checks"]["no_nan"] is True
+    # how raw samples continue a pinned velocity (issue 14's join): every row measured, finite
+    join = card["join_statistics"]["rows"]
+    assert {(r["urgency"], r["start"]) for r in join} == {(u, s) for u in (50, 80, 120) for s in ("straight", "turned")}
+    assert all(np.isfinite([r["acc_join"], r["acc_next"], r["acc_later"]]).all() for r in join)
     planner = load_planner(tmp_path / "export")
     assert planner.card == card
     assert leaves_equal(planner.params, result["state"].ema_params)
+    # the Markdown card train/train_bundled.py writes beside it (with the data block a real run records)
+    from mrrd_jax.model_card import write_markdown_card
+
+    card["data"] = {"source": "test", "scenes": ["synthetic"], "dt_s": 0.1, "train_tracks": 1, "train_window_starts": 1,
+                    "val_tracks": 1, "track_length_s": {}, "starts_reaching_u": {}}
+    (tmp_path / "export" / "model_card.json").write_text(json.dumps(card))
+    write_markdown_card(tmp_path / "export")
+    text = (tmp_path / "export" / "MODEL_CARD.md").read_text()
+    assert "## The join" in text and text.count("| turned | no |") == 3
+    assert load_planner(tmp_path / "export").card == card  # the refreshed manifest lists both files
 
 
 # ---------------------------------------------------------------------------------------

@@ -285,3 +285,52 @@ def test_folders_of_the_sharp_motion_resume_only_as_sharp(tmp_path):
     assert saved_options(legacy)["motion"] is None and saved_options(legacy)["finish"] == "on"
     mrrd = {k: v for k, v in dataclasses.asdict(opt).items() if k not in ("motion", "finish")}
     assert saved_options(mrrd)["motion"] == "sharp" and saved_options(mrrd)["finish"] == "off"
+
+
+# ----------------------------------------------------------------------------------------------
+# The continuous motion: the bundled velocity-context model (issue 14's join)
+# ----------------------------------------------------------------------------------------------
+
+
+def test_continuous_motion_is_the_smooth_one_with_the_finish_pass_and_the_velocity_model(tmp_path):
+    from mrrd_jax.config import CONTINUOUS_MOTION, continuous_motion
+    from mrrd_jax.evaluation import EvalError, EvalOptions, check_options, eval_plan_config, trial_runner
+    from mrrd_jax.planner import VELOCITY_MODEL
+
+    base = PlanConfig()
+    cont = continuous_motion(base)
+    assert cont.sampler == dataclasses.replace(base.sampler, **CONTINUOUS_MOTION["sampler"])
+    assert cont.safety == base.safety and cont.world == base.world and cont.cbs == base.cbs
+    assert base.sampler.finish_pass is False and base.sampler.finish_reach == 0.0  # the default is untouched
+    assert eval_plan_config(EvalOptions(motion="continuous")) == continuous_motion(eval_plan_config(EvalOptions()))
+    velocity = load_planner(VELOCITY_MODEL)
+    assert velocity.config.model.velocity_context and not load_planner().config.model.velocity_context
+    opt = EvalOptions(crowd="social_force", robots=2, trials=1, motion="continuous")
+    assert trial_runner(opt).model_path == str(VELOCITY_MODEL)  # the velocity model unless --model says otherwise
+    assert trial_runner(dataclasses.replace(opt, model=str(BUNDLED_MODEL))).model_path == str(BUNDLED_MODEL)
+    with pytest.raises(EvalError, match="--model"):
+        check_options(EvalOptions(model=str(tmp_path)), tmp_path / "a")  # no config.json there
+    with pytest.raises(EvalError, match="--model"):
+        check_options(EvalOptions(planner="orca", model=str(BUNDLED_MODEL)), tmp_path / "b")
+
+
+def test_velocity_model_continues_a_turned_velocity_without_the_join_kink():
+    # raw samples (no smoother) of the bundled velocity-context model, the velocity 0.5 rad off the goal:
+    # with the velocity in the context the jump at the join is within the samples' own jitter; without
+    # it (the mode the sampler uses for samples that must reach the goal) the model snaps toward the goal
+    from mrrd_jax.planner import VELOCITY_MODEL
+
+    planner = load_planner(VELOCITY_MODEL)
+    velocity = 1.0 * np.array([np.cos(0.5), np.sin(0.5)], np.float32)
+    acc = {}
+    for shown in (True, False):
+        p = planner.sample(jax.random.PRNGKey(0), np.zeros(2), np.array([8.0, 0.0]), 80, 128, velocity=velocity,
+                           velocity_in_context=shown)
+        a = np.linalg.norm(p[:, 2:] - 2 * p[:, 1:-1] + p[:, :-2], axis=-1).mean(axis=0) / WorldConfig.dt**2
+        acc[shown] = (a[0], a[5:].mean())
+    join, later = acc[True]
+    assert join < 1.5 * later, acc
+    assert acc[False][0] > 2.0 * join, acc
+    with pytest.raises(ValueError, match="velocity_context"):
+        load_planner().sample(jax.random.PRNGKey(0), np.zeros(2), np.array([8.0, 0.0]), 80, 4, velocity=velocity,
+                              velocity_in_context=True)

@@ -7,6 +7,7 @@
     python eval/diagnose.py stalls CELL           # what stands ahead of robots crawling mid-trip
     python eval/diagnose.py sample-acceleration [--model DIR --out F]  # |acc| along fresh samples
     python eval/diagnose.py window-acceleration [--data D]  # |acc| of the training windows at the join
+    python eval/diagnose.py goal-reach [--model DIR]  # where raw samples of urgency H end, by pinned speed
 
 ``collisions`` prints, per trial with a robot-human collision, the first colliding (robot, human,
 step) at the waypoints (sub-step-only contacts are reported as such), the horizon and the robot's
@@ -370,6 +371,36 @@ def sample_acceleration(model: str | None = None, out: Path | None = None, seed:
     return rows
 
 
+def goal_reach(model: str | None = None, seed: int = 0, n: int = 256) -> list[dict]:
+    """Where raw unguided samples of urgency H end, for goals 0.5-3 m straight ahead and the velocity
+    pinned at 0, 0.7 or 1.3 m/s toward them: the median end error (m), the share ending within the
+    goal tolerance, and the share overshooting (ending more than the tolerance beyond the goal along
+    the way). A model that reads the pinned velocity shows it here; one that does not gives the
+    same rows for every speed (the same key for each)."""
+    import jax
+
+    from mrrd_jax.planner import load_planner
+
+    planner = load_planner(model)
+    tol, rows = WORLD.goal_tolerance, []
+    modes = (True, False) if planner.config.model.velocity_context else (False,)
+    for shown in modes:  # a velocity-context model: with the velocity in its context, then without
+        for d in (0.5, 1.0, 2.0, 3.0):
+            goal = np.array([d, 0.0], np.float32)
+            for v in (0.0, 0.7, 1.3):
+                p = planner.sample(jax.random.PRNGKey(seed), np.zeros(2, np.float32), goal, planner.horizon, n,
+                                   velocity=np.array([v, 0.0], np.float32), velocity_in_context=shown)
+                end = np.linalg.norm(p[:, -1] - goal, axis=-1)
+                row = {"velocity_in_context": shown, "goal_m": d, "speed_mps": v,
+                       "end_error_median_m": float(np.median(end)), "within_tolerance": float(np.mean(end < tol)),
+                       "overshoot": float(np.mean(p[:, -1, 0] > d + tol))}
+                rows.append(row)
+                print(f"{'velocity in the context, ' if shown else ''}goal {d} m, pinned {v} m/s: end error median "
+                      f"{row['end_error_median_m']:.2f} m, within {tol} m {row['within_tolerance']:.2f}, "
+                      f"overshoot {row['overshoot']:.2f}")
+    return rows
+
+
 def window_acceleration(data: str, seed: int = 0, n: int = 20000) -> list[dict]:
     """|acc| (m/s^2) of the planner's training windows at waypoints 1 (the join), 2 and later, binned by
     the heading of their first step off the direction to their goal (walkers faster than 0.5 m/s):
@@ -405,15 +436,19 @@ def window_acceleration(data: str, seed: int = 0, n: int = 20000) -> list[dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=("collisions", "acceleration", "acceleration-floor", "arrivals", "stalls",
-                                     "sample-acceleration", "window-acceleration"))
+                                     "sample-acceleration", "window-acceleration", "goal-reach"))
     ap.add_argument("cell", nargs="*", help="a finished eval folder (trials.jsonl and trials.npz); "
                                             "acceleration-floor takes several")
     ap.add_argument("--out", default=None, help="acceleration-floor, sample-acceleration: also write the rows to "
                                                 "this JSON file")
-    ap.add_argument("--model", default=None, help="sample-acceleration: a planner directory (default: the bundled model)")
+    ap.add_argument("--model", default=None, help="sample-acceleration, goal-reach: a planner directory (default: the "
+                                                  "bundled model)")
     ap.add_argument("--data", default=None, help="window-acceleration: the ETH/UCY folder (default: MRRD_DATA or "
                                                  "../shared/data/eth_ucy)")
     args = ap.parse_args()
+    if args.what == "goal-reach":
+        goal_reach(args.model)
+        return
     if args.what == "window-acceleration":
         from mrrd_jax.data.eth_ucy import find_data_root
 

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from mrrd_jax.checkpoint import refresh_manifest
-from mrrd_jax.config import WorldConfig
+from mrrd_jax.config import DiffusionConfig, WorldConfig
 
 DEFAULT_URGENCIES = (50, 80, 120, 160)
 
@@ -108,6 +108,23 @@ def refresh_card_statistics(export_dir) -> dict:
     return card
 
 
+JOIN_TRAINING_FIELDS = ("p_velocity", "early_loss_weight", "early_loss_span")  # train/train_bundled.py flags
+
+
+def _join_training_lines(card: dict) -> list[str]:
+    """The card's lines on how the model was taught the pinned velocity (absent fields: the defaults,
+    as in directories written before them)."""
+    dc, defaults = card["config"]["diffusion"], DiffusionConfig()
+    get = lambda name: dc.get(name, getattr(defaults, name))  # noqa: E731
+    return [
+        f"- the pinned velocity in the context: {'yes' if card['config']['model'].get('velocity_context') else 'no'} "
+        "(model.velocity_context; otherwise only as the inpainted waypoint 1)",
+        f"- windows with the velocity pinned: {get('p_velocity'):.0%}; extra loss weight on the first free "
+        f"waypoints: {get('early_loss_weight')} (falling to 0 over {get('early_loss_span')} waypoints; with it "
+        "the losses are weighted means)",
+    ]
+
+
 def write_markdown_card(export_dir) -> None:
     """Render ``model_card.json`` of an exported planner as ``MODEL_CARD.md`` beside it."""
     import json
@@ -134,11 +151,7 @@ def write_markdown_card(export_dir) -> None:
         f"(compile {t['compile_s'] and round(t['compile_s'], 1)} s) on {card['machine']['processor'] or card['machine']['platform']}",
         f"- final train loss {t['final_train_loss']:.4f}, final validation loss {t['final_val_loss']:.4f} "
         f"(predicting zero noise: {t['zero_noise_baseline_loss']})",
-        f"- the pinned velocity in the context: {'yes' if card['config']['model'].get('velocity_context') else 'no'} "
-        "(model.velocity_context; otherwise only as the inpainted waypoint 1)",
-        f"- windows with the velocity pinned: {card['config']['diffusion'].get('p_velocity', 0.5):.0%}; extra loss weight on "
-        f"the first free waypoints: {card['config']['diffusion'].get('early_loss_weight', 0.0)} (falling to 0 over "
-        f"{card['config']['diffusion'].get('early_loss_span', 4)} waypoints; with it the losses are weighted means)",
+        *_join_training_lines(card),
         "",
         "## Unguided samples",
         f"start {s['start']}, goal {s['goal']}, {s['samples_per_urgency']} samples per urgency, only the start pinned.",
@@ -171,10 +184,9 @@ def write_markdown_card(export_dir) -> None:
         lines.append("")
     if (export_dir / "loss.png").exists():
         lines += ["![loss curve](loss.png)", ""]
-    dc = card["config"]["diffusion"]
-    flags = "".join(f" --{name.replace('_', '-')} {dc[name]}" for name, default in
-                    (("p_velocity", 0.5), ("early_loss_weight", 0.0), ("early_loss_span", 4))
-                    if name in dc and dc[name] != default)
+    dc, defaults = card["config"]["diffusion"], DiffusionConfig()
+    flags = "".join(f" --{name.replace('_', '-')} {dc[name]}" for name in JOIN_TRAINING_FIELDS
+                    if name in dc and dc[name] != getattr(defaults, name))
     flags += " --velocity-context" if card["config"]["model"].get("velocity_context") else ""
     lines += [f"Reproduce: `python train/train_bundled.py{flags}` (about 30 min on 2 CPU cores).", ""]
     (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))
@@ -281,11 +293,6 @@ def write_fixed_time_markdown_card(export_dir) -> None:
     lines += [
         f"- final train loss {t['final_train_loss']:.4f}, final validation loss {t['final_val_loss']:.4f} "
         f"(predicting zero noise: {t['zero_noise_baseline_loss']})",
-        f"- the pinned velocity in the context: {'yes' if card['config']['model'].get('velocity_context') else 'no'} "
-        "(model.velocity_context; otherwise only as the inpainted waypoint 1)",
-        f"- windows with the velocity pinned: {card['config']['diffusion'].get('p_velocity', 0.5):.0%}; extra loss weight on "
-        f"the first free waypoints: {card['config']['diffusion'].get('early_loss_weight', 0.0)} (falling to 0 over "
-        f"{card['config']['diffusion'].get('early_loss_span', 4)} waypoints; with it the losses are weighted means)",
         "",
         "## Unguided samples",
         f"start {s['start']}, goal (d, 0), {s['samples_per_distance']} samples per distance, both ends pinned.",

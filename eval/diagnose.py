@@ -44,6 +44,7 @@ import numpy as np
 
 from mrrd_jax.config import WorldConfig
 from mrrd_jax.evaluation import recorded_world
+from mrrd_jax.metrics import acceleration_norms
 from mrrd_jax.status import STATUS_NAMES, STATUS_NO_FEASIBLE
 
 WORLD = WorldConfig()  # sample-acceleration only; the cell commands use the world the cell recorded
@@ -91,7 +92,7 @@ def acceleration(cell: Path) -> None:
     world = recorded_world(cell)
     d = np.load(cell / "trials.npz")
     pos, arrival, mask = d["positions"], d["arrival_step"], d["robot_mask"]
-    acc = np.linalg.norm(pos[:, :, 2:] - 2 * pos[:, :, 1:-1] + pos[:, :, :-2], axis=-1) / world.dt**2
+    acc = acceleration_norms(pos, world.dt)
     centre = np.arange(acc.shape[-1]) + 1  # step index of each second difference
     by_phase = {p: [] for p in range(world.execute)}
     for trial in range(pos.shape[0]):
@@ -117,7 +118,7 @@ def _speed_floor(p: np.ndarray, dt: float) -> tuple[float, float, float] | None:
     if len(p) < 3:
         return None
     s = np.linalg.norm(p[1:] - p[:-1], axis=-1) / dt
-    a = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1) / dt**2
+    a = acceleration_norms(p, dt)
     return float(a.mean()), float((2 * s.max() - s[0] - s[-1]) / (len(a) * dt)), float(s.max())
 
 
@@ -354,7 +355,7 @@ def sample_acceleration(model: str | None = None, out: Path | None = None, seed:
             batch = jax.jit(build_generate(planner.graphdef, planner.config, cfg, WORLD))(
                 planner.params, jax.random.PRNGKey(1), query, scene)
             p = np.asarray(batch.paths)
-            acc = np.linalg.norm(p[:, :, 2:] - 2 * p[:, :, 1:-1] + p[:, :, :-2], axis=-1) / WORLD.dt**2
+            acc = acceleration_norms(p, WORLD.dt)
             mean = acc.mean(axis=(0, 1))
             rows.append({"start": start_name, "sampler": label, "overrides": changes,
                          "acc_at_waypoints_1_to_6": [round(float(a), 3) for a in mean[:6]],
@@ -420,7 +421,7 @@ def window_acceleration(data: str, seed: int = 0, n: int = 20000) -> list[dict]:
     v = (p[:, 1] - p[:, 0]) / dt
     off = np.abs(np.angle(np.exp(1j * (np.arctan2(v[:, 1], v[:, 0])
                                       - np.arctan2(g[:, 1] - p[:, 0, 1], g[:, 0] - p[:, 0, 0])))))
-    acc = np.linalg.norm(p[:, 2:] - 2 * p[:, 1:-1] + p[:, :-2], axis=-1) / dt**2
+    acc = acceleration_norms(p, dt)
     moving = np.linalg.norm(v, axis=1) > 0.5
     rows = []
     for lo, hi in ((0.0, 0.15), (0.15, 0.3), (0.3, 0.45), (0.45, 0.6), (0.6, 1.0), (1.0, np.pi + 0.01)):

@@ -2,8 +2,9 @@
 
     python eval/run_tables.py [--trials 50] [--predictor perfect] [--planner mrrd] [--tables 1 3]
                               [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force]
-                              [--scene eth,hotel,univ,zara1,zara2] [--motion smooth|sharp]
+                              [--scene eth,hotel,univ,zara1,zara2] [--motion smooth|sharp|continuous]
                               [--replay-entry recorded|walk] [--finish on|off] [--side-step on|off]
+                              [--model DIR] [--join-blend STEPS]
                               [--out eval/results/tables]
 
 Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
@@ -127,13 +128,15 @@ def _human_acceleration(files) -> tuple[float, float]:
     """(mean, median) |second difference| / dt^2 of the replayed humans, where present 3 steps running."""
     import numpy as np
 
+    from mrrd_jax.metrics import acceleration_norms
+
     vals = []
     for f in files:
         if not Path(f).exists():
             continue
         d = np.load(f)
         h, p = d["human_positions"], d["human_present"]  # (T, M, S, 2), (T, M, S)
-        a = np.linalg.norm(h[:, :, 2:] - 2 * h[:, :, 1:-1] + h[:, :, :-2], axis=-1) / WorldConfig().dt**2
+        a = acceleration_norms(h, WorldConfig().dt)
         vals.append(a[p[:, :, 2:] & p[:, :, 1:-1] & p[:, :, :-2]])
     if not vals:
         return float("nan"), float("nan")
@@ -160,21 +163,22 @@ def machine_line(summaries: dict, loads: dict) -> str:
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
                  motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
                  side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off",
-                 model: str | None = None) -> str:
+                 model: str | None = None, join_blend: int = 0) -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
     replay, None for the evaluation mix; ``motion``: the MRRD planners' --motion, named unless sharp (the
     motion of every table made before the smooth one became the default, named as they were then);
     ``replay_entry``: the --replay-entry of a replay, named unless recorded; ``finish``: the MRRD
     planners' --finish, named when off; ``side_step``: their --side-step, named when off; ``goal_relief``: their
     --goal-relief, named ``_relief`` when on; ``parked_yield``: their --parked-yield, named ``_yield`` when on;
-    ``model``: their --model, named by the directory's own name when given)."""
+    ``model``: their --model, named by the directory's own name when given; ``join_blend``: their
+    --join-blend, named ``_blend<N>`` when on)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
         return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion in ("sharp", None) else f"_{motion}")
                 + ("" if finish == "on" else "_finishoff") + ("" if side_step == "on" else "_sidestepoff")
                 + ("_relief" if goal_relief == "on" else "") + ("_yield" if parked_yield == "on" else "")
-                + ("" if model is None else f"_{Path(model).name}"))
+                + ("" if model is None else f"_{Path(model).name}") + (f"_blend{join_blend}" if join_blend else ""))
     return crowd
 
 
@@ -197,7 +201,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
                   motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
                   side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off",
-                  model: str | None = None) -> None:
+                  model: str | None = None, join_blend: int = 0) -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -220,6 +224,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                + (f", side step {side_step}" if (safety or "on") == "on" else "")
                + (", goal relief on" if goal_relief == "on" else "")
                + (", parked robots yield" if parked_yield == "on" else "")
+               + (f", the join blended over {join_blend} steps (--join-blend)" if join_blend else "")
                + "." if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
@@ -279,13 +284,14 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                   + ". T_P is wall-clock planning time and grows with load.", ""]
     flags = (f" --safety {safety or 'on'} --execute {execute}" if planner.startswith("mrrd") else "") + f" --crowd {crowd}"
     flags += "" if scene is None else f" --scene {','.join(replay_scenes(scene))}"
-    flags += " --motion sharp" if motion == "sharp" and planner.startswith("mrrd") else ""
+    flags += f" --motion {motion}" if motion not in ("smooth", None) and planner.startswith("mrrd") else ""
     flags += "" if replay_entry == "recorded" else f" --replay-entry {replay_entry}"
     flags += "" if finish == "on" or not planner.startswith("mrrd") else f" --finish {finish}"
     flags += "" if side_step == "on" or not planner.startswith("mrrd") else f" --side-step {side_step}"
     flags += "" if goal_relief == "off" or not planner.startswith("mrrd") else f" --goal-relief {goal_relief}"
     flags += "" if parked_yield == "off" or not planner.startswith("mrrd") else f" --parked-yield {parked_yield}"
     flags += "" if model is None or not planner.startswith("mrrd") else f" --model {model}"
+    flags += f" --join-blend {join_blend}" if join_blend and planner.startswith("mrrd") else ""
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -321,6 +327,9 @@ def main() -> None:
                          "SamplerConfig.parked_yield; folders end in _yield)")
     ap.add_argument("--model", default=None, help="MRRD planners: a planner directory (default: the bundled model; "
                                                   "folders end in _<its name>)")
+    ap.add_argument("--join-blend", type=int, default=0, metavar="STEPS",
+                    help="MRRD planners: a new segment's first STEPS waypoints follow a cubic Hermite curve from the "
+                         "robot's velocity into the plan (WorldConfig.join_blend; folders end in _blend<STEPS>)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
@@ -338,13 +347,14 @@ def main() -> None:
     try:
         variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, motion,
                                args.replay_entry, args.finish, side_step, args.goal_relief, args.parked_yield,
-                               args.model)
+                               args.model, args.join_blend)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
     report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=motion,
                   replay_entry=args.replay_entry, finish=args.finish, side_step=side_step,
-                  goal_relief=args.goal_relief, parked_yield=args.parked_yield, model=args.model)
+                  goal_relief=args.goal_relief, parked_yield=args.parked_yield, model=args.model,
+                  join_blend=args.join_blend)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -360,7 +370,7 @@ def main() -> None:
                           planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene,
                           motion=args.motion, replay_entry=args.replay_entry, finish=args.finish,
                           side_step=args.side_step, goal_relief=args.goal_relief,
-                          parked_yield=args.parked_yield, model=args.model)
+                          parked_yield=args.parked_yield, model=args.model, join_blend=args.join_blend)
         load_before = common.load_average()
         t0 = time.perf_counter()
         try:

@@ -177,6 +177,10 @@ def _add_eval(sub) -> None:
     p.add_argument("--parked-yield", default="off", choices=("on", "off"),
                    help="MRRD planners: a robot parked at its goal steps aside for one that would otherwise "
                         "crawl behind it, and comes back (on: SamplerConfig.parked_yield; default off)")
+    p.add_argument("--join-blend", type=int, default=0, metavar="STEPS",
+                   help="MRRD planners: a new segment's first STEPS waypoints follow a cubic Hermite curve from "
+                        "the robot's velocity into the plan, spreading the join's velocity jump "
+                        "(WorldConfig.join_blend; default 0, off)")
     p.add_argument("--side-step", default=None, choices=("on", "off"),
                    help="the safety layer's side step: a robot a walker comes at steps out of his path instead "
                         "of being pushed ahead of him (default on; off: the layer before it)")
@@ -212,7 +216,7 @@ def cmd_eval(args) -> int:
                       reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene,
                       motion=args.motion, replay_entry=args.replay_entry,
                       finish=args.finish, side_step=args.side_step, goal_relief=args.goal_relief,
-                      parked_yield=args.parked_yield, model=args.model)
+                      parked_yield=args.parked_yield, model=args.model, join_blend=args.join_blend)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")

@@ -99,6 +99,15 @@ class WorldConfig:
     human_radius: float = 0.30  # m
     substeps: int = 5  # linear sub-steps between waypoints in every collision check
     workspace: tuple = (-10.0, -10.0, 10.0, 10.0)  # m, (xmin, ymin, xmax, ymax)
+    join_blend: int = 0  # steps; a new segment's first waypoints are executed along the cubic Hermite curve
+    #                      from the robot's position and velocity to the plan's waypoint join_blend, so the
+    #                      join's velocity jump is spread out (:func:`mrrd_jax.rolling.blend_join`). 0: off, the
+    #                      plan executed as it is (every run before it; an old plan_config.json reads 0)
+
+    def __post_init__(self):
+        blend, most = self.join_blend, min(self.execute, self.horizon - 2)  # the curve ends on a planned waypoint
+        if isinstance(blend, bool) or not isinstance(blend, int) or not 0 <= blend <= most:
+            raise ConfigError(f"world.join_blend must be an int in 0 .. min(execute, horizon - 2) steps, got {blend!r}")
 
     @property
     def robot_robot_distance(self) -> float:

@@ -104,6 +104,9 @@ class EvalOptions:
     parked_yield: str = "off"  # "on" | "off": the MRRD planners' search lets a robot parked at its goal step aside
     #                            for one that would crawl behind it (SamplerConfig.parked_yield; off: the default)
     model: str | None = None  # the MRRD planners' model directory, as given (None: the bundled model)
+    join_blend: int = 0  # the MRRD planners' execution: a new segment's first waypoints follow a cubic Hermite
+    #                      curve from the robot's velocity into the plan over this many steps
+    #                      (WorldConfig.join_blend; 0: off, the plan executed as it is, the default)
 
 
 SAFETY_CHOICES = ("on", "off")
@@ -120,6 +123,7 @@ _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") i
                    "replay_entry": lambda opts: "recorded",
                    "finish": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else "on",
                    "goal_relief": lambda opts: "off", "parked_yield": lambda opts: "off",
+                   "join_blend": lambda opts: 0,
                    "side_step": lambda opts: ("off" if opts.get("planner", "mrrd") in MRRD_PLANNERS
                                               and opts.get("safety") == "on" else None)}
 # values a result folder's options.json may hold that now have another name: option -> (old value -> rule)
@@ -240,6 +244,11 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--parked-yield {opt.parked_yield!r}: choose one of {', '.join(PARKED_YIELD_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.parked_yield != "off":
         raise EvalError(f"--parked-yield sets the MRRD planners' search; --planner {opt.planner} has none")
+    blend = opt.join_blend
+    if isinstance(blend, bool) or not isinstance(blend, int) or not 0 <= blend <= opt.execute:
+        raise EvalError(f"--join-blend {opt.join_blend!r}: an int of steps from 0 (off) to --execute ({opt.execute})")
+    if opt.planner not in MRRD_PLANNERS and opt.join_blend:
+        raise EvalError(f"--join-blend sets the MRRD planners' execution; --planner {opt.planner} executes its own")
     if opt.model is not None:
         if opt.planner not in MRRD_PLANNERS:
             raise EvalError(f"--model sets the MRRD planners' model; --planner {opt.planner} brings its own")
@@ -340,7 +349,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     (:func:`mrrd_jax.config.sharp_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0),
     ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0), ``--goal-relief on``
     (``SamplerConfig.goal_relief`` = ``SafetyConfig.human_margin``: the layer's clearance) and
-    ``--parked-yield on`` (``SamplerConfig.parked_yield``)."""
+    ``--parked-yield on`` (``SamplerConfig.parked_yield``) and ``--join-blend N``
+    (``WorldConfig.join_blend``)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -361,6 +371,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     if opt.side_step == "off":
         safety = dataclasses.replace(safety, side_step_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
+    if opt.join_blend:
+        world = dataclasses.replace(world, join_blend=opt.join_blend)
     config = dataclasses.replace(base, sampler=sampler, safety=safety, world=world)
     if opt.motion == "continuous":
         return continuous_motion(config)
@@ -666,7 +678,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "run_wall_s": time.perf_counter() - t0,  # s, this call: compile + the trials it computed
         "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive, "scene": opt.scene,
         "replay_entry": opt.replay_entry, "finish": opt.finish, "side_step": opt.side_step,
-        "goal_relief": opt.goal_relief, "parked_yield": opt.parked_yield,
+        "goal_relief": opt.goal_relief, "parked_yield": opt.parked_yield, "join_blend": opt.join_blend,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
                    if config is not None else

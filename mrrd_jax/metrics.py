@@ -56,6 +56,7 @@ from mrrd_jax.validation import InputError, as_array, check_finite
 from mrrd_jax.world.maps import NO_OBSTACLE_DISTANCE, Map
 
 __all__ = [
+    "acceleration_norms",
     "NULL_REASONS",
     "PERSONAL_SPACE",
     "SUMMARY_NULL_REASONS",
@@ -132,6 +133,14 @@ def arrival_steps(positions, goals, robot_mask, arrival_step, tolerance):
         arrival_step = jnp.where(jnp.any(close, axis=1), jnp.argmax(close, axis=1), -1)
     arrival_step = jnp.asarray(arrival_step, jnp.int32)
     return jnp.where(robot_mask, arrival_step, -1)
+
+
+def acceleration_norms(positions, dt: float) -> np.ndarray:
+    """(..., T, 2) m -> (..., T - 2) m/s^2, in NumPy: |x_{t+1} - 2 x_t + x_{t-1}| / dt^2 for
+    t = 1 .. T - 2 along the second-last axis, the samples behind Acc (the compiled metrics
+    compute the same in :func:`_smoothness`). For host-side diagnostics of paths and trials."""
+    p = np.asarray(positions)
+    return np.linalg.norm(p[..., 2:, :] - 2 * p[..., 1:-1, :] + p[..., :-2, :], axis=-1) / dt**2
 
 
 def _smoothness(positions, robot_mask, arrived, arrival_step, dt):

@@ -13,6 +13,7 @@ import numpy as np
 
 from mrrd_jax.checkpoint import refresh_manifest
 from mrrd_jax.config import DiffusionConfig, WorldConfig
+from mrrd_jax.metrics import acceleration_norms
 
 DEFAULT_URGENCIES = (50, 80, 120, 160)
 
@@ -82,7 +83,7 @@ def join_statistics(planner, *, urgencies=JOIN_URGENCIES, n: int = 256, goal=(8.
                 velocity = speed * np.array([np.cos(heading + turn), np.sin(heading + turn)], np.float32)
                 paths = planner.sample(sub, np.zeros(2, np.float32), goal, int(u), n, velocity=velocity,
                                        velocity_in_context=in_context)
-                acc = np.linalg.norm(paths[:, 2:] - 2 * paths[:, 1:-1] + paths[:, :-2], axis=-1).mean(axis=0) / dt**2
+                acc = acceleration_norms(paths, dt).mean(axis=0)
                 rows.append({"urgency": int(u), "start": name, "velocity_in_context": in_context,
                              "speed_mps": round(speed, 3), "acc_join": float(acc[0]), "acc_next": float(acc[1]),
                              "acc_later": float(acc[5:].mean())})

@@ -35,7 +35,7 @@ from mrrd_jax.config import PlanConfig, SafetyConfig, WorldConfig
 from mrrd_jax.safety import Observation, observe_crowd, safe_step
 from mrrd_jax.segment import (SegmentState, check_plan_config, continuation, default_planner, make_compiled_planner,
                               plan_segment)
-from mrrd_jax.status import STATUS_AT_GOAL
+from mrrd_jax.status import STATUS_AT_GOAL, STATUS_OK
 from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.world.crowds import Crowd
 from mrrd_jax.world.predictors import get_predictor
@@ -383,7 +383,11 @@ def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran
     :func:`returning_plan` under the safety layer); safety: see :func:`execute`.
     """
     paths, status, expansions, solved = outputs
-    new, executed, adjusted = execute(carry, paths, state.goals, iteration, world, state.humans, state.human_mask,
+    nominal = paths
+    if world.join_blend > 0:  # only a robot moving on from a followed plan onto a new followed plan
+        moving_on = carry.prior_mask & (status == STATUS_OK) & ~carry.arrived
+        nominal = blend_join(paths, carry.velocity, moving_on, world.join_blend, world.dt)
+    new, executed, adjusted = execute(carry, nominal, state.goals, iteration, world, state.humans, state.human_mask,
                                       scenario.robot_mask, safety=safety,
                                       scene=(scenario.crowd, scenario.map, scenario.reactive))
     prior, has_prior = continuation(paths, status, new.position, world.execute)
@@ -391,6 +395,28 @@ def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran
     rec = HorizonRecord(executed=executed, planned=paths, status=status, expansions=expansions, solved=solved,
                         planned_flag=jnp.asarray(ran, bool), adjusted=adjusted)
     return new, rec
+
+
+def blend_join(paths: jax.Array, velocity: jax.Array, mask: jax.Array, steps: int, dt: float) -> jax.Array:
+    """The plan a robot executes when the join is smoothed: (N, H, 2) m.
+
+    paths (N, H, 2) m: the new plan, starting where the robot is; velocity (N, 2) m/s: the
+    robot's velocity over its last executed step; mask (N,) bool: the robots smoothed (others
+    keep ``paths``). Waypoints 1 .. steps - 1 are replaced by the cubic Hermite curve from the
+    robot's position and velocity to the plan's waypoint ``steps`` and its velocity there (the
+    centred difference), so the robot turns into the new plan over ``steps`` waypoints without
+    the velocity jump at its first step; from waypoint ``steps`` on it follows the plan exactly
+    (with steps <= K the next segment's warm start, the rest of this plan, is unchanged)."""
+    span = steps * dt  # s
+    end = paths[:, steps]  # (N, 2)
+    end_velocity = (paths[:, steps + 1] - paths[:, steps - 1]) / (2.0 * dt)  # (N, 2)
+    s = jnp.arange(paths.shape[1], dtype=paths.dtype) / steps  # (H,)
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    curve = (h00[None, :, None] * paths[:, :1] + h10[None, :, None] * span * velocity[:, None]
+             + h01[None, :, None] * end[:, None] + h11[None, :, None] * span * end_velocity[:, None])
+    inside = (jnp.arange(paths.shape[1]) < steps)[None, :, None]
+    return jnp.where(mask[:, None, None] & inside, curve, paths)
 
 
 def idle_plan(state, world: WorldConfig, safety: SafetyConfig | None):

@@ -545,6 +545,34 @@ def test_parked_yield_on_sets_the_sampler_and_old_folders_resume_without_it(tmp_
         "safety_on_k16_ucy_walk_smooth_yield"
 
 
+def test_join_blend_sets_the_world_and_old_folders_resume_without_it(tmp_path, monkeypatch):
+    """--join-blend N sets WorldConfig.join_blend (0: off, the default configuration); a folder written
+    before the option ran without it and resumes as such; more steps than --execute, a non-int and a
+    baseline are refused; the tables get their own folder and Reproduce line."""
+    from pathlib import Path
+
+    from mrrd_jax.evaluation import eval_plan_config
+
+    off, on = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", join_blend=8)
+    assert eval_plan_config(off).world.join_blend == 0 and eval_plan_config(on).world.join_blend == 8
+    assert eval_plan_config(EvalOptions(crowd="social_force", join_blend=4, execute=8)).world.execute == 8
+    _legacy_folder_resumes_only_as_before(tmp_path, on, off, "join_blend", "world", "join_blend")
+    with pytest.raises(EvalError, match=r"--join-blend 8: an int of steps from 0 \(off\) to --execute \(4\)"):
+        check_options(EvalOptions(crowd="social_force", join_blend=8, execute=4), tmp_path / "x")
+    with pytest.raises(EvalError, match="--join-blend 2.5"):
+        check_options(EvalOptions(crowd="social_force", join_blend=2.5), tmp_path / "x")
+    with pytest.raises(EvalError, match="--join-blend sets the MRRD planners' execution"):
+        check_options(EvalOptions(planner="orca", crowd="social_force", join_blend=4), tmp_path / "y")
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    import run_tables
+
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="continuous",
+                                   join_blend=8) == "safety_on_k16_ucy_walk_continuous_blend8"
+    run_tables.write_results(tmp_path, {}, "perfect", 50, motion="continuous", join_blend=8)
+    reproduce = (tmp_path / "RESULTS.md").read_text().split("Reproduce: ")[1]
+    assert "--motion continuous" in reproduce and "--join-blend 8`" in reproduce
+
+
 def test_goal_relief_on_sets_the_layers_clearance_and_old_folders_resume_without_it(tmp_path, monkeypatch):
     """--goal-relief on sets SamplerConfig.goal_relief to the safety layer's human_margin (off: None, the
     default configuration); a folder written before the option ran without it and resumes as such;

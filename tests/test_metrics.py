@@ -11,6 +11,7 @@ import pytest
 from mrrd_jax.config import WorldConfig
 from mrrd_jax.metrics import (
     TrialArrays,
+    acceleration_norms,
     batch_rollout_metrics,
     halted_from_status,
     markdown_table,
@@ -183,6 +184,23 @@ def test_constant_acceleration_gives_acc_a_and_zero_jerk():
     assert m["path_length"] == pytest.approx(0.5 * a * t[-1] ** 2, rel=1e-4)
     assert m["max_speed"] == pytest.approx(a * (t[-1] - DT / 2), rel=1e-3)  # last step's mean speed
     assert not m["arrival"] and m["tt"] == pytest.approx((T - 1) * DT)
+
+
+def test_host_acceleration_norms_match_the_compiled_acc():
+    # the NumPy helper of the diagnostics gives the samples behind Acc: a constant acceleration
+    # reads a at every step, a straight constant velocity 0, and on a trial that never arrives
+    # their mean is the compiled metric's acc (any leading axes, time on the second-last)
+    a, t = 0.5, np.arange(T) * DT
+    track = np.stack([0.5 * a * t**2 - 5.0, np.full(T, -5.0)], axis=1).astype(np.float32)
+    straight = np.stack([0.8 * t, 0.3 * t], axis=1)
+    norms = acceleration_norms(np.stack([track, straight])[None], DT)
+    assert norms.shape == (1, 2, T - 2)
+    np.testing.assert_allclose(norms[0, 0], a, rtol=1e-3)
+    np.testing.assert_allclose(norms[0, 1], 0.0, atol=1e-9)
+    trial = _quiet_trial()
+    trial["positions"][0] = track
+    trial["positions"][1] = np.array([[5.0, -5.0]]) + (track - track[0])
+    assert _metrics(trial)["acc"] == pytest.approx(float(acceleration_norms(track, DT).mean()), rel=1e-5)
 
 
 def test_paper_convention_acc_and_p99_acceleration():

@@ -16,10 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mrrd_jax.config import CBSConfig, PlanConfig, SamplerConfig, WorldConfig
+from mrrd_jax.config import CBSConfig, ConfigError, PlanConfig, SamplerConfig, WorldConfig
 from mrrd_jax.denoiser import pinned_smoother, prior_smoother, warm_start_weights
+from mrrd_jax.metrics import acceleration_norms
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner
-from mrrd_jax.rolling import initial_carry, rollout_host
+from mrrd_jax.rolling import blend_join, initial_carry, rollout_host
 from mrrd_jax.sampler import compiled_generate, make_query, make_scene, retime_start
 from mrrd_jax.segment import (STATUS_HOLDING, STATUS_OK, SegmentState, continuation, pad_state, plan_segment)
 from mrrd_jax.validation import InputError
@@ -34,7 +35,7 @@ WEIGHT, DECAY, LAM = 10.0, 8.0, 10.0
 
 def _acc(paths: np.ndarray) -> np.ndarray:
     """(..., H, 2) m -> (..., H-2) m/s^2, |second difference| / dt^2 centred at waypoints 1 .. H-2."""
-    return np.linalg.norm(paths[..., 2:, :] - 2 * paths[..., 1:-1, :] + paths[..., :-2, :], axis=-1) / WORLD.dt**2
+    return acceleration_norms(paths, WORLD.dt)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -129,6 +130,54 @@ def test_state_create_checks_the_prior():
 
 
 # ----------------------------------------------------------------------------------------------
+# The join blend of the execution (WorldConfig.join_blend)
+# ----------------------------------------------------------------------------------------------
+
+
+def _line(direction, speed=1.0, start=(0.0, 0.0)):
+    """(H, 2) m: a straight plan from ``start`` at ``speed`` m/s along ``direction`` (radians)."""
+    step = speed * WORLD.dt * np.array([np.cos(direction), np.sin(direction)])
+    return (np.asarray(start) + np.arange(H)[:, None] * step).astype(np.float32)
+
+
+def test_join_blend_leaves_a_plan_that_continues_the_velocity_unchanged():
+    paths = jnp.asarray(np.stack([_line(0.3), _line(-1.0, 1.3, (2.0, 1.0))]))
+    velocity = jnp.asarray([[np.cos(0.3), np.sin(0.3)], [1.3 * np.cos(-1.0), 1.3 * np.sin(-1.0)]], jnp.float32)
+    out = blend_join(paths, velocity, jnp.ones(2, bool), 4, WORLD.dt)
+    np.testing.assert_allclose(np.asarray(out), np.asarray(paths), atol=1e-5)
+
+
+def test_join_blend_turns_into_the_plan_without_the_velocity_jump():
+    # the robot walks along y at 1 m/s, the new plan goes along x: executed as is, the first step
+    # jumps by 1.41 m/s (14 m/s^2); blended, the curve starts at the robot's velocity, meets the
+    # plan at waypoint `steps` and follows it exactly after; an unmasked robot keeps its plan
+    plan = _line(0.0)
+    paths = jnp.asarray(np.stack([plan, plan]))
+    velocity = jnp.asarray([[0.0, 1.0], [0.0, 1.0]], jnp.float32)
+    for steps in (4, 8):
+        out = np.asarray(blend_join(paths, velocity, jnp.asarray([True, False]), steps, WORLD.dt))
+        np.testing.assert_array_equal(out[1], plan)
+        np.testing.assert_array_equal(out[0, 0], plan[0])
+        np.testing.assert_allclose(out[0, steps:], plan[steps:], atol=1e-6)
+        before = np.asarray(velocity[0]) * WORLD.dt  # the last executed step
+        executed = np.concatenate([out[0, :1] - before, out[0, : steps + 2]])
+        raw = np.concatenate([plan[:1] - before, plan[: steps + 2]])
+        assert _acc(executed).max() < 0.7 * _acc(raw).max(), (_acc(executed).max(), _acc(raw).max())
+        # the first blended step is close to the robot's own velocity (the curve's tangent at 0)
+        first = (out[0, 1] - out[0, 0]) / WORLD.dt
+        assert np.linalg.norm(first - np.asarray(velocity[0])) < 0.5 * np.sqrt(2.0)
+
+
+def test_join_blend_is_checked_and_off_by_default():
+    assert WorldConfig().join_blend == 0
+    for bad in (-1, K + 1, True, 2.0):
+        with pytest.raises(ConfigError, match="join_blend"):
+            WorldConfig(join_blend=bad)
+    # an old plan configuration (no field) reads as the run it was: off
+    assert PlanConfig.from_dict({"world": {"execute": K}}).world.join_blend == 0
+
+
+# ----------------------------------------------------------------------------------------------
 # The sampler with the bundled model
 # ----------------------------------------------------------------------------------------------
 
@@ -208,6 +257,32 @@ def test_the_first_horizon_from_rest_is_unaffected_and_the_next_one_continues(bu
     # the second segment's first waypoints follow the first segment's rest
     first, second = np.asarray(warm.planned)[0], np.asarray(warm.planned)[1]
     np.testing.assert_allclose(second[:, 2] - second[:, 0], first[:, K + 2] - first[:, K], atol=0.05)
+
+
+def test_join_blend_in_the_rollout_changes_only_the_first_steps_of_a_later_segment(bundled):
+    # two horizons of the host driver, blend off and on: the first segment (from rest, no prior) is
+    # executed alike, the second one's plan is the same, and the blend only rewrites its first
+    # `steps` executed positions, starting at the velocity the robot had
+    starts = np.array([[-4.0, 1.0], [-4.0, -1.0]], np.float32)
+    scenario = Scenario(starts=jnp.asarray(starts), goals=jnp.asarray(starts + np.array([8.0, 3.0], np.float32)),
+                        robot_mask=jnp.ones(2, bool), map=get_map("empty"), crowd=empty_crowd(16, 208))
+    steps = 4
+    # the planner does not read join_blend: one compiled planner (the first-horizon test's) serves both runs
+    config = PlanConfig(sampler=SAMPLER, cbs=CBSConfig(max_expansions=2, node_capacity=8), world=WORLD)
+    plan = lambda key, state: plan_segment(state, bundled, key=key, config=config, pad=False)
+    runs = {}
+    for blend in (0, steps):
+        world = dataclasses.replace(WORLD, join_blend=blend)
+        runs[blend], _ = rollout_host(scenario, plan, jax.random.PRNGKey(6), world, max_iterations=2)
+    off, on = runs[0], runs[steps]
+    np.testing.assert_array_equal(np.asarray(on.planned), np.asarray(off.planned))
+    x_off, x_on = np.asarray(off.positions), np.asarray(on.positions)
+    np.testing.assert_array_equal(x_on[:, : K + 1], x_off[:, : K + 1])
+    np.testing.assert_allclose(x_on[:, K + steps :], x_off[:, K + steps :], atol=1e-5)
+    assert np.abs(x_on[:, K + 1 : K + steps] - x_off[:, K + 1 : K + steps]).max() > 1e-4  # it acted
+    join_on = _acc(x_on[:, K - 1 : K + steps + 2])  # centred at steps K .. K + steps
+    join_off = _acc(x_off[:, K - 1 : K + steps + 2])
+    assert join_on.max() < join_off.max(), (join_on, join_off)
 
 
 def test_a_start_from_rest_speeds_up_gently_along_the_same_route(bundled):
@@ -326,7 +401,7 @@ def test_velocity_model_continues_a_turned_velocity_without_the_join_kink():
     for shown in (True, False):
         p = planner.sample(jax.random.PRNGKey(0), np.zeros(2), np.array([8.0, 0.0]), 80, 128, velocity=velocity,
                            velocity_in_context=shown)
-        a = np.linalg.norm(p[:, 2:] - 2 * p[:, 1:-1] + p[:, :-2], axis=-1).mean(axis=0) / WorldConfig.dt**2
+        a = acceleration_norms(p, WorldConfig.dt).mean(axis=0)
         acc[shown] = (a[0], a[5:].mean())
     join, later = acc[True]
     assert join < 1.5 * later, acc

@@ -49,6 +49,7 @@ from mrrd_jax import jsonl
 
 # JAX-free: the CLI's --help reads them
 from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION, SOLVERS,
+                             ConfigError,
                              continuous_motion, sharp_motion)
 
 
@@ -244,11 +245,6 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--parked-yield {opt.parked_yield!r}: choose one of {', '.join(PARKED_YIELD_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.parked_yield != "off":
         raise EvalError(f"--parked-yield sets the MRRD planners' search; --planner {opt.planner} has none")
-    blend = opt.join_blend
-    if isinstance(blend, bool) or not isinstance(blend, int) or not 0 <= blend <= opt.execute:
-        raise EvalError(f"--join-blend {opt.join_blend!r}: an int of steps from 0 (off) to --execute ({opt.execute})")
-    if opt.planner not in MRRD_PLANNERS and opt.join_blend:
-        raise EvalError(f"--join-blend sets the MRRD planners' execution; --planner {opt.planner} executes its own")
     if opt.model is not None:
         if opt.planner not in MRRD_PLANNERS:
             raise EvalError(f"--model sets the MRRD planners' model; --planner {opt.planner} brings its own")
@@ -266,6 +262,13 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--execute {opt.execute!r}: choose one of {', '.join(map(str, EXECUTE_CHOICES))}")
     if opt.planner not in MRRD_PLANNERS and opt.execute != 16:
         raise EvalError(f"--execute sets the MRRD replanning cadence; --planner {opt.planner} does not use it")
+    try:  # WorldConfig's own rule (0 .. K steps), named here by the flag
+        dataclasses.replace(execution_world(opt.execute), join_blend=opt.join_blend)
+    except ConfigError:
+        raise EvalError(f"--join-blend {opt.join_blend!r}: an int of steps from 0 (off) to --execute ({opt.execute})"
+                        ) from None
+    if opt.planner not in MRRD_PLANNERS and opt.join_blend:
+        raise EvalError(f"--join-blend sets the MRRD planners' execution; --planner {opt.planner} executes its own")
     if opt.reactive and (opt.crowd != "social_force" or opt.planner not in MRRD_PLANNERS):
         raise EvalError("a reactive crowd needs --crowd social_force and an MRRD planner (a replay cannot react; "
                         "the baselines run the precomputed crowd)")

@@ -112,11 +112,15 @@ def refresh_card_statistics(export_dir) -> dict:
 JOIN_TRAINING_FIELDS = ("p_velocity", "early_loss_weight", "early_loss_span")  # train/train_bundled.py flags
 
 
+def _diffusion_setting(card: dict, name: str):
+    """The card's ``DiffusionConfig`` field ``name`` (absent: the default, as in directories written
+    before the field existed)."""
+    return card["config"]["diffusion"].get(name, getattr(DiffusionConfig(), name))
+
+
 def _join_training_lines(card: dict) -> list[str]:
-    """The card's lines on how the model was taught the pinned velocity (absent fields: the defaults,
-    as in directories written before them)."""
-    dc, defaults = card["config"]["diffusion"], DiffusionConfig()
-    get = lambda name: dc.get(name, getattr(defaults, name))  # noqa: E731
+    """The card's lines on how the model was taught the pinned velocity."""
+    get = lambda name: _diffusion_setting(card, name)  # noqa: E731
     return [
         f"- the pinned velocity in the context: {'yes' if card['config']['model'].get('velocity_context') else 'no'} "
         "(model.velocity_context; otherwise only as the inpainted waypoint 1)",
@@ -185,9 +189,8 @@ def write_markdown_card(export_dir) -> None:
         lines.append("")
     if (export_dir / "loss.png").exists():
         lines += ["![loss curve](loss.png)", ""]
-    dc, defaults = card["config"]["diffusion"], DiffusionConfig()
-    flags = "".join(f" --{name.replace('_', '-')} {dc[name]}" for name in JOIN_TRAINING_FIELDS
-                    if name in dc and dc[name] != getattr(defaults, name))
+    flags = "".join(f" --{name.replace('_', '-')} {_diffusion_setting(card, name)}" for name in JOIN_TRAINING_FIELDS
+                    if _diffusion_setting(card, name) != getattr(DiffusionConfig(), name))
     flags += " --velocity-context" if card["config"]["model"].get("velocity_context") else ""
     lines += [f"Reproduce: `python train/train_bundled.py{flags}` (about 30 min on 2 CPU cores).", ""]
     (export_dir / "MODEL_CARD.md").write_text("\n".join(lines))

@@ -57,12 +57,19 @@ def run_cell(opt, folder_name: str, keep: str | None, config=None, planner=None)
 
 def upsert_row(out: str | Path, row: dict, ident: tuple[str, ...], command: str, machine: dict) -> None:
     """Add ``row`` to the ``rows`` of the JSON file ``out``, replacing a row equal on the ``ident``
-    fields; written whole after every cell, so a killed sweep keeps what it finished."""
+    fields; written whole after every cell, so a killed sweep keeps what it finished.
+
+    The row records the ``command`` that made it (rows of one file often come from several
+    commands); the file's top-level ``command`` and ``machine`` are the latest run's. Every other
+    top-level key already in the file (a hand-written ``about`` or ``outcome``) is kept as it was.
+    """
     out = Path(out)
-    previous = json.loads(out.read_text()).get("rows", []) if out.exists() else []
+    previous = json.loads(out.read_text()) if out.exists() else {}
     key = lambda r: tuple(r.get(f) for f in ident)  # noqa: E731
-    kept = [r for r in previous if key(r) != key(row)]
-    write_json(out, {"rows": kept + [row], "command": command, "machine": machine_with_load(machine)})
+    kept = [r for r in previous.get("rows", []) if key(r) != key(row)]
+    document = {**previous, "rows": kept + [{**row, "command": row.get("command", command)}],
+                "command": command, "machine": machine_with_load(machine)}
+    write_json(out, document)
 
 
 def describe_machine(info: dict, cpus: int | None = None) -> str:

@@ -88,24 +88,60 @@ def collisions(cell: Path) -> None:
     print(f"{len(rows)} trials with a waypoint contact; human absent when planned: {rows.count(False)}")
 
 
-def acceleration(cell: Path) -> None:
+JOIN_PHASES = (1, 2, 3)  # phases of the execution counted as the join in acceleration()'s split
+
+
+def acceleration(cell: Path) -> dict:
+    """|acc| of the arrived robots' executed steps by phase t mod K, and where the sum of |acc| sits.
+
+    A second difference centred at step t counts as the layer's when the safety layer changed step
+    t - 1 or step t (``safety_adjusted``; a folder without it has no split). Returns ``phases``
+    (per phase: mean, median, p99, the share of steps the layer changed, the mean of the others) and
+    ``split`` (steps the layer changed; join phases JOIN_PHASES untouched; every other untouched
+    step: each with its share of the steps, of sum |acc|, and its mean), both None where unknown."""
     world = recorded_world(cell)
     d = np.load(cell / "trials.npz")
     pos, arrival, mask = d["positions"], d["arrival_step"], d["robot_mask"]
     acc = acceleration_norms(pos, world.dt)
     centre = np.arange(acc.shape[-1]) + 1  # step index of each second difference
-    by_phase = {p: [] for p in range(world.execute)}
+    changed = d["safety_adjusted"] if "safety_adjusted" in d.files else None  # (T, N, S-1)
+    if changed is not None:  # (T, N, S-2): the layer changed a step this second difference spans
+        changed = changed[..., :-1] | changed[..., 1:]
+    values, phases, layer = [], [], []
     for trial in range(pos.shape[0]):
         for r in range(pos.shape[1]):
             if not mask[trial, r] or arrival[trial, r] < 0:
                 continue
-            a, t = acc[trial, r, : arrival[trial, r] - 1], centre[: arrival[trial, r] - 1]
-            for p in by_phase:
-                by_phase[p].append(a[t % world.execute == p])
-    print("phase (step mod K) | mean |acc| m/s^2 | median | p99")
-    for p, parts in by_phase.items():
-        x = np.concatenate(parts)
-        print(f"{p:2d} | {x.mean():.3f} | {np.median(x):.3f} | {np.percentile(x, 99):.2f}")
+            n = arrival[trial, r] - 1
+            values.append(acc[trial, r, :n])
+            phases.append(centre[:n] % world.execute)
+            layer.append(np.zeros(n, bool) if changed is None else changed[trial, r, :n])
+    a, phase, layer = np.concatenate(values), np.concatenate(phases), np.concatenate(layer)
+    rows = []
+    print("phase (step mod K) | mean |acc| m/s^2 | median | p99" + (" | layer-changed steps | mean of the others"
+                                                                    if changed is not None else ""))
+    for p in range(world.execute):
+        x, lx = a[phase == p], layer[phase == p]
+        row = {"phase": p, "mean": float(x.mean()), "median": float(np.median(x)), "p99": float(np.percentile(x, 99)),
+               "layer_share": None if changed is None else float(lx.mean()),
+               "untouched_mean": None if changed is None else float(x[~lx].mean())}
+        rows.append(row)
+        print(f"{p:2d} | {row['mean']:.3f} | {row['median']:.3f} | {row['p99']:.2f}"
+              + ("" if changed is None else f" | {row['layer_share']:.2f} | {row['untouched_mean']:.3f}"))
+    split = None
+    if changed is not None:
+        join = np.isin(phase, JOIN_PHASES)
+        split = {}
+        for name, sel in (("layer", layer), ("join", join & ~layer), ("other", ~join & ~layer)):
+            split[name] = {"steps": float(sel.mean()), "sum_abs_acc": float(a[sel].sum() / a.sum()),
+                           "mean": float(a[sel].mean())}
+        print(f"Acc over these steps {a.mean():.3f} m/s^2; of its steps and its sum |acc|: "
+              + "; ".join(f"{label} {split[name]['steps']:.0%} of the steps, {split[name]['sum_abs_acc']:.0%} of |acc|, "
+                          f"mean {split[name]['mean']:.2f}"
+                          for name, label in (("layer", "the layer changed"),
+                                              ("join", f"join phases {JOIN_PHASES[0]}-{JOIN_PHASES[-1]} untouched"),
+                                              ("other", "every other step"))))
+    return {"phases": rows, "split": split}
 
 
 def _speed_floor(p: np.ndarray, dt: float) -> tuple[float, float, float] | None:

@@ -180,7 +180,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--join-blend", type=int, default=0, metavar="STEPS",
                    help="MRRD planners: a new segment's first STEPS waypoints follow a cubic Hermite curve from "
                         "the robot's velocity into the plan, spreading the join's velocity jump "
-                        "(WorldConfig.join_blend; default 0, off)")
+                        "(WorldConfig.join_blend; 0, the default, is off; else 2 .. --execute; needs the safety layer)")
     p.add_argument("--side-step", default=None, choices=("on", "off"),
                    help="the safety layer's side step: a robot a walker comes at steps out of his path instead "
                         "of being pushed ahead of him (default on; off: the layer before it)")

@@ -102,12 +102,16 @@ class WorldConfig:
     join_blend: int = 0  # steps; a new segment's first waypoints are executed along the cubic Hermite curve
     #                      from the robot's position and velocity to the plan's waypoint join_blend, so the
     #                      join's velocity jump is spread out (:func:`mrrd_jax.rolling.blend_join`). 0: off, the
-    #                      plan executed as it is (every run before it; an old plan_config.json reads 0)
+    #                      plan executed as it is (every run before it; an old plan_config.json reads 0).
+    #                      1 would rewrite no waypoint (the curve replaces waypoints 1 .. join_blend - 1), so
+    #                      it is refused. The blended steps are not the plan the search checked: PlanConfig
+    #                      refuses the blend without the safety layer, which checks every executed step
 
     def __post_init__(self):
         blend, most = self.join_blend, min(self.execute, self.horizon - 2)  # the curve ends on a planned waypoint
-        if isinstance(blend, bool) or not isinstance(blend, int) or not 0 <= blend <= most:
-            raise ConfigError(f"world.join_blend must be an int in 0 .. min(execute, horizon - 2) steps, got {blend!r}")
+        if isinstance(blend, bool) or not isinstance(blend, int) or not (blend == 0 or 2 <= blend <= most):
+            raise ConfigError("world.join_blend must be 0 (off) or an int in 2 .. min(execute, horizon - 2) = "
+                              f"{most} steps (1 rewrites no waypoint), got {blend!r}")
 
     @property
     def robot_robot_distance(self) -> float:
@@ -571,6 +575,11 @@ class PlanConfig:
                           ("safety", SafetyConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"PlanConfig.{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.world.join_blend and not self.safety.enabled:
+            # the curve leaves the checked plan (0.23 m on a reversal at 1 m/s with 8 steps) and can pass
+            # its speed: only the layer, which checks every executed step, keeps it clear of anyone
+            raise ConfigError(f"world.join_blend = {self.world.join_blend} needs the safety layer (safety.enabled): "
+                              "the blended steps are not the plan the search checked")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -265,10 +265,13 @@ def check_options(opt: EvalOptions, out: Path):
     try:  # WorldConfig's own rule (0 .. K steps), named here by the flag
         dataclasses.replace(execution_world(opt.execute), join_blend=opt.join_blend)
     except ConfigError:
-        raise EvalError(f"--join-blend {opt.join_blend!r}: an int of steps from 0 (off) to --execute ({opt.execute})"
-                        ) from None
+        raise EvalError(f"--join-blend {opt.join_blend!r}: 0 (off) or an int of steps from 2 to --execute "
+                        f"({opt.execute})") from None
     if opt.planner not in MRRD_PLANNERS and opt.join_blend:
         raise EvalError(f"--join-blend sets the MRRD planners' execution; --planner {opt.planner} executes its own")
+    if opt.join_blend and opt.safety == "off":
+        raise EvalError("--join-blend needs the safety layer: the blended steps are not the plan the search "
+                        "checked, and --safety off executes them unchecked")
     if opt.reactive and (opt.crowd != "social_force" or opt.planner not in MRRD_PLANNERS):
         raise EvalError("a reactive crowd needs --crowd social_force and an MRRD planner (a replay cannot react; "
                         "the baselines run the precomputed crowd)")

@@ -384,8 +384,8 @@ def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran
     """
     paths, status, expansions, solved = outputs
     nominal = paths
-    if world.join_blend > 0:  # only a robot moving on from a followed plan onto a new followed plan
-        moving_on = carry.prior_mask & (status == STATUS_OK) & ~carry.arrived
+    if world.join_blend > 0:
+        moving_on = blended_robots(carry.prior_mask, status, carry.arrived)
         nominal = blend_join(paths, carry.velocity, moving_on, world.join_blend, world.dt)
     new, executed, adjusted = execute(carry, nominal, state.goals, iteration, world, state.humans, state.human_mask,
                                       scenario.robot_mask, safety=safety,
@@ -397,6 +397,14 @@ def end_horizon(carry: Carry, scenario: Scenario, state, iteration, outputs, ran
     return new, rec
 
 
+def blended_robots(prior_mask: jax.Array, status: jax.Array, arrived: jax.Array) -> jax.Array:
+    """(N,) bool: the robots whose join :func:`blend_join` smooths: moving on from a followed plan
+    (prior_mask (N,) bool, the last horizon gave a plan to continue) onto a new followed one (status
+    (N,) int32 is STATUS_OK), not arrived (arrived (N,) bool). The first segment from rest, a held or
+    least-bad plan, a parked robot and a padding slot (STATUS_INACTIVE, arrived) keep their plan."""
+    return prior_mask & (status == STATUS_OK) & ~arrived
+
+
 def blend_join(paths: jax.Array, velocity: jax.Array, mask: jax.Array, steps: int, dt: float) -> jax.Array:
     """The plan a robot executes when the join is smoothed: (N, H, 2) m.
 
@@ -406,7 +414,13 @@ def blend_join(paths: jax.Array, velocity: jax.Array, mask: jax.Array, steps: in
     robot's position and velocity to the plan's waypoint ``steps`` and its velocity there (the
     centred difference), so the robot turns into the new plan over ``steps`` waypoints without
     the velocity jump at its first step; from waypoint ``steps`` on it follows the plan exactly
-    (with steps <= K the next segment's warm start, the rest of this plan, is unchanged)."""
+    (with steps <= K the next segment's warm start, the rest of this plan, is unchanged).
+
+    The curve is not collision-checked: it leaves the plan by up to about 0.15 steps dt |v| where
+    the plan turns back (0.23 m at 1 m/s, steps 8) and can be faster than it (PlanConfig runs it
+    only with the safety layer, which checks every executed step)."""
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 2 <= steps <= paths.shape[1] - 2:
+        raise ValueError(f"blend_join: steps must be an int in 2 .. H - 2 = {paths.shape[1] - 2}, got {steps!r}")
     span = steps * dt  # s
     end = paths[:, steps]  # (N, 2)
     end_velocity = (paths[:, steps + 1] - paths[:, steps - 1]) / (2.0 * dt)  # (N, 2)

@@ -444,6 +444,42 @@ def test_diagnose_splits_acc_into_the_speed_floor_and_the_excess(tmp_path, monke
     assert f["humans"]["acc"] == pytest.approx(0.0, abs=1e-3) and f["humans"]["count"] == 1
 
 
+def test_diagnose_splits_the_acceleration_by_phase_and_by_the_layer(tmp_path, monkeypatch):
+    """eval/diagnose.py's acceleration on a hand-made folder: one robot at 1 m/s along x turns by a
+    velocity step of 0.3 m/s at the start of its second segment (second difference centred at
+    phase 1, |a| = 3 m/s^2) and the layer changed one later step (|a| 2 m/s^2 on both second
+    differences it spans); the rest is straight. The split puts each where it belongs."""
+    import dataclasses
+    from pathlib import Path
+
+    from mrrd_jax.config import WorldConfig
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    from diagnose import acceleration
+
+    world = WorldConfig()
+    dt, k, steps = world.dt, world.execute, 50  # positions 0..49, arrival at 49
+    v = np.tile([1.0, 0.0], (steps - 1, 1))
+    v[k + 1:, 1] += 0.3  # step k+1 (positions k+1 -> k+2) is the new segment's second step: phase 1
+    v[30, 1] += 0.2  # a step the layer changed: a second difference of 0.2 / dt on either side
+    pos = np.concatenate([np.zeros((1, 2)), np.cumsum(v * dt, axis=0)])[None, None].astype(np.float32)
+    adjusted = np.zeros((1, 1, steps - 1), bool)
+    adjusted[0, 0, 30] = True
+    np.savez(tmp_path / "trials.npz", positions=pos, robot_mask=np.ones((1, 1), bool),
+             arrival_step=np.array([[steps - 1]], np.int32), safety_adjusted=adjusted)
+    (tmp_path / "summary.json").write_text(json.dumps({"config": {"world": dataclasses.asdict(world)}}))
+
+    got = acceleration(tmp_path)
+    phase1 = got["phases"][1]
+    assert phase1["mean"] == pytest.approx(3.0 / 3, rel=1e-3)  # 3 m/s^2 once among the 3 phase-1 samples
+    split = got["split"]
+    assert sum(part["steps"] for part in split.values()) == pytest.approx(1.0)
+    assert sum(part["sum_abs_acc"] for part in split.values()) == pytest.approx(1.0)
+    assert split["layer"]["steps"] == pytest.approx(2 / (steps - 2)) and split["layer"]["mean"] == pytest.approx(2.0, rel=1e-3)
+    assert split["join"]["sum_abs_acc"] == pytest.approx(3.0 / 7.0, rel=1e-3)  # the kink; the layer's 2 + 2
+    assert split["other"]["mean"] == pytest.approx(0.0, abs=1e-3)
+
+
 def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):
     """eval/diagnose.py's missed_arrivals on a hand-made folder: robot 0 arrived, robot 1 ends 0.5 m
     short with a human standing 0.1 m from its goal (goal taken), robot 2 came within 1 m and ended
@@ -557,8 +593,12 @@ def test_join_blend_sets_the_world_and_old_folders_resume_without_it(tmp_path, m
     assert eval_plan_config(off).world.join_blend == 0 and eval_plan_config(on).world.join_blend == 8
     assert eval_plan_config(EvalOptions(crowd="social_force", join_blend=4, execute=8)).world.execute == 8
     _legacy_folder_resumes_only_as_before(tmp_path, on, off, "join_blend", "world", "join_blend")
-    with pytest.raises(EvalError, match=r"--join-blend 8: an int of steps from 0 \(off\) to --execute \(4\)"):
+    with pytest.raises(EvalError, match=r"--join-blend 8: 0 \(off\) or an int of steps from 2 to --execute \(4\)"):
         check_options(EvalOptions(crowd="social_force", join_blend=8, execute=4), tmp_path / "x")
+    with pytest.raises(EvalError, match="--join-blend 1"):  # rewrites no waypoint
+        check_options(EvalOptions(crowd="social_force", join_blend=1), tmp_path / "x")
+    with pytest.raises(EvalError, match="--join-blend needs the safety layer"):
+        check_options(EvalOptions(crowd="social_force", join_blend=8, safety="off"), tmp_path / "x")
     with pytest.raises(EvalError, match="--join-blend 2.5"):
         check_options(EvalOptions(crowd="social_force", join_blend=2.5), tmp_path / "x")
     with pytest.raises(EvalError, match="--join-blend sets the MRRD planners' execution"):
@@ -596,3 +636,24 @@ def test_goal_relief_on_sets_the_layers_clearance_and_old_folders_resume_without
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", goal_relief="on") == \
         "safety_on_k16_ucy_walk_smooth_relief"
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk_smooth"
+
+
+def test_upsert_row_replaces_its_row_and_keeps_the_files_other_keys(tmp_path, monkeypatch):
+    import json
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    import common
+
+    out = tmp_path / "tune.json"
+    common.upsert_row(out, {"variant": "a", "seed": 1, "rh": 0.1}, ("variant", "seed"), "cmd one", {"cpu": "x"})
+    common.upsert_row(out, {"variant": "b", "seed": 1, "rh": 0.2}, ("variant", "seed"), "cmd two", {"cpu": "x"})
+    document = json.loads(out.read_text())
+    document["about"], document["outcome"] = "hand-written", {"kept": True}
+    common.write_json(out, document)
+
+    common.upsert_row(out, {"variant": "a", "seed": 1, "rh": 0.0}, ("variant", "seed"), "cmd three", {"cpu": "x"})
+    got = json.loads(out.read_text())
+    assert got["about"] == "hand-written" and got["outcome"] == {"kept": True}  # a rerun keeps the notes
+    assert [(r["variant"], r["rh"], r["command"]) for r in got["rows"]] == [("b", 0.2, "cmd two"), ("a", 0.0, "cmd three")]
+    assert got["command"] == "cmd three" and "loadavg_after" in got["machine"]

@@ -242,3 +242,20 @@ def test_cli_demo_rejects_zero_robots_like_eval(tmp_path, capsys):
     rc = cli.main(["demo", "--robots", "0", "--out", str(tmp_path / "demo")])
     assert rc == 2 and "mrrd-jax demo: error: --robots must be >= 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "demo").exists()
+
+
+@pytest.mark.parametrize("asset", ["model", "model_velocity"])
+def test_a_bundled_planners_markdown_card_is_what_its_json_card_renders(asset, tmp_path):
+    # MODEL_CARD.md is derived from model_card.json: a renderer change or a card edited by hand
+    # without re-rendering shows here (python train/train_bundled.py --refresh-card --export DIR)
+    import shutil
+    from pathlib import Path
+
+    from mrrd_jax.model_card import write_markdown_card
+
+    folder = Path(__file__).resolve().parents[1] / "mrrd_jax" / "assets" / asset
+    for name in ("model_card.json", "loss.png"):  # the card shows the loss curve where the file is
+        if (folder / name).exists():
+            shutil.copy(folder / name, tmp_path / name)
+    write_markdown_card(tmp_path)
+    assert (tmp_path / "MODEL_CARD.md").read_text() == (folder / "MODEL_CARD.md").read_text()

@@ -16,11 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mrrd_jax.config import CBSConfig, ConfigError, PlanConfig, SamplerConfig, WorldConfig
+from mrrd_jax.config import CBSConfig, ConfigError, PlanConfig, SafetyConfig, SamplerConfig, WorldConfig
 from mrrd_jax.denoiser import pinned_smoother, prior_smoother, warm_start_weights
 from mrrd_jax.metrics import acceleration_norms
 from mrrd_jax.planner import BUNDLED_MODEL, load_planner
-from mrrd_jax.rolling import blend_join, initial_carry, rollout_host
+from mrrd_jax.rolling import blend_join, blended_robots, initial_carry, rollout_host
 from mrrd_jax.sampler import compiled_generate, make_query, make_scene, retime_start
 from mrrd_jax.segment import (STATUS_HOLDING, STATUS_OK, SegmentState, continuation, pad_state, plan_segment)
 from mrrd_jax.validation import InputError
@@ -170,9 +170,21 @@ def test_join_blend_turns_into_the_plan_without_the_velocity_jump():
 
 def test_join_blend_is_checked_and_off_by_default():
     assert WorldConfig().join_blend == 0
-    for bad in (-1, K + 1, True, 2.0):
+    for bad in (-1, 1, K + 1, True, 2.0):  # 1 would rewrite no waypoint
         with pytest.raises(ConfigError, match="join_blend"):
             WorldConfig(join_blend=bad)
+    assert WorldConfig(join_blend=2).join_blend == 2 and WorldConfig(join_blend=K).join_blend == K
+    with pytest.raises(ConfigError, match="join_blend"):  # the curve must end on a planned waypoint: H - 2
+        WorldConfig(horizon=17, execute=16, join_blend=16)
+    assert WorldConfig(horizon=17, execute=16, join_blend=15).join_blend == 15
+    # the blended steps are not the checked plan: only with the safety layer
+    with pytest.raises(ConfigError, match="safety layer"):
+        PlanConfig(world=WorldConfig(join_blend=8), safety=SafetyConfig(enabled=False))
+    assert PlanConfig(world=WorldConfig(join_blend=8)).world.join_blend == 8
+    paths = jnp.zeros((1, H, 2))
+    for bad in (0, 1, H - 1):
+        with pytest.raises(ValueError, match="steps"):
+            blend_join(paths, jnp.zeros((1, 2)), jnp.ones(1, bool), bad, WORLD.dt)
     # an old plan configuration (no field) reads as the run it was: off
     assert PlanConfig.from_dict({"world": {"execute": K}}).world.join_blend == 0
 
@@ -257,6 +269,20 @@ def test_the_first_horizon_from_rest_is_unaffected_and_the_next_one_continues(bu
     # the second segment's first waypoints follow the first segment's rest
     first, second = np.asarray(warm.planned)[0], np.asarray(warm.planned)[1]
     np.testing.assert_allclose(second[:, 2] - second[:, 0], first[:, K + 2] - first[:, K], atol=0.05)
+
+
+def test_only_a_robot_moving_on_from_a_followed_plan_onto_a_new_one_is_blended():
+    from mrrd_jax.status import STATUS_AT_GOAL, STATUS_INACTIVE, STATUS_NO_FEASIBLE
+
+    # robots: moving on; first segment (no prior); no feasible sample; holding; arrived; padding slot
+    prior = jnp.asarray([True, False, True, True, True, False])
+    status = jnp.asarray([STATUS_OK, STATUS_OK, STATUS_NO_FEASIBLE, STATUS_HOLDING, STATUS_AT_GOAL, STATUS_INACTIVE],
+                         jnp.int32)
+    arrived = jnp.asarray([False, False, False, False, True, True])
+    np.testing.assert_array_equal(np.asarray(blended_robots(prior, status, arrived)),
+                                  [True, False, False, False, False, False])
+    # an arrived robot whose plan still reads ok (it walks back after being pushed) keeps its plan too
+    assert not bool(blended_robots(jnp.asarray([True]), jnp.asarray([STATUS_OK], jnp.int32), jnp.asarray([True]))[0])
 
 
 def test_join_blend_in_the_rollout_changes_only_the_first_steps_of_a_later_segment(bundled):

@@ -31,7 +31,8 @@ steps of each kind the safety layer changed (the others are the plan's own pace)
 ``sample-acceleration`` draws 12 robots x B
 samples at 1 m/s, heading off the goal direction by ~0.5 rad or straight at it, with the default
 sampler, without its smoother, and raw (no smoother, warm start or retiming), and prints |acc|
-at the first waypoints (of the bundled model or ``--model DIR``).
+at the first waypoints and the speed of the sample each robot would take, step by step (of the bundled
+model or ``--model DIR``).
 """
 
 from __future__ import annotations
@@ -96,37 +97,49 @@ def acceleration(cell: Path) -> dict:
 
     A second difference centred at step t counts as the layer's when the safety layer changed step
     t - 1 or step t (``safety_adjusted``; a folder without it has no split). Returns ``phases``
-    (per phase: mean, median, p99, the share of steps the layer changed, the mean of the others) and
+    (per phase: mean, median, p99, ``speed_change``: the mean signed rate of change of the speed,
+    m/s^2, the second difference along the mean velocity of its two steps; ``speed_part``: the mean
+    of its absolute value, the part of the mean |acc| that changes the speed, not the heading; the
+    share of steps the
+    layer changed, the mean of the others) and
     ``split`` (steps the layer changed; join phases JOIN_PHASES untouched; every other untouched
     step: each with its share of the steps, of sum |acc|, and its mean), both None where unknown."""
     world = recorded_world(cell)
     d = np.load(cell / "trials.npz")
     pos, arrival, mask = d["positions"], d["arrival_step"], d["robot_mask"]
     acc = acceleration_norms(pos, world.dt)
+    velocity = np.diff(pos.astype(np.float64), axis=2) / world.dt  # (T, N, S-1, 2)
+    mean_v = 0.5 * (velocity[:, :, 1:] + velocity[:, :, :-1])
+    along = mean_v / np.maximum(np.linalg.norm(mean_v, axis=-1), 1e-9)[..., None]
+    speeding = np.sum((velocity[:, :, 1:] - velocity[:, :, :-1]) / world.dt * along, axis=-1)  # (T, N, S-2)
     centre = np.arange(acc.shape[-1]) + 1  # step index of each second difference
     changed = d["safety_adjusted"] if "safety_adjusted" in d.files else None  # (T, N, S-1)
     if changed is not None:  # (T, N, S-2): the layer changed a step this second difference spans
         changed = changed[..., :-1] | changed[..., 1:]
-    values, phases, layer = [], [], []
+    values, phases, layer, tangential = [], [], [], []
     for trial in range(pos.shape[0]):
         for r in range(pos.shape[1]):
             if not mask[trial, r] or arrival[trial, r] < 0:
                 continue
             n = arrival[trial, r] - 1
             values.append(acc[trial, r, :n])
+            tangential.append(speeding[trial, r, :n])
             phases.append(centre[:n] % world.execute)
             layer.append(np.zeros(n, bool) if changed is None else changed[trial, r, :n])
     a, phase, layer = np.concatenate(values), np.concatenate(phases), np.concatenate(layer)
+    tangential = np.concatenate(tangential)
     rows = []
-    print("phase (step mod K) | mean |acc| m/s^2 | median | p99" + (" | layer-changed steps | mean of the others"
+    print("phase (step mod K) | mean |acc| m/s^2 | median | p99 | speed change m/s^2 | its |mean|" + (" | layer-changed steps | mean of the others"
                                                                     if changed is not None else ""))
     for p in range(world.execute):
         x, lx = a[phase == p], layer[phase == p]
         row = {"phase": p, "mean": float(x.mean()), "median": float(np.median(x)), "p99": float(np.percentile(x, 99)),
+               "speed_change": float(tangential[phase == p].mean()),
+               "speed_part": float(np.abs(tangential[phase == p]).mean()),
                "layer_share": None if changed is None else float(lx.mean()),
                "untouched_mean": None if changed is None else float(x[~lx].mean())}
         rows.append(row)
-        print(f"{p:2d} | {row['mean']:.3f} | {row['median']:.3f} | {row['p99']:.2f}"
+        print(f"{p:2d} | {row['mean']:.3f} | {row['median']:.3f} | {row['p99']:.2f} | {row['speed_change']:+.3f} | {row['speed_part']:.3f}"
               + ("" if changed is None else f" | {row['layer_share']:.2f} | {row['untouched_mean']:.3f}"))
     split = None
     if changed is not None:
@@ -393,12 +406,17 @@ def sample_acceleration(model: str | None = None, out: Path | None = None, seed:
             p = np.asarray(batch.paths)
             acc = acceleration_norms(p, WORLD.dt)
             mean = acc.mean(axis=(0, 1))
+            chosen = p[np.arange(n), np.asarray(batch.choice)]  # (n, H, 2): the sample each robot would take
+            speed = np.linalg.norm(np.diff(chosen, axis=1), axis=-1).mean(axis=0) / WORLD.dt  # (H - 1,) m/s
             rows.append({"start": start_name, "sampler": label, "overrides": changes,
                          "acc_at_waypoints_1_to_6": [round(float(a), 3) for a in mean[:6]],
-                         "acc_later": round(float(mean[6:].mean()), 3)})
+                         "acc_later": round(float(mean[6:].mean()), 3),
+                         "chosen_speed_by_step": [round(float(v), 3) for v in speed]})
             first = ", ".join(f"{a:.2f}" for a in mean[:6])
             print(f"{start_name}, {label}: mean |acc| centred at waypoints 1..6: {first} m/s^2; "
                   f"later waypoints {mean[6:].mean():.3f}")
+            print(f"  the chosen samples' mean speed over steps 0..{len(speed) - 1} (m/s): "
+                  + " ".join(f"{v:.2f}" for v in speed))
     if out is not None:
         write_json(out, {"model": str(model) if model else "bundled", "seed": seed, "robots": n,
                          "samples_per_robot": SamplerConfig().samples, "rows": rows,

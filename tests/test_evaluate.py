@@ -478,6 +478,11 @@ def test_diagnose_splits_the_acceleration_by_phase_and_by_the_layer(tmp_path, mo
     assert split["layer"]["steps"] == pytest.approx(2 / (steps - 2)) and split["layer"]["mean"] == pytest.approx(2.0, rel=1e-3)
     assert split["join"]["sum_abs_acc"] == pytest.approx(3.0 / 7.0, rel=1e-3)  # the kink; the layer's 2 + 2
     assert split["other"]["mean"] == pytest.approx(0.0, abs=1e-3)
+    # the kink's part along the mean velocity of its two steps, (1, 0.15) m/s: the speed grows
+    along = 3.0 * 0.15 / np.hypot(1.0, 0.15)  # m/s^2
+    assert phase1["speed_change"] == pytest.approx(along / 3, rel=1e-3)
+    assert phase1["speed_part"] == pytest.approx(along / 3, rel=1e-3) and phase1["speed_part"] < phase1["mean"]
+    assert got["phases"][5]["speed_change"] == pytest.approx(0.0, abs=1e-3)  # straight on
 
 
 def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):

@@ -6,6 +6,7 @@
     python eval/diagnose.py arrivals CELL         # why each robot that never arrived did not
     python eval/diagnose.py stalls CELL           # what stands ahead of robots crawling mid-trip
     python eval/diagnose.py sample-acceleration [--model DIR --out F]  # |acc| along fresh samples
+    python eval/diagnose.py join-speed [--seed 1000 --trials 2 --robots 10]  # speeds at the joins, plan vs executed
     python eval/diagnose.py window-acceleration [--data D]  # |acc| of the training windows at the join
     python eval/diagnose.py goal-reach [--model DIR]  # where raw samples of urgency H end, by pinned speed
 
@@ -488,10 +489,74 @@ def window_acceleration(data: str, seed: int = 0, n: int = 20000) -> list[dict]:
     return rows
 
 
+JOIN_STEPS = 4  # steps of a new segment whose speeds join_speeds() reports
+
+
+def join_speeds(positions, planned, status, planned_flag, adjusted, arrival_step, execute: int, dt: float,
+                min_speed: float = 0.5) -> dict:
+    """Speeds at the clean joins of executed trials: is the change at a join in the plan or the execution?
+
+    positions (T, N, S, 2) m executed; planned (T, I, N, H, 2) m; status (T, I, N); planned_flag (T, I);
+    adjusted (T, N, S - 1) bool (the safety layer changed the step); arrival_step (T, N) (-1: never). A
+    join is clean where the robot's new plan is ok (status 0, the planner ran), the layer changed none
+    of the steps from two before it to the segment's end, the robot does not arrive within the segment
+    (it stops at its goal while its plan goes on) and it moved faster than ``min_speed`` m/s over its
+    last step. Returns
+    ``joins`` (count), ``before`` (m/s, the mean speed of that last step), and the mean speed of the
+    first JOIN_STEPS steps of the new segment in the plan (``plan``) and as executed (``executed``), and
+    ``max_deviation_m`` (the largest |plan - executed| over those segments)."""
+    pos, plan = np.asarray(positions), np.asarray(planned)
+    before, plans, done, deviation = [], [], [], 0.0
+    for trial in range(pos.shape[0]):
+        for i in range(1, plan.shape[1]):
+            t0 = i * execute
+            if not planned_flag[trial, i] or t0 + execute >= pos.shape[2]:
+                continue
+            for r in range(pos.shape[1]):
+                if status[trial, i, r] != 0 or adjusted[trial, r, max(t0 - 2, 0):t0 + execute].any():
+                    continue
+                if t0 < arrival_step[trial, r] <= t0 + execute:
+                    continue
+                last = np.linalg.norm(pos[trial, r, t0] - pos[trial, r, t0 - 1]) / dt
+                if last < min_speed:
+                    continue
+                p, x = plan[trial, i, r, : execute + 1], pos[trial, r, t0 : t0 + execute + 1]
+                before.append(last)
+                plans.append(np.linalg.norm(np.diff(p, axis=0), axis=-1)[:JOIN_STEPS] / dt)
+                done.append(np.linalg.norm(np.diff(x, axis=0), axis=-1)[:JOIN_STEPS] / dt)
+                deviation = max(deviation, float(np.abs(p - x).max()))
+    if not before:
+        return {"joins": 0, "before": None, "plan": None, "executed": None, "max_deviation_m": None}
+    return {"joins": len(before), "before": float(np.mean(before)), "plan": np.mean(plans, axis=0).tolist(),
+            "executed": np.mean(done, axis=0).tolist(), "max_deviation_m": deviation}
+
+
+def print_join_speeds(seed: int, trials: int, robots: int, map_name: str, predictor: str) -> dict:
+    """:func:`join_speeds` of ``trials`` compiled rollouts with the default configuration (social-force
+    crowd, ``predictor``), seeds of the scenarios and keys from ``seed`` (a tuning seed, not 0)."""
+    import jax
+
+    from mrrd_jax import load_planner, make_scenarios, rollout
+    from mrrd_jax.config import PlanConfig
+
+    config, planner = PlanConfig(), load_planner()
+    scenarios = make_scenarios(seed, trials, robots, map_name, "social_force")
+    outs = [rollout(jax.tree.map(lambda a: a[k], scenarios), planner, key=jax.random.PRNGKey(seed + k), config=config,
+                    predictor=predictor) for k in range(trials)]
+    stack = lambda name: np.stack([np.asarray(getattr(o, name)) for o in outs])  # noqa: E731
+    got = join_speeds(stack("positions"), stack("planned"), stack("status"), stack("planned_flag"), stack("adjusted"),
+                      stack("arrival_step"), config.world.execute, config.world.dt)
+    print(f"{got['joins']} clean joins of moving robots ({trials} trials, {robots} robots, {map_name}, {predictor}, "
+          f"seed {seed}): the last executed step {got['before']:.3f} m/s; the new segment's first {JOIN_STEPS} steps "
+          f"planned {' '.join(f'{v:.3f}' for v in got['plan'])}, executed {' '.join(f'{v:.3f}' for v in got['executed'])} "
+          f"m/s; largest |plan - executed| {got['max_deviation_m']:.3f} m")
+    return got
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("what", choices=("collisions", "acceleration", "acceleration-floor", "arrivals", "stalls",
-                                     "sample-acceleration", "window-acceleration", "goal-reach"))
+                                     "sample-acceleration", "window-acceleration", "goal-reach", "join-speed"))
     ap.add_argument("cell", nargs="*", help="a finished eval folder (trials.jsonl and trials.npz); "
                                             "acceleration-floor takes several")
     ap.add_argument("--out", default=None, help="acceleration-floor, sample-acceleration: also write the rows to "
@@ -500,7 +565,15 @@ def main() -> None:
                                                   "bundled model)")
     ap.add_argument("--data", default=None, help="window-acceleration: the ETH/UCY folder (default: MRRD_DATA or "
                                                  "../shared/data/eth_ucy)")
+    ap.add_argument("--seed", type=int, default=1000, help="join-speed: the scenarios' seed (a tuning seed; never 0)")
+    ap.add_argument("--trials", type=int, default=2, help="join-speed: compiled rollouts to run")
+    ap.add_argument("--robots", type=int, default=10, help="join-speed: robots per trial")
+    ap.add_argument("--map", default="empty", help="join-speed: the map")
+    ap.add_argument("--predictor", default="constant_velocity", help="join-speed: the planner's predictor")
     args = ap.parse_args()
+    if args.what == "join-speed":
+        print_join_speeds(args.seed, args.trials, args.robots, args.map, args.predictor)
+        return
     if args.what == "goal-reach":
         goal_reach(args.model)
         return

@@ -485,6 +485,37 @@ def test_diagnose_splits_the_acceleration_by_phase_and_by_the_layer(tmp_path, mo
     assert got["phases"][5]["speed_change"] == pytest.approx(0.0, abs=1e-3)  # straight on
 
 
+def test_diagnose_join_speeds_compare_the_plan_with_the_execution_at_clean_joins(monkeypatch):
+    """eval/diagnose.py's join_speeds on hand-made arrays: 3 robots, 2 segments of K = 4 steps. Robot 0
+    moves at 1 m/s, its second plan slows to 0.8 m/s and is executed as planned; robot 1's second
+    segment had a step changed by the layer, robot 2 arrives inside it: neither counts."""
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    from diagnose import join_speeds
+
+    k, dt, h = 4, 0.1, 6
+    speeds = np.array([1.0] * k + [0.8] * k)  # m/s over the 8 executed steps
+    x = np.concatenate([[0.0], np.cumsum(speeds * dt)])
+    pos = np.zeros((1, 3, 2 * k + 1, 2))
+    pos[0, :, :, 0] = x
+    planned = np.zeros((1, 2, 3, h, 2))
+    for i in range(2):
+        planned[0, i, :, : k + 1, 0] = x[i * k : i * k + k + 1]
+    status = np.zeros((1, 2, 3), np.int32)
+    flag = np.ones((1, 2), bool)
+    adjusted = np.zeros((1, 3, 2 * k), bool)
+    adjusted[0, 1, k + 1] = True
+    arrival = np.array([[-1, -1, k + 2]])
+    got = join_speeds(pos, planned, status, flag, adjusted, arrival, k, dt)
+    assert got["joins"] == 1 and got["before"] == pytest.approx(1.0)
+    np.testing.assert_allclose(got["plan"], [0.8] * 4, rtol=1e-6)
+    np.testing.assert_allclose(got["executed"], [0.8] * 4, rtol=1e-6)
+    assert got["max_deviation_m"] == pytest.approx(0.0, abs=1e-9)
+    pos[0, 0, k + 2 :, 1] += 0.05  # the execution leaves the plan: it shows
+    assert join_speeds(pos, planned, status, flag, adjusted, arrival, k, dt)["max_deviation_m"] == pytest.approx(0.05)
+
+
 def test_diagnose_sorts_the_robots_that_never_arrived(tmp_path, monkeypatch):
     """eval/diagnose.py's missed_arrivals on a hand-made folder: robot 0 arrived, robot 1 ends 0.5 m
     short with a human standing 0.1 m from its goal (goal taken), robot 2 came within 1 m and ended

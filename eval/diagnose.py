@@ -101,9 +101,7 @@ def acceleration(cell: Path) -> dict:
     (per phase: mean, median, p99, ``speed_change``: the mean signed rate of change of the speed,
     m/s^2, the second difference along the mean velocity of its two steps; ``speed_part``: the mean
     of its absolute value, the part of the mean |acc| that changes the speed, not the heading; the
-    share of steps the
-    layer changed, the mean of the others) and
-    ``split`` (steps the layer changed; join phases JOIN_PHASES untouched; every other untouched
+    share of steps the layer changed, the mean of the others) and ``split`` (steps the layer changed; join phases JOIN_PHASES untouched; every other untouched
     step: each with its share of the steps, of sum |acc|, and its mean), both None where unknown."""
     world = recorded_world(cell)
     d = np.load(cell / "trials.npz")

@@ -262,7 +262,7 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--execute {opt.execute!r}: choose one of {', '.join(map(str, EXECUTE_CHOICES))}")
     if opt.planner not in MRRD_PLANNERS and opt.execute != 16:
         raise EvalError(f"--execute sets the MRRD replanning cadence; --planner {opt.planner} does not use it")
-    try:  # WorldConfig's own rule (0 .. K steps), named here by the flag
+    try:  # WorldConfig's own rule (0, or 2 .. K steps), named here by the flag
         dataclasses.replace(execution_world(opt.execute), join_blend=opt.join_blend)
     except ConfigError:
         raise EvalError(f"--join-blend {opt.join_blend!r}: 0 (off) or an int of steps from 2 to --execute "

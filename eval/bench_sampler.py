@@ -124,7 +124,7 @@ def counted_flops(planner, cfg: SamplerConfig, q, scene) -> dict:
 
     def grad(x, scene):  # the sampler's own guidance gradient (its scene preparation included)
         return guidance_gradient(scene, start, centres, times, cmask, planner.config.model.position_scale, cfg,
-                                 WORLD)(x)
+                                 WORLD, goal=start)(x)  # a goal per row: the goal relief (on by default) reads it
 
     f_grad = _xla_flops(jax.jit(grad).lower(x, scene).compile())
     fn = compiled_generate(planner.graphdef, planner.config, cfg, WORLD, True)

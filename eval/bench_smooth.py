@@ -8,8 +8,10 @@ and goals 7-12 m apart), 6 and 15 robots among 24 humans, every robot moving at 
 goal (so the retiming has work to do) and a straight prior (the rest of a previous plan, which
 the rollouts always pass: the warm start pulls on it). Each configuration is compiled first
 (reported apart), then timed over ``--repeats`` calls with different keys; the rows share the
-states and keys. Configurations: ``smooth`` (the default PlanConfig: smoothing 30, warm start,
-retimed starts, the join term of the selection), ``sharp`` (``mrrd_jax.config.sharp_motion``: the
+states and keys. Configurations: ``smooth`` (the default PlanConfig without the arrival aids, the
+default until 2026-12-25, :func:`mrrd_jax.config.without_arrival_aids`: smoothing 50, warm start,
+retimed starts; every other configuration below is it with the change named, so ``goal relief and
+parked yield on`` is today's default), ``sharp`` (``mrrd_jax.config.sharp_motion``: the
 planner before issue 14's default), ``smooth, no join term`` (``SamplerConfig.join_weight`` = 0),
 ``finish off`` (the default with the final approach off, ``SamplerConfig.finish_speed`` = 0),
 ``goal relief on`` (``SamplerConfig.goal_relief`` = the layer's human_margin, as ``mrrd-jax eval
@@ -63,13 +65,13 @@ def main() -> None:
     import numpy as np
 
     from bench_cbs import make_trial
-    from mrrd_jax.config import PlanConfig, WorldConfig, continuous_motion, sharp_motion
+    from mrrd_jax.config import PlanConfig, WorldConfig, continuous_motion, sharp_motion, without_arrival_aids
     from mrrd_jax.planner import VELOCITY_MODEL, load_planner
     from mrrd_jax.segment import default_planner, plan_segment
 
     world = WorldConfig()
     bundled = default_planner()
-    base = PlanConfig()
+    base = without_arrival_aids(PlanConfig())  # the configs keep their names of before the aids were the default
     configs = {
         "smooth": base,
         "sharp": sharp_motion(base),

@@ -6,8 +6,9 @@
 
 Runs ``--trials`` trials of ``--robots`` robots on ``--map`` among a precomputed (non-reactive)
 social-force crowd with the bundled model, the default plan configuration and the host rollout
-(what ``mrrd-jax eval --safety off --finish off --motion sharp`` runs: on this checkout the final
-approach and the smooth motion, which came after the layer, are turned off), on the tuning seed ``--seed``, using only calls that
+(what ``mrrd-jax eval --safety off --finish off --motion sharp --goal-relief off --parked-yield off``
+runs: on this checkout the final approach, the smooth motion and the arrival aids, which came after the
+layer, are turned off), on the tuning seed ``--seed``, using only calls that
 exist on both sides (``make_scenarios``, ``plan_segment``, ``rollout_host`` without ``safety=``).
 The UCY replay is not used because its human capacity changed with the layer's issue (every
 walker is now kept), which changes the scenarios themselves. ``--compare`` checks every executed
@@ -42,6 +43,8 @@ def run(args) -> None:
             config = config_module.sharp_motion(config)
         if hasattr(config.sampler, "finish_speed"):  # ... and no final approach
             config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, finish_speed=0.0))
+        for section, fields in getattr(config_module, "FORMER_ARRIVAL", {}).items():  # ... nor arrival aids
+            config = dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **fields)})
         config = dataclasses.replace(config, safety=type(config.safety)(enabled=False))
     scenarios = make_scenarios(args.seed, args.trials, args.robots, args.map, "social_force")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.trials)

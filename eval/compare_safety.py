@@ -7,8 +7,9 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 * ``mrrd/<predictor>/safety_on_k16_<crowd>/`` for perfect and constant-velocity prediction, UCY
   replay and the reactive social-force crowd, the sharp motion (``--motion sharp``; the UCY ones,
   with the recorded entry, ran before the final approach and the side step existed; the
-  social-force ones beside ``..._smooth``, the planner as it is, ``..._smooth_relief_yield``, with
-  ``--goal-relief on --parked-yield on``, ``..._sidestepoff``, without the side step, and
+  social-force ones beside ``..._smooth``, the planner before 2026-12-25 (the arrival aids off),
+  ``..._smooth_relief_yield``, the default configuration since (goal relief and parked yield on),
+  ``..._sidestepoff``, without the side step, and
   ``..._finishoff``, without either);
 * ``orca/perfect/ucy/`` (ORCA ignores the predictor; same UCY trials, every walker kept);
 * ``mrrd/perfect/safety_off_k16_ucy/`` (MRRD without the layer on the same trials);
@@ -17,11 +18,12 @@ Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``
 * ``mrrd/<predictor>/safety_on_k16_ucy_walk_smooth/`` and ``orca/perfect/ucy_walk/``: the same
   windows replayed with ``--replay-entry walk`` (walkers walk in from beyond the map's bounds
   instead of appearing where the recording first saw them), beside the recorded-entry runs, with
-  issue 12's acceptance checked cell by cell; the planner as it is (the smooth motion, the layer's
-  side step and the final approach on), ``..._walk`` (the sharp motion), ``..._sidestepoff`` (sharp,
-  the layer before its side step) and ``..._finishoff`` (sharp, before both); ``..._smooth_relief`` is the
-  planner as it is with ``--goal-relief on`` (SamplerConfig.goal_relief, opt-in), ``..._smooth_yield`` with
-  ``--parked-yield on`` (SamplerConfig.parked_yield, opt-in), ``..._smooth_relief_yield`` with both.
+  issue 12's acceptance checked cell by cell; the planner before 2026-12-25 (the smooth motion, the
+  layer's side step and the final approach on, the arrival aids off), ``..._walk`` (the sharp motion),
+  ``..._sidestepoff`` (sharp, the layer before its side step) and ``..._finishoff`` (sharp, before both);
+  ``..._smooth_relief`` is that planner with the goal relief (SamplerConfig.goal_relief),
+  ``..._smooth_yield`` with the parked yield (SamplerConfig.parked_yield), ``..._smooth_relief_yield``
+  with both: the default configuration since 2026-12-25.
 
 and writes one Markdown table per crowd: R-H (the paper's window), R-H over the full timeline,
 R-H counting only humans seen for more than 0.2 s, SR, SR full, all robots arrived, GR, walkers.
@@ -40,11 +42,13 @@ CELLS = (("t1_empty_6", "empty, 6 robots"), ("t1_empty_9", "empty, 9 robots"), (
          ("t1_empty_15", "empty, 15 robots"), ("t3_empty_10", "10 robots, empty"), ("t3_simple_10", "10 robots, simple"),
          ("t3_spheres_sparse_10", "10 robots, spheres_sparse"), ("t3_spheres_10", "10 robots, spheres"))
 
-# the walk-in constant-velocity folders of the planner as it is and of its opt-ins: (row label, folder)
-SMOOTH_WALK_RUNS = (("smooth, goal relief and parked yield on", "safety_on_k16_ucy_walk_smooth_relief_yield"),
+# the walk-in constant-velocity folders of the default (the arrival aids on, since 2026-12-25), of the planner
+# before (both off) and of either aid alone: (row label, folder)
+SMOOTH_WALK_RUNS = (("smooth, goal relief and parked yield on (the default)",
+                     "safety_on_k16_ucy_walk_smooth_relief_yield"),
                     ("smooth, parked yield on", "safety_on_k16_ucy_walk_smooth_yield"),
                     ("smooth, goal relief on", "safety_on_k16_ucy_walk_smooth_relief"),
-                    ("smooth (the planner as it is)", "safety_on_k16_ucy_walk_smooth"))
+                    ("smooth, neither (the default before 2026-12-25)", "safety_on_k16_ucy_walk_smooth"))
 
 
 def _load(folder: Path, cell: str):
@@ -65,13 +69,14 @@ def table(tables: Path, crowd: str) -> list[str]:
         runs = []
         for predictor in ("constant_velocity", "perfect"):
             name = predictor.replace("_", " ")
-            runs += [(f"(goal relief and parked yield on) MRRD + layer, {name}",
+            runs += [(f"(the default: goal relief and parked yield on) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief_yield"),
                      (f"(parked yield on) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_yield"),
                      (f"(goal relief on) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief"),
-                     (f"MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth"),
+                     (f"(arrival aids off, the default before 2026-12-25) MRRD + layer, {name}",
+                      tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth"),
                      (f"(sharp motion) MRRD + layer, {name}", tables / "mrrd" / predictor / "safety_on_k16_ucy_walk"),
                      (f"(sharp, side step off) MRRD + layer, {name}",
                       tables / "mrrd" / predictor / "safety_on_k16_ucy_walk_sidestepoff"),
@@ -82,9 +87,9 @@ def table(tables: Path, crowd: str) -> list[str]:
         runs += [("ORCA", tables / "orca" / "perfect" / "ucy_walk"),
                  ("(recorded entry) ORCA", tables / "orca" / "perfect" / "ucy")]
     if crowd == "social_force":
-        runs = [(f"MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / "safety_on_k16_social_force_smooth")
-                for p in ("constant_velocity", "perfect")]
-        runs += [(f"(goal relief and parked yield on) MRRD + layer, {p.replace('_', ' ')}",
+        runs = [(f"(arrival aids off, the default before 2026-12-25) MRRD + layer, {p.replace('_', ' ')}",
+                 tables / "mrrd" / p / "safety_on_k16_social_force_smooth") for p in ("constant_velocity", "perfect")]
+        runs += [(f"(the default: goal relief and parked yield on) MRRD + layer, {p.replace('_', ' ')}",
                   tables / "mrrd" / p / "safety_on_k16_social_force_smooth_relief_yield")
                  for p in ("constant_velocity", "perfect")]
         runs += [(f"(sharp motion) MRRD + layer, {p.replace('_', ' ')}", tables / "mrrd" / p / "safety_on_k16_social_force")
@@ -139,7 +144,7 @@ def missed(tables: Path) -> list[str]:
 
 def crawls(tables: Path) -> list[str]:
     """Mid-trip crawl steps per cell by what stood there (``eval/diagnose.py stalls``), walk-in replay,
-    constant velocity, the planner as it is and with the opt-ins."""
+    constant velocity, the default, the planner before it and either arrival aid alone."""
     from diagnose import STALL_KINDS, stalls
 
     runs = SMOOTH_WALK_RUNS
@@ -205,11 +210,11 @@ def main() -> None:
              "## UCY replay", "", "These runs predate the final approach and the layer's side step.", ""] + table(
                  tables, "ucy") + [
              "", "## Reactive social-force crowd (humans pushed by the robots inside the rollout)", "",
-             "The first two rows run the planner as it is (the smooth motion, the final approach and the layer's "
-             "side step on); '(sharp motion)' is `--motion sharp`, the motion before the smooth default; "
-             "'(sharp, side step off)' also `--side-step off`, '(sharp, final approach off, side step off)' also "
-             "`--finish off`; '(goal relief and parked yield on)' is the planner as it is with `--goal-relief on "
-             "--parked-yield on`.",
+             "The first two rows run the planner before 2026-12-25 (the smooth motion, the final approach and the "
+             "layer's side step on, the arrival aids off: `--goal-relief off --parked-yield off`); '(sharp motion)' is "
+             "`--motion sharp`, the motion before the smooth default; '(sharp, side step off)' also `--side-step off`, "
+             "'(sharp, final approach off, side step off)' also `--finish off`; '(goal relief and parked yield on)' is "
+             "the default configuration since 2026-12-25.",
              ""] + table(
                  tables, "social_force") + [
              "", "## UCY replay, walkers walking in and out (`--replay-entry walk`)", "",
@@ -228,14 +233,15 @@ def main() -> None:
              "on` (a robot parked at its goal steps aside for one that needs its place: SamplerConfig.parked_yield).",
              ""] + table(
                  tables, "ucy_walk") + [
-             "", "### Issue 12's acceptance on the walk-in replay (the planner as it is: the smooth motion, side step "
-             "and final approach on)", ""] + acceptance(tables, suffix="_smooth") + [
-             "", "### The same, goal relief on (`--goal-relief on`: SamplerConfig.goal_relief = the layer's "
+             "", "### Issue 12's acceptance on the walk-in replay, the default configuration (since 2026-12-25: the "
+             "smooth motion, side step, final approach, goal relief and parked yield on)", ""] + acceptance(
+                 tables, suffix="_smooth_relief_yield") + [
+             "", "### The same, the default before 2026-12-25 (the arrival aids off: `--goal-relief off "
+             "--parked-yield off`)", ""] + acceptance(tables, suffix="_smooth") + [
+             "", "### The same, goal relief alone (`--parked-yield off`; SamplerConfig.goal_relief = the layer's "
              "human_margin, 0.1 m)", ""] + acceptance(tables, suffix="_smooth_relief") + [
-             "", "### The same, parked yield on (`--parked-yield on`: SamplerConfig.parked_yield; a '-' in the "
+             "", "### The same, parked yield alone (`--goal-relief off`; SamplerConfig.parked_yield; a '-' in the "
              "perfect column: not run)", ""] + acceptance(tables, suffix="_smooth_yield") + [
-             "", "### The same, goal relief and parked yield on (`--goal-relief on --parked-yield on`; a '-' in the "
-             "perfect column: not run)", ""] + acceptance(tables, suffix="_smooth_relief_yield") + [
              "", "### The same, sharp motion", ""] + acceptance(tables) + [
              "", "### The same, sharp motion, side step off", ""] + acceptance(tables, suffix="_sidestepoff") + [
              "", "### Why robots did not arrive (walk-in replay, constant velocity)", "",

@@ -162,14 +162,15 @@ def machine_line(summaries: dict, loads: dict) -> str:
 
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
                  motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
-                 side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off",
+                 side_step: str = "on", goal_relief: str = "on", parked_yield: str = "on",
                  model: str | None = None, join_blend: int = 0) -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
     replay, None for the evaluation mix; ``motion``: the MRRD planners' --motion, named unless sharp (the
     motion of every table made before the smooth one became the default, named as they were then);
     ``replay_entry``: the --replay-entry of a replay, named unless recorded; ``finish``: the MRRD
     planners' --finish, named when off; ``side_step``: their --side-step, named when off; ``goal_relief``: their
-    --goal-relief, named ``_relief`` when on; ``parked_yield``: their --parked-yield, named ``_yield`` when on;
+    --goal-relief, named ``_relief`` when on (the default since 2026-12-25; every folder before it ran without);
+    ``parked_yield``: their --parked-yield, named ``_yield`` when on (the same);
     ``model``: their --model, named by the directory's own name when given; ``join_blend``: their
     --join-blend, named ``_blend<N>`` when on)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
@@ -200,7 +201,7 @@ def crowd_description(crowd: str, scene: str | None, planner: str, replay_entry:
 def write_results(out: Path, summaries: dict, predictor: str, trials: int, planner: str = "mrrd",
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
                   motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
-                  side_step: str = "on", goal_relief: str = "off", parked_yield: str = "off",
+                  side_step: str = "on", goal_relief: str = "on", parked_yield: str = "on",
                   model: str | None = None, join_blend: int = 0) -> None:
     import numpy as np
 
@@ -222,8 +223,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     setting = (f" Safety layer {safety or 'on'}, K = {execute} steps executed per plan "
                f"({execute * WorldConfig().dt:.1f} s), final approach {finish}"
                + (f", side step {side_step}" if (safety or "on") == "on" else "")
-               + (", goal relief on" if goal_relief == "on" else "")
-               + (", parked robots yield" if parked_yield == "on" else "")
+               + f", goal relief {goal_relief}, parked yield {parked_yield}"
                + (f", the join blended over {join_blend} steps (--join-blend)" if join_blend else "")
                + "." if planner.startswith("mrrd") else "")
     lines += [
@@ -288,8 +288,8 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     flags += "" if replay_entry == "recorded" else f" --replay-entry {replay_entry}"
     flags += "" if finish == "on" or not planner.startswith("mrrd") else f" --finish {finish}"
     flags += "" if side_step == "on" or not planner.startswith("mrrd") else f" --side-step {side_step}"
-    flags += "" if goal_relief == "off" or not planner.startswith("mrrd") else f" --goal-relief {goal_relief}"
-    flags += "" if parked_yield == "off" or not planner.startswith("mrrd") else f" --parked-yield {parked_yield}"
+    flags += "" if goal_relief == "on" or not planner.startswith("mrrd") else f" --goal-relief {goal_relief}"
+    flags += "" if parked_yield == "on" or not planner.startswith("mrrd") else f" --parked-yield {parked_yield}"
     flags += "" if model is None or not planner.startswith("mrrd") else f" --model {model}"
     flags += f" --join-blend {join_blend}" if join_blend and planner.startswith("mrrd") else ""
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
@@ -319,12 +319,12 @@ def main() -> None:
     ap.add_argument("--side-step", default=None, choices=("on", "off"),
                     help="MRRD planners' safety-layer side step (off: SafetyConfig.side_step_speed = 0, the layer "
                          "before it)")
-    ap.add_argument("--goal-relief", default="off", choices=("on", "off"),
-                    help="MRRD planners' goal relief (on: SamplerConfig.goal_relief = the safety layer's "
-                         "human_margin; folders end in _relief)")
-    ap.add_argument("--parked-yield", default="off", choices=("on", "off"),
-                    help="MRRD planners' search lets a robot parked at its goal step aside (on: "
-                         "SamplerConfig.parked_yield; folders end in _yield)")
+    ap.add_argument("--goal-relief", default=None, choices=("on", "off"),
+                    help="MRRD planners' goal relief (SamplerConfig.goal_relief = the safety layer's human_margin; "
+                         "default on since 2026-12-25; folders end in _relief when on)")
+    ap.add_argument("--parked-yield", default=None, choices=("on", "off"),
+                    help="MRRD planners' search lets a robot parked at its goal step aside (SamplerConfig."
+                         "parked_yield; default on since 2026-12-25; folders end in _yield when on)")
     ap.add_argument("--model", default=None, help="MRRD planners: a planner directory (default: the bundled model; "
                                                   "folders end in _<its name>)")
     ap.add_argument("--join-blend", type=int, default=0, metavar="STEPS",
@@ -336,6 +336,9 @@ def main() -> None:
     mrrd = args.planner.startswith("mrrd")
     safety = (args.safety or "on") if mrrd else args.safety
     side_step = args.side_step or "on"  # the folder name and RESULTS.md; the options keep None (resolved by run_eval)
+    # the arrival aids, on by default for the MRRD planners; folder names say when on (as before they were default)
+    goal_relief = args.goal_relief or ("on" if mrrd else "off")
+    parked_yield = args.parked_yield or ("on" if mrrd else "off")
     motion = (args.motion or "smooth") if mrrd else args.motion  # a baseline's --motion is refused by run_eval
     if args.planner in PREDICTOR_FREE_PLANNERS and args.predictor != "perfect":
         ap.error(f"--predictor {args.predictor}: --planner {args.planner} uses no predictor; its cells are "
@@ -346,14 +349,14 @@ def main() -> None:
         ap.error(f"--replay-entry sets how a replay's walkers enter (--crowd ucy); --crowd {args.crowd} replays none")
     try:
         variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, motion,
-                               args.replay_entry, args.finish, side_step, args.goal_relief, args.parked_yield,
+                               args.replay_entry, args.finish, side_step, goal_relief, parked_yield,
                                args.model, args.join_blend)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
     report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=motion,
                   replay_entry=args.replay_entry, finish=args.finish, side_step=side_step,
-                  goal_relief=args.goal_relief, parked_yield=args.parked_yield, model=args.model,
+                  goal_relief=goal_relief, parked_yield=parked_yield, model=args.model,
                   join_blend=args.join_blend)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}

@@ -28,8 +28,8 @@ One search:
 
   Dropped children: a child is not written when (a) its robot has no free constraint slot left
   (C = SamplerConfig.constraint_slots), (b) its robot cannot move (inactive padding or already
-  within the goal tolerance: the sampler holds it, so replanning changes nothing; with the opt-in
-  SamplerConfig.parked_yield a parked robot's child is kept, and the sampler steps it aside), or (c) the
+  within the goal tolerance: the sampler holds it, so replanning changes nothing; with
+  SamplerConfig.parked_yield (on by default) a parked robot's child is kept, and the sampler steps it aside), or (c) the
   node pool is full (K = CBSConfig.node_capacity; ``1 + 2 * max_expansions`` slots never drop).
   The expansion still counts; the parent is closed either way.
 
@@ -39,8 +39,8 @@ One search:
   implement the fallback for an unsolved search.
 
 Priority (lower pops first): ``collisions * (N + 1) + n_infeasible``, i.e. fewest colliding robot
-pairs first, then fewest planned robots whose every sample hit a human or an obstacle (with the
-opt-in SamplerConfig.parked_yield: then the lowest total urgency, i.e. the faster robots), then the
+pairs first, then fewest planned robots whose every sample hit a human or an obstacle (with
+SamplerConfig.parked_yield, on by default: then the lowest total urgency, i.e. the faster robots), then the
 lowest slot index.
 """
 

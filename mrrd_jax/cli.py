@@ -170,13 +170,15 @@ def _add_eval(sub) -> None:
                    help="the final approach: a plan that reaches the goal within its segment is driven at a "
                         "walking pace along its route and brakes at the goal (default on; off: the plan's own "
                         "pace, slower and slower near the goal)")
-    p.add_argument("--goal-relief", default="off", choices=("on", "off"),
+    p.add_argument("--goal-relief", default=None, choices=("on", "off"),
                    help="MRRD planners: near its goal a robot may come closer to a standing human than the "
                         "guidance's usual 0.7 m, down to the safety layer's clearance, so a goal beside him stays "
-                        "reachable (on: SamplerConfig.goal_relief; default off, the default configuration)")
-    p.add_argument("--parked-yield", default="off", choices=("on", "off"),
+                        "reachable (SamplerConfig.goal_relief; default on for them; off: the planner before "
+                        "2026-12-25)")
+    p.add_argument("--parked-yield", default=None, choices=("on", "off"),
                    help="MRRD planners: a robot parked at its goal steps aside for one that would otherwise "
-                        "crawl behind it, and comes back (on: SamplerConfig.parked_yield; default off)")
+                        "crawl behind it, and comes back (SamplerConfig.parked_yield; default on for them; off: "
+                        "the planner before 2026-12-25)")
     p.add_argument("--join-blend", type=int, default=0, metavar="STEPS",
                    help="MRRD planners: a new segment's first STEPS waypoints follow a cubic Hermite curve from "
                         "the robot's velocity into the plan, spreading the join's velocity jump "

@@ -331,7 +331,7 @@ class SamplerConfig:
     #                                     union of the hypotheses; 0.5: a majority). Guidance costs every row.
     escape_distance: float = 1.0  # m; a robot at its goal that a predicted human would walk into samples
     #                               toward a point this far aside of the human's line (0: sample toward the goal)
-    goal_relief: float | None = None  # m; None: off (the default). With a value, a human near a robot's goal stops
+    goal_relief: float | None = 0.1  # m (0.1 by default since 2026-12-25; None: off). A human near a robot's goal stops
     #                                   repelling the samples of that robot from the goal itself: at each step human
     #                                   j's close radius for it becomes |human_j - goal|, kept within [collision
     #                                   distance + this value, human_r_out] (:func:`mrrd_jax.costs.
@@ -339,15 +339,16 @@ class SamplerConfig:
     #                                   at least that far from it. Without it a goal within human_r_out - tolerance
     #                                   (0.5 m) of a standing human is unreachable: the guidance pushes every sample's
     #                                   end out of the arrival disc and the robot waits beside him to the end of the
-    #                                   trial. 0.1 gives the safety layer's clearance (0.55 m, SafetyConfig.human_margin)
-    parked_yield: bool = False  # False: off (the default). True: the search may constrain a robot parked at its goal
+    #                                   trial. 0.1 gives the safety layer's clearance (0.55 m, SafetyConfig.human_margin);
+    #                                   None is the planner before 2026-12-25 (FORMER_ARRIVAL)
+    parked_yield: bool = True  # True (the default since 2026-12-25): the search may constrain a robot parked at its goal
     #                             (without it that child is dropped: a parked robot only holds), and a parked robot
     #                             whose holding breaks one of its sphere constraints steps aside, sampling toward a
     #                             point escape_distance m to the side of the robot that needs its place
     #                             (sampler.yield_points), and is pulled back by its goal next segment; among nodes
     #                             with equally many collisions the search pops the one with the lower total urgency
     #                             (the faster robots) first, so a robot that would crawl behind a parked one is let
-    #                             through instead
+    #                             through instead. False is the planner before 2026-12-25 (FORMER_ARRIVAL)
 
     @property
     def finish_pace(self) -> float:
@@ -673,6 +674,12 @@ MOTIONS = ("smooth", "sharp", "continuous")
 CONTINUOUS_MOTION = {"sampler": {"finish_reach": 0.5, "finish_pass": True}}
 # What the sharp motion gives back, section -> field -> value: every default that the smooth motion changed.
 # A plan configuration saved before a field existed ran with this value (mrrd_jax.evaluation reads it so).
+# The arrival aids' values before they became the default (2026-12-25): no goal relief and no
+# parked yield. A saved plan configuration without these fields ran so (evaluation.upgraded_plan_config);
+# `mrrd-jax eval --goal-relief off --parked-yield off` runs so. Chosen on the tuning seeds
+# (eval/results/tune_arrival.json, rows "reliefyield"); the seed-0 tables: README, "Arrival aids".
+FORMER_ARRIVAL = {"sampler": {"goal_relief": None, "parked_yield": False}}
+
 SHARP_MOTION = {"sampler": {"smoothing": 10.0, "warm_start_weight": 0.0, "start_acceleration": 0.0},
                 "safety": {"return_time": None, "max_speed": None}}
 
@@ -688,6 +695,13 @@ def sharp_motion(config: "PlanConfig") -> "PlanConfig":
     return dataclasses.replace(
         config, sampler=dataclasses.replace(config.sampler, **SHARP_MOTION["sampler"]),
         safety=dataclasses.replace(config.safety, **SHARP_MOTION["safety"]))
+
+
+def without_arrival_aids(config: "PlanConfig") -> "PlanConfig":
+    """``config`` with the values of :data:`FORMER_ARRIVAL` (no goal relief, no parked yield: ``mrrd-jax
+    eval --goal-relief off --parked-yield off``), the planner of every table made before 2026-12-25. Every
+    other field is kept."""
+    return dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **FORMER_ARRIVAL["sampler"]))
 
 
 def continuous_motion(config: "PlanConfig") -> "PlanConfig":

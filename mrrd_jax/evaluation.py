@@ -48,9 +48,8 @@ import numpy as np
 from mrrd_jax import jsonl
 
 # JAX-free: the CLI's --help reads them
-from mrrd_jax.config import (CROWDS, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION, SOLVERS,
-                             ConfigError,
-                             continuous_motion, sharp_motion)
+from mrrd_jax.config import (CROWDS, FORMER_ARRIVAL, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION,
+                             SOLVERS, ConfigError, continuous_motion, sharp_motion)
 
 
 def _predictor_names() -> tuple:
@@ -99,11 +98,14 @@ class EvalOptions:
     side_step: str | None = None  # "on" | "off": the safety layer's side step out of an oncoming walker's path
     #                               (SafetyConfig.side_step_speed; off = 0, the layer before it). None: on for an
     #                               MRRD planner with the layer on; recorded as None where there is no layer
-    goal_relief: str = "off"  # "on" | "off": the MRRD planners' goal relief (on: SamplerConfig.goal_relief = the
-    #                           safety layer's SafetyConfig.human_margin, so a goal beside a standing human stays
-    #                           reachable down to the layer's clearance; off: None, the default configuration)
-    parked_yield: str = "off"  # "on" | "off": the MRRD planners' search lets a robot parked at its goal step aside
-    #                            for one that would crawl behind it (SamplerConfig.parked_yield; off: the default)
+    goal_relief: str | None = None  # "on" | "off": the MRRD planners' goal relief (on: SamplerConfig.goal_relief =
+    #                                 the safety layer's SafetyConfig.human_margin, so a goal beside a standing human
+    #                                 stays reachable down to the layer's clearance; off: None, the planner before
+    #                                 2026-12-25). None: on for an MRRD planner (the default configuration), "off"
+    #                                 for the baselines, which have none
+    parked_yield: str | None = None  # "on" | "off": the MRRD planners' search lets a robot parked at its goal step
+    #                                  aside for one that would crawl behind it (SamplerConfig.parked_yield; off: the
+    #                                  planner before 2026-12-25). None: on for an MRRD planner, "off" for the baselines
     model: str | None = None  # the MRRD planners' model directory, as given (None: the bundled model)
     join_blend: int = 0  # the MRRD planners' execution: a new segment's first waypoints follow a cubic Hermite
     #                      curve from the robot's velocity into the plan over this many steps
@@ -184,6 +186,7 @@ def resolved_options(opt: EvalOptions) -> EvalOptions:
     """``opt`` with its defaults made explicit: ``safety`` None -> "on" for the MRRD planners;
     ``side_step`` None -> "on" for them with the layer on (None where there is no layer);
     ``motion`` None -> "smooth" for them;
+    ``goal_relief`` and ``parked_yield`` None -> "on" for them, "off" for the baselines;
     ``reactive`` None -> True for ``--crowd social_force`` with an MRRD planner, else False;
     ``scene`` of ``--crowd ucy`` -> its scene names joined by commas (None: "zara1,zara2,univ")."""
     mrrd = opt.planner in MRRD_PLANNERS
@@ -193,6 +196,9 @@ def resolved_options(opt: EvalOptions) -> EvalOptions:
         opt = dataclasses.replace(opt, side_step="on")
     if opt.motion is None and mrrd:
         opt = dataclasses.replace(opt, motion="smooth")
+    for name in ("goal_relief", "parked_yield"):  # the arrival aids, on by default since 2026-12-25
+        if getattr(opt, name) is None:
+            opt = dataclasses.replace(opt, **{name: "on" if mrrd else "off"})
     if opt.reactive is None:
         opt = dataclasses.replace(opt, reactive=mrrd and opt.crowd == "social_force")
     if opt.crowd == "ucy":
@@ -237,13 +243,13 @@ def check_options(opt: EvalOptions, out: Path):
         raise EvalError(f"--finish {opt.finish!r}: choose one of {', '.join(FINISH_CHOICES)}")
     if opt.planner not in MRRD_PLANNERS and opt.finish != "on":
         raise EvalError(f"--finish sets the MRRD planners' final approach; --planner {opt.planner} has none")
-    if opt.goal_relief not in GOAL_RELIEF_CHOICES:
+    if opt.goal_relief is not None and opt.goal_relief not in GOAL_RELIEF_CHOICES:
         raise EvalError(f"--goal-relief {opt.goal_relief!r}: choose one of {', '.join(GOAL_RELIEF_CHOICES)}")
-    if opt.planner not in MRRD_PLANNERS and opt.goal_relief != "off":
+    if opt.planner not in MRRD_PLANNERS and opt.goal_relief == "on":
         raise EvalError(f"--goal-relief sets the MRRD planners' guidance; --planner {opt.planner} has none")
-    if opt.parked_yield not in PARKED_YIELD_CHOICES:
+    if opt.parked_yield is not None and opt.parked_yield not in PARKED_YIELD_CHOICES:
         raise EvalError(f"--parked-yield {opt.parked_yield!r}: choose one of {', '.join(PARKED_YIELD_CHOICES)}")
-    if opt.planner not in MRRD_PLANNERS and opt.parked_yield != "off":
+    if opt.planner not in MRRD_PLANNERS and opt.parked_yield == "on":
         raise EvalError(f"--parked-yield sets the MRRD planners' search; --planner {opt.planner} has none")
     if opt.model is not None:
         if opt.planner not in MRRD_PLANNERS:
@@ -353,10 +359,10 @@ def eval_plan_config(opt: EvalOptions, base=None):
     with the layer on), the ``--samples`` / ``--steps`` / ``--solver`` overrides, the safety layer
     on unless ``--safety off``, ``--execute K`` (:func:`execution_world`), ``--motion sharp``
     (:func:`mrrd_jax.config.sharp_motion`), ``--finish off`` (``SamplerConfig.finish_speed`` = 0),
-    ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0), ``--goal-relief on``
-    (``SamplerConfig.goal_relief`` = ``SafetyConfig.human_margin``: the layer's clearance) and
-    ``--parked-yield on`` (``SamplerConfig.parked_yield``) and ``--join-blend N``
-    (``WorldConfig.join_blend``)."""
+    ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0), ``--goal-relief on`` / ``off``
+    (``SamplerConfig.goal_relief`` = ``SafetyConfig.human_margin``, the layer's clearance / None; None keeps
+    ``base``'s, on by default), ``--parked-yield on`` / ``off`` (``SamplerConfig.parked_yield``; None keeps
+    ``base``'s) and ``--join-blend N`` (``WorldConfig.join_blend``)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -370,10 +376,10 @@ def eval_plan_config(opt: EvalOptions, base=None):
                                   **changes)
     if opt.finish == "off":
         sampler = dataclasses.replace(sampler, finish_speed=0.0)
-    if opt.goal_relief == "on":
-        sampler = dataclasses.replace(sampler, goal_relief=safety.human_margin)
-    if opt.parked_yield == "on":
-        sampler = dataclasses.replace(sampler, parked_yield=True)
+    if opt.goal_relief is not None:
+        sampler = dataclasses.replace(sampler, goal_relief=safety.human_margin if opt.goal_relief == "on" else None)
+    if opt.parked_yield is not None:
+        sampler = dataclasses.replace(sampler, parked_yield=opt.parked_yield == "on")
     if opt.side_step == "off":
         safety = dataclasses.replace(safety, side_step_speed=0.0)
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
@@ -548,15 +554,16 @@ def upgraded_plan_config(saved: dict, where: str):
     without it; before the final approach (``SamplerConfig.finish_speed``), without that; before the
     layer's side step (``SafetyConfig.side_step_speed``), without the side step; and a field of the
     smooth motion it lacks (:data:`mrrd_jax.config.SHARP_MOTION`: start_acceleration, return_time,
-    max_speed ...) had the sharp motion's value, the default of its time. EvalError when it is not a
-    plan configuration."""
+    max_speed ...) had the sharp motion's value, the default of its time, and an arrival aid it lacks
+    (:data:`mrrd_jax.config.FORMER_ARRIVAL`: goal_relief, parked_yield) was off. EvalError when it is not
+    a plan configuration."""
     from mrrd_jax.config import ConfigError, PlanConfig
 
     try:
         config = PlanConfig.from_dict(saved, where=where)
     except ConfigError as exc:
         raise EvalError(f"{where}: unreadable plan configuration ({exc}); use another --out") from exc
-    for section, fields in SHARP_MOTION.items():
+    for section, fields in (*SHARP_MOTION.items(), *FORMER_ARRIVAL.items()):
         missing = {name: value for name, value in fields.items() if name not in saved.get(section, {})}
         if missing:
             config = dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **missing)})

@@ -356,5 +356,5 @@ def test_goal_relief_is_validated():
         SamplerConfig(goal_relief=-0.1)
     with pytest.raises(ConfigError, match="goal_relief"):
         SamplerConfig(goal_relief=True)
-    assert SamplerConfig().goal_relief is None  # off by default
+    assert SamplerConfig().goal_relief == 0.1  # on by default, at the safety layer's clearance (0.45 + 0.1 m)
     assert SamplerConfig(goal_relief=0.0).goal_relief == 0.0  # relief down to the collision distance itself

@@ -375,21 +375,25 @@ def test_run_tables_scene_folders_and_refusals(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(scripts))
     import run_tables
 
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy") == "safety_on_k16_ucy_smooth"  # the default motion
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", motion="sharp") == "safety_on_k16_ucy"  # its old name
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk_smooth"
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", "zara1, univ") == "safety_on_k16_ucy_zara1+univ_smooth"
+    former = {"goal_relief": "off", "parked_yield": "off"}  # the arrival aids off: the names of every folder before them
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy") == "safety_on_k16_ucy_smooth_relief_yield"  # the defaults
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", **former) == "safety_on_k16_ucy_smooth"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", motion="sharp", **former) == "safety_on_k16_ucy"  # old name
+    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", **former)
+            == "safety_on_k16_ucy_walk_smooth")
+    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", "zara1, univ", **former)
+            == "safety_on_k16_ucy_zara1+univ_smooth")
     assert run_tables.variant_name("orca", None, 16, "ucy", "eth") == "ucy_eth"
-    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="continuous")
+    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="continuous", **former)
             == "safety_on_k16_ucy_walk_continuous")
-    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", model="runs/x/my_model")
+    assert (run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", model="runs/x/my_model", **former)
             == "safety_on_k16_ucy_walk_smooth_my_model")  # --model names its folder by the directory's name
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="sharp") == \
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="sharp", **former) == \
         "safety_on_k16_ucy_walk"
     assert run_tables.variant_name("orca", None, 16, "ucy", "zara1", replay_entry="walk") == "ucy_zara1_walk"
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", finish="off", motion="sharp") == \
-        "safety_on_k16_ucy_walk_finishoff"
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", side_step="off") == \
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", finish="off", motion="sharp",
+                                   **former) == "safety_on_k16_ucy_walk_finishoff"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", side_step="off", **former) == \
         "safety_on_k16_ucy_walk_smooth_sidestepoff"
     assert "walks in from beyond the map's bounds" in run_tables.crowd_description("ucy", None, "orca", "walk")
     with pytest.raises(EvalError, match="unknown scene 'atlantis'"):
@@ -602,17 +606,31 @@ def test_diagnose_sorts_mid_trip_crawls_by_what_stands_ahead(tmp_path, monkeypat
     assert st["blocked_missed"] == [{"trial": 0, "robot": 1, "blocked_steps": waits}]
 
 
-def test_parked_yield_on_sets_the_sampler_and_old_folders_resume_without_it(tmp_path, monkeypatch):
-    """--parked-yield on sets SamplerConfig.parked_yield (off: False, the default configuration); a
-    folder written before the option ran without it and resumes as such; a baseline refuses it; the
-    tables get their own folder."""
+def test_parked_yield_is_on_by_default_and_old_folders_resume_without_it(tmp_path, monkeypatch):
+    """The MRRD planners' parked yield is on by default (SamplerConfig.parked_yield, since 2026-12-25) and
+    --parked-yield off turns it off; a folder written before the option, or while it was off by default
+    (its options.json says "off"), ran without it and resumes only with --parked-yield off; a baseline
+    records "off" and refuses "on"; the tables' folders say "_yield" when it is on."""
+    from dataclasses import asdict
     from pathlib import Path
 
-    from mrrd_jax.evaluation import eval_plan_config
+    from mrrd_jax.config import PlanConfig
+    from mrrd_jax.evaluation import _check_resume, eval_plan_config, resolved_options
 
-    off, on = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", parked_yield="on")
-    assert eval_plan_config(off).sampler.parked_yield is False and eval_plan_config(on).sampler.parked_yield is True
+    on, off = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", parked_yield="off")
+    assert PlanConfig().sampler.parked_yield is True and resolved_options(on).parked_yield == "on"
+    assert eval_plan_config(on).sampler.parked_yield is True and eval_plan_config(off).sampler.parked_yield is False
     _legacy_folder_resumes_only_as_before(tmp_path, on, off, "parked_yield", "sampler", "parked_yield")
+    written_off = tmp_path / "off_by_default"  # written with the option while off was the default
+    written_off.mkdir()
+    (written_off / "options.json").write_text(json.dumps(asdict(resolved_options(off))))
+    (written_off / "plan_config.json").write_text(json.dumps(eval_plan_config(off).to_dict()))
+    _check_resume(written_off, resolved_options(off), eval_plan_config(off))
+    with pytest.raises(EvalError, match="other options"):
+        _check_resume(written_off, resolved_options(on), eval_plan_config(on))
+    orca = EvalOptions(planner="orca", crowd="social_force")
+    assert resolved_options(orca).parked_yield == "off"
+    check_options(EvalOptions(planner="orca", crowd="social_force", parked_yield="off"), tmp_path / "z")
     with pytest.raises(EvalError, match="--parked-yield 'maybe': choose one of on, off"):
         check_options(EvalOptions(crowd="social_force", parked_yield="maybe"), tmp_path / "x")
     with pytest.raises(EvalError, match="--parked-yield sets the MRRD planners' search"):
@@ -620,7 +638,7 @@ def test_parked_yield_on_sets_the_sampler_and_old_folders_resume_without_it(tmp_
     monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
     import run_tables
 
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", parked_yield="on") == \
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", goal_relief="off") == \
         "safety_on_k16_ucy_walk_smooth_yield"
 
 
@@ -650,24 +668,32 @@ def test_join_blend_sets_the_world_and_old_folders_resume_without_it(tmp_path, m
     import run_tables
 
     assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="continuous",
-                                   join_blend=8) == "safety_on_k16_ucy_walk_continuous_blend8"
+                                   join_blend=8) == "safety_on_k16_ucy_walk_continuous_relief_yield_blend8"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", motion="continuous", join_blend=8,
+                                   goal_relief="off", parked_yield="off") == "safety_on_k16_ucy_walk_continuous_blend8"
     run_tables.write_results(tmp_path, {}, "perfect", 50, motion="continuous", join_blend=8)
     reproduce = (tmp_path / "RESULTS.md").read_text().split("Reproduce: ")[1]
     assert "--motion continuous" in reproduce and "--join-blend 8`" in reproduce
 
 
-def test_goal_relief_on_sets_the_layers_clearance_and_old_folders_resume_without_it(tmp_path, monkeypatch):
-    """--goal-relief on sets SamplerConfig.goal_relief to the safety layer's human_margin (off: None, the
-    default configuration); a folder written before the option ran without it and resumes as such;
-    a baseline refuses it; the tables of a relieved planner get their own folder."""
+def test_goal_relief_is_on_by_default_at_the_layers_clearance_and_old_folders_resume_without_it(tmp_path,
+                                                                                                  monkeypatch):
+    """The MRRD planners' goal relief is on by default (SamplerConfig.goal_relief, since 2026-12-25) at
+    the safety layer's human_margin, and --goal-relief off turns it off (None); a folder written before
+    the option ran without it and resumes as such; a baseline records "off" and refuses "on"; the
+    tables' folders say "_relief" when it is on."""
     from pathlib import Path
 
-    from mrrd_jax.evaluation import eval_plan_config
+    from mrrd_jax.config import PlanConfig
+    from mrrd_jax.evaluation import eval_plan_config, resolved_options
 
-    off, on = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", goal_relief="on")
+    on, off = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", goal_relief="off")
+    assert PlanConfig().sampler.goal_relief == PlanConfig().safety.human_margin > 0
+    assert resolved_options(on).goal_relief == "on"
     assert eval_plan_config(off).sampler.goal_relief is None
     assert eval_plan_config(on).sampler.goal_relief == eval_plan_config(on).safety.human_margin > 0
     _legacy_folder_resumes_only_as_before(tmp_path, on, off, "goal_relief", "sampler", "goal_relief")
+    assert resolved_options(EvalOptions(planner="orca", crowd="social_force")).goal_relief == "off"
     with pytest.raises(EvalError, match="--goal-relief 'maybe': choose one of on, off"):
         check_options(EvalOptions(crowd="social_force", goal_relief="maybe"), tmp_path / "x")
     with pytest.raises(EvalError, match="--goal-relief sets the MRRD planners' guidance"):
@@ -676,9 +702,14 @@ def test_goal_relief_on_sets_the_layers_clearance_and_old_folders_resume_without
     monkeypatch.syspath_prepend(str(scripts))
     import run_tables
 
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", goal_relief="on") == \
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", parked_yield="off") == \
         "safety_on_k16_ucy_walk_smooth_relief"
-    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk") == "safety_on_k16_ucy_walk_smooth"
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", goal_relief="off",
+                                   parked_yield="off") == "safety_on_k16_ucy_walk_smooth"
+    run_tables.write_results(tmp_path, {}, "perfect", 50, goal_relief="off", parked_yield="off")
+    results = (tmp_path / "RESULTS.md").read_text()
+    assert "goal relief off, parked yield off" in results
+    assert "--goal-relief off --parked-yield off`" in results.split("Reproduce: ")[1]
 
 
 def test_upsert_row_replaces_its_row_and_keeps_the_files_other_keys(tmp_path, monkeypatch):

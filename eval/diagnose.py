@@ -28,7 +28,9 @@ than 0.3 m/s) mid-trip (after its first 5 steps, more than 0.5 m from its goal, 
 and sorts them: a robot already parked at its goal stands ahead of it (within 2 m along the
 direction to its goal and 0.6 m across it), else a present human within 1 m, else neither; with
 the robots that never arrived and crawled at least 2 s with a parked robot ahead, and how many crawl
-steps of each kind the safety layer changed (the others are the plan's own pace).
+steps of each kind the safety layer changed (the others are the plan's own pace), and how many of the
+human-within-1-m steps have one standing still (slower than 0.1 m/s over the step) ahead of the robot
+(on its way, within 1 m across).
 ``sample-acceleration`` draws 12 robots x B
 samples at 1 m/s, heading off the goal direction by ~0.5 rad or straight at it, with the default
 sampler, without its smoother, and raw (no smoother, warm start or retiming), and prints |acc|
@@ -311,6 +313,7 @@ STALL_GOAL = 0.5  # m: nor the final approach
 AHEAD_ALONG, AHEAD_ACROSS = 2.0, 0.6  # m: "ahead on its way" box for a parked robot
 HUMAN_NEAR = 1.0  # m
 STALL_KINDS = ("parked robot ahead", "human within 1 m", "neither")
+STANDING_SPEED = 0.1  # m/s: a human slower than this over a step stands still (stalls' standing_human_ahead)
 
 
 def stalls(cell: Path) -> dict:
@@ -336,6 +339,7 @@ def stalls(cell: Path) -> dict:
     counts = dict.fromkeys(STALL_KINDS, 0)
     by_layer = dict.fromkeys(STALL_KINDS, 0)
     blocked_missed = []
+    standing = 0  # of the "human within 1 m" steps: one of them stands still ahead (sampler.detour_targets' case)
     for t, i in zip(*np.nonzero(crawl.any(axis=2))):
         ks = np.nonzero(crawl[t, i])[0]
         rel = pos[t, :, ks] - pos[t, i, ks][:, None]  # (k, N, 2) the others relative to robot i
@@ -347,13 +351,20 @@ def stalls(cell: Path) -> dict:
         blocked = ahead.any(axis=1)
         near = np.linalg.norm(hp[t][:, ks] - pos[t, i, ks][None], axis=-1)  # (M, k)
         human = (np.where(present[t][:, ks], near, np.inf) < HUMAN_NEAR).any(axis=0) & ~blocked
+        hrel = hp[t][:, ks] - pos[t, i, ks][None]  # (M, k, 2) the humans relative to robot i
+        h_along = np.einsum("mkc,kc->mk", hrel, h)
+        h_across = np.abs(hrel[..., 0] * h[None, :, 1] - hrel[..., 1] * h[None, :, 0])
+        still = present[t][:, ks] & present[t][:, ks + 1] & (
+            np.linalg.norm(hp[t][:, ks + 1] - hp[t][:, ks], axis=-1) < STANDING_SPEED * world.dt)
+        standing += int((human & (still & (h_along > 0) & (h_across < HUMAN_NEAR) & (near < HUMAN_NEAR)).any(axis=0)).sum())
         layer = np.zeros(len(ks), bool) if adjusted is None else adjusted[t, i, ks]
         for kind, sel in zip(STALL_KINDS, (blocked, human, ~blocked & ~human)):
             counts[kind] += int(sel.sum())
             by_layer[kind] += int((sel & layer).sum())
         if arrival[t, i] < 0 and blocked.sum() * world.dt >= 2.0:
             blocked_missed.append({"trial": int(t), "robot": int(i), "blocked_steps": int(blocked.sum())})
-    return {"steps": counts, "moving_steps": int(moving.sum()), "blocked_missed": blocked_missed,
+    return {"steps": counts, "standing_human_ahead": standing, "moving_steps": int(moving.sum()),
+            "blocked_missed": blocked_missed,
             "layer_adjusted": None if adjusted is None else by_layer, "trials": int(n_trials), "dt": world.dt}
 
 
@@ -362,6 +373,8 @@ def print_stalls(cell: Path) -> None:
     crawling = sum(st["steps"].values())
     print(f"{crawling} of {st['moving_steps']} mid-trip robot steps crawl (< {STALL_SPEED} m/s): "
           + ", ".join(f"{k} {v} ({v / max(crawling, 1):.0%})" for k, v in st["steps"].items()))
+    print(f"of the 'human within 1 m' steps, one stands still (< {STANDING_SPEED} m/s) ahead of the robot in "
+          f"{st['standing_human_ahead']} ({st['standing_human_ahead'] / max(st['steps']['human within 1 m'], 1):.0%})")
     if st["layer_adjusted"] is not None:  # the rest of each kind is the plan's own pace
         print("of them moved by the safety layer: " + ", ".join(
             f"{k} {v} ({v / max(st['steps'][k], 1):.0%})" for k, v in st["layer_adjusted"].items()))

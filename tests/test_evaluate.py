@@ -568,7 +568,8 @@ def test_diagnose_sorts_mid_trip_crawls_by_what_stands_ahead(tmp_path, monkeypat
     """eval/diagnose.py's stalls on a hand-made folder: robot 0 is parked on its goal 1 m ahead of
     robot 1, which walks at 1 m/s and then waits behind it (never arriving); robot 2 stands beside a
     human, robot 3 stands alone; neither the parked robot nor a padding slot is counted, nor the
-    first 5 steps."""
+    first 5 steps; robot 2's human, standing still ahead of it, counts as standing ahead, and not
+    once he stands behind it."""
     import dataclasses
     from pathlib import Path
 
@@ -604,6 +605,11 @@ def test_diagnose_sorts_mid_trip_crawls_by_what_stands_ahead(tmp_path, monkeypat
     assert st["steps"] == {"parked robot ahead": waits, "human within 1 m": idle, "neither": idle}
     assert st["moving_steps"] == 3 * idle
     assert st["blocked_missed"] == [{"trial": 0, "robot": 1, "blocked_steps": waits}]
+    assert st["standing_human_ahead"] == idle  # robot 2's human stands still 0.5 m ahead on its way
+    arrays["human_positions"] = np.full((1, 1, steps, 2), [-0.5, 5.0], np.float32)  # now behind it
+    np.savez(tmp_path / "trials.npz", **arrays, safety_adjusted=adjusted)
+    behind = stalls(tmp_path)
+    assert behind["steps"]["human within 1 m"] == idle and behind["standing_human_ahead"] == 0
 
 
 def test_parked_yield_is_on_by_default_and_old_folders_resume_without_it(tmp_path, monkeypatch):

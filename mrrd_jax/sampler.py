@@ -28,7 +28,7 @@ from mrrd_jax.denoiser import (GuidanceSettings, guided_sample, make_guidance, m
 from mrrd_jax.diffusion import VELOCITY_IN_CONTEXT, make_schedule
 from mrrd_jax.status import at_goal as within_goal
 from mrrd_jax.validation import InputError, as_array, check_finite, check_in_bounds, robot_arrays
-from mrrd_jax.world.maps import Map, inside_bounds, sdf
+from mrrd_jax.world.maps import Map, outside_distance, sdf
 
 @struct.dataclass
 class RobotQuery:
@@ -172,7 +172,10 @@ def check_samples(flat: jax.Array, scene: SceneInputs, centres: jax.Array, times
     obs = jax.vmap(lambda p: robot_obstacle_collision(p, scene.world_map, world.robot_radius, world.substeps))(flat)
     viol = jax.vmap(lambda p, c, t, m: constraint_cost(p, c, t, m, cfg.constraint_radius, cfg.constraint_half_window))(
         flat, centres, times, cmask)
-    oob = ~jnp.all(inside_bounds(scene.world_map, flat), axis=-1)
+    # a waypoint further outside the workspace than the start (0 for a start inside it: any waypoint outside);
+    # a robot the safety layer pushed out of the workspace may so plan its way back in
+    outside = outside_distance(scene.world_map, flat)  # (R, H) m
+    oob = jnp.any(outside > outside[:, :1], axis=-1)
     step_speed = jnp.linalg.norm(jnp.diff(flat, axis=1), axis=-1) / world.dt  # (R, H-1) m/s
     limit = cfg.speed_limit if cfg.plan_speed_limit is None else cfg.plan_speed_limit
     too_fast = jnp.any(step_speed[:, pinned - 1 :] > limit, axis=-1)

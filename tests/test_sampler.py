@@ -196,6 +196,29 @@ def test_with_no_feasible_sample_the_least_bad_is_chosen(tiny_planner):
     np.testing.assert_array_equal(choice, 0)
 
 
+def test_a_robot_pushed_out_of_the_workspace_may_plan_its_way_back_in():
+    """The safety layer can push a robot over the workspace's edge (x = 10 m). From a start 0.2 m
+    outside, a sample heading back in and one running along the edge at the same overshoot pass the
+    bounds check; one heading further out does not. From a start inside, any waypoint outside still
+    fails, as before (samples used to fail from any start outside, so such a robot held there to the
+    end of the trial)."""
+    from mrrd_jax.world.maps import get_map, outside_distance
+
+    h = WORLD.horizon
+    steps = 0.05 * np.arange(h, dtype=np.float32)
+    outside = np.array([10.2, 0.0], np.float32)
+    paths = np.stack([outside + np.stack([-steps, 0 * steps], -1),  # back in
+                      outside + np.stack([0 * steps, steps], -1),  # along the edge
+                      outside + np.stack([steps, 0 * steps], -1),  # further out
+                      np.array([9.0, 0.0], np.float32) + np.stack([steps, 0 * steps], -1)])  # from inside, out
+    scene = make_scene(world_map="empty", horizon=h)
+    empty = jnp.zeros((4, 1, 2)), jnp.zeros((4, 1), jnp.int32), jnp.zeros((4, 1), bool)
+    checks = check_samples(jnp.asarray(paths), scene, *empty, SamplerConfig(), WORLD, 2)
+    np.testing.assert_array_equal(np.asarray(checks.out_of_bounds), [False, False, True, True])
+    np.testing.assert_allclose(np.asarray(outside_distance(get_map("empty"), jnp.asarray(
+        [[10.2, 0.0], [0.0, -10.5], [3.0, 3.0], [10.0, 10.0]]))), [0.2, 0.5, 0.0, 0.0], atol=1e-6)
+
+
 def test_a_human_closer_than_the_robot_human_distance_makes_a_sample_infeasible():
     # a straight sample along y = 0; a standing human 0.40 m beside it: inside the 0.45 m
     # robot-human collision distance but outside the 0.30 m robot-robot one

@@ -296,6 +296,13 @@ def inside_bounds(m: Map, points: jax.Array, margin: float = 0.0) -> jax.Array:
     return (x >= xmin + margin) & (x <= xmax - margin) & (y >= ymin + margin) & (y <= ymax - margin)
 
 
+def outside_distance(m: Map, points: jax.Array) -> jax.Array:
+    """(...) m: how far points (..., 2) lie outside the workspace (0 inside it or on its edge; the
+    larger of the two axes' overshoots)."""
+    low, high = m.bounds[:2] - points, points - m.bounds[2:]
+    return jnp.maximum(jnp.max(jnp.maximum(low, high), axis=-1), 0.0)
+
+
 __all__ = [
     "BOX_CAPACITY",
     "CIRCLE_CAPACITY",
@@ -310,6 +317,7 @@ __all__ = [
     "get_map",
     "inside_bounds",
     "make_map",
+    "outside_distance",
     "safe_norm",
     "sdf",
 ]

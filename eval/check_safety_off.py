@@ -43,8 +43,7 @@ def run(args) -> None:
             config = config_module.sharp_motion(config)
         if hasattr(config.sampler, "finish_speed"):  # ... and no final approach
             config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, finish_speed=0.0))
-        for section, fields in getattr(config_module, "FORMER_ARRIVAL", {}).items():  # ... nor arrival aids
-            config = dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **fields)})
+        config = getattr(config_module, "without_arrival_aids", lambda c: c)(config)  # ... nor arrival aids
         config = dataclasses.replace(config, safety=type(config.safety)(enabled=False))
     scenarios = make_scenarios(args.seed, args.trials, args.robots, args.map, "social_force")
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.trials)

@@ -349,9 +349,9 @@ def stalls(cell: Path) -> dict:
         parked = mask[t][None] & (arrived_by[t][None] <= ks[:, None]) & (np.arange(n) != i)[None]
         ahead = parked & (along > 0) & (along < np.minimum(dist[t, i, ks], AHEAD_ALONG)[:, None]) & (across < AHEAD_ACROSS)
         blocked = ahead.any(axis=1)
-        near = np.linalg.norm(hp[t][:, ks] - pos[t, i, ks][None], axis=-1)  # (M, k)
-        human = (np.where(present[t][:, ks], near, np.inf) < HUMAN_NEAR).any(axis=0) & ~blocked
         hrel = hp[t][:, ks] - pos[t, i, ks][None]  # (M, k, 2) the humans relative to robot i
+        near = np.linalg.norm(hrel, axis=-1)  # (M, k)
+        human = (np.where(present[t][:, ks], near, np.inf) < HUMAN_NEAR).any(axis=0) & ~blocked
         h_along = np.einsum("mkc,kc->mk", hrel, h)
         h_across = np.abs(hrel[..., 0] * h[None, :, 1] - hrel[..., 1] * h[None, :, 0])
         still = present[t][:, ks] & present[t][:, ks + 1] & (

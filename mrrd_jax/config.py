@@ -672,14 +672,14 @@ MOTIONS = ("smooth", "sharp", "continuous")
 # pace past a goal, as people do). Measured on the walk-in tuning cells, seeds 1000 / 1002 / 1003
 # (eval/results/tune_join_model.json).
 CONTINUOUS_MOTION = {"sampler": {"finish_reach": 0.5, "finish_pass": True}}
-# What the sharp motion gives back, section -> field -> value: every default that the smooth motion changed.
-# A plan configuration saved before a field existed ran with this value (mrrd_jax.evaluation reads it so).
 # The arrival aids' values before they became the default (2026-12-25): no goal relief and no
 # parked yield. A saved plan configuration without these fields ran so (evaluation.upgraded_plan_config);
 # `mrrd-jax eval --goal-relief off --parked-yield off` runs so. Chosen on the tuning seeds
 # (eval/results/tune_arrival.json, rows "reliefyield"); the seed-0 tables: README, "Arrival aids".
 FORMER_ARRIVAL = {"sampler": {"goal_relief": None, "parked_yield": False}}
 
+# What the sharp motion gives back, section -> field -> value: every default that the smooth motion changed.
+# A plan configuration saved before a field existed ran with this value (mrrd_jax.evaluation reads it so).
 SHARP_MOTION = {"sampler": {"smoothing": 10.0, "warm_start_weight": 0.0, "start_acceleration": 0.0},
                 "safety": {"return_time": None, "max_speed": None}}
 

@@ -24,6 +24,12 @@ once the scenarios were built, and they lock the folder (a rerun with other opti
 only once it holds a trial record: a start that failed leaves the folder free for any options.
 ``summary.json``, ``trials.npz`` and ``table.md`` are written whole or not at all.
 
+The folder records the configuration, and each trial record the code that computed it
+(``"code"``, :func:`mrrd_jax.machine.code_revision`: the git commit, ``+modified`` where the
+package's files differ from it). A resume under other code is allowed, since the options and the
+plan configuration still match, but warned of, and ``summary.json``'s ``"code"`` counts the trials
+each revision computed (``"unrecorded"``: trials written before records carried it).
+
 The JSON files are strict JSON (``allow_nan=False``): a metric with no value (NaN or infinite in
 Python) is ``null`` with its reason in a top-level ``"nulls"`` map, in each ``trials.jsonl`` record
 and in ``summary.json`` (:func:`mrrd_jax.metrics.json_safe`; older folders may hold NaN / Infinity
@@ -401,13 +407,36 @@ def _baseline_config(name: str) -> dict:
     return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else {}
 
 
-def _trial_record(i: int, times, metrics) -> dict:
-    """One line of ``trials.jsonl``: trial ``i``'s scalar metrics and its (I,) planning times (s),
-    as strict JSON data (a metric with no value is None, its reason under "nulls")."""
+UNRECORDED_CODE = "unrecorded"  # the code of a trial record written before records named it
+
+
+def _trial_record(i: int, times, metrics, code: str) -> dict:
+    """One line of ``trials.jsonl``: trial ``i``'s scalar metrics, its (I,) planning times (s) and the
+    code revision that computed it, as strict JSON data (a metric with no value is None, its reason
+    under "nulls")."""
     from mrrd_jax.metrics import json_safe
 
     scalars = {k: v for k, v in metrics.items() if not isinstance(v, (list, np.ndarray))}
-    return json_safe({"trial": i, **scalars, "planning_times": [float(t) for t in times]})
+    return json_safe({"trial": i, **scalars, "planning_times": [float(t) for t in times], "code": code})
+
+
+def trials_by_code(records) -> dict:
+    """{code revision: number of trial records it computed} (:data:`UNRECORDED_CODE` for older records)."""
+    counts: dict = {}
+    for rec in records:
+        code = rec.get("code", UNRECORDED_CODE)
+        counts[code] = counts.get(code, 0) + 1
+    return dict(sorted(counts.items()))
+
+
+def _warn_other_code(out: Path, done: dict, code: str) -> None:
+    """Warn where the trials a resume keeps were computed by code other than ``code`` (this run's)."""
+    other = {c: n for c, n in trials_by_code(done.values()).items() if c != code}
+    if other and len(done) > 0:
+        kept = ", ".join(f"{n} by {c}" for c, n in other.items())
+        warnings.warn(f"{out}: resuming trials computed by other code ({kept}); this run computes the rest with "
+                      f"{code}. The options and the plan configuration match; summary.json's \"code\" counts "
+                      "the trials of each revision", stacklevel=3)
 
 
 def _json_text(data: dict, *, indent: int | None = None, reasons=None) -> str:
@@ -637,7 +666,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
     """
     from tqdm.auto import tqdm
 
-    from mrrd_jax.machine import machine_info
+    from mrrd_jax.machine import code_revision, machine_info
     from mrrd_jax.metrics import halted_from_status, markdown_table, summarize, trial_metrics
 
     out = Path(out)
@@ -656,6 +685,9 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         jsonl.cut(log, previous.intact)
     _restore_trial_files(out, previous.records)
     done = {i: rec for i, rec in previous.records.items() if (out / "trials" / f"{i:04d}.npz").exists()}
+    code = code_revision()
+    if len(done) < opt.trials:  # a finished folder only recomputes its summary: nothing new to warn of
+        _warn_other_code(out, done, code)
     t0 = time.perf_counter()
     first = jax.tree.map(lambda a: a[0], scenarios)
     _say(progress, "compiling the planner for these shapes (once; about a minute on a 2-core CPU) ...")
@@ -677,7 +709,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
             )
             arrays = trial_arrays(scenario, result, times)
             _write_whole(out / "trials" / f"{i:04d}.npz", lambda f: np.savez_compressed(f, **arrays))
-            rec = _trial_record(i, times, metrics)
+            rec = _trial_record(i, times, metrics, code)
             jsonl.append(fh, rec)  # after the npz: a record always has its arrays (rec is json_safe)
             done[i] = rec
             bar.update(1)
@@ -698,6 +730,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
                    {"world": dataclasses.asdict(world), opt.planner: _baseline_config(opt.planner)}),
         "model": runner.model_path,
         "machine": machine_info(),
+        "code": trials_by_code(records),  # revision -> trials it computed (UNRECORDED_CODE: older records)
     })
     from mrrd_jax.metrics import SUMMARY_NULL_REASONS
 

@@ -1,9 +1,12 @@
-"""Where a figure was measured: one machine-information block for every benchmark and result file."""
+"""Where a figure was measured, and by which code: one machine-information block for every benchmark and
+result file, and the code revision an evaluation records with each trial."""
 
 from __future__ import annotations
 
 import os
 import platform
+import subprocess
+from pathlib import Path
 
 import jax
 
@@ -48,3 +51,31 @@ def cpu_model() -> str | None:
     except OSError:
         pass
     return None
+
+
+def code_revision() -> str:
+    """The code that computes now, as one string: ``"git:<commit 12 hex>"`` for a git checkout of the
+    package, with ``"+modified"`` where tracked files under ``mrrd_jax/`` differ from that commit,
+    else ``"mrrd-jax <version>"`` (an installed copy, or no git to ask).
+
+    Only the package's own files count as modified: an evaluation writing its results into the
+    repository does not make its own later trials look like other code.
+    """
+    from mrrd_jax import __version__
+
+    package = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(package.parent), *args], capture_output=True, text=True,
+                                  timeout=20, check=False)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    top = git("rev-parse", "--show-toplevel")
+    commit = git("rev-parse", "HEAD") if top is not None and Path(top).resolve() == package.parent else None
+    if not commit:
+        return f"mrrd-jax {__version__}"
+    changed = git("status", "--porcelain", "--untracked-files=no", "--", str(package))
+    return f"git:{commit[:12]}" + ("+modified" if changed else "")

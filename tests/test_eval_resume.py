@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -96,6 +97,33 @@ def test_a_torn_tail_is_dropped_with_a_warning_and_its_trial_rerun(reference, tm
     assert summary["trials_run"] == 1
     assert log.read_bytes().startswith(data[:last])  # the complete records kept, byte for byte
     assert_same_trials(folder, reference)
+
+
+def test_a_resume_under_other_code_is_warned_and_counted(reference, tmp_path, monkeypatch):
+    import mrrd_jax.machine
+
+    ran_with = {_strict_json(line)["code"] for line in (reference / "trials.jsonl").read_text().splitlines()}
+    assert ran_with == {mrrd_jax.machine.code_revision()}
+    (code,) = ran_with
+    assert code.startswith(("git:", "mrrd-jax "))
+    folder = _copy(reference, tmp_path)
+    log = folder / "trials.jsonl"
+    lines = log.read_text().splitlines()
+    first = _strict_json(lines[0])
+    del first["code"]  # a record written before records named their code
+    log.write_text("\n".join([json.dumps(first), lines[1]]) + "\n")  # trial 2 left to compute
+    monkeypatch.setattr(mrrd_jax.machine, "code_revision", lambda: "git:0123456789ab")
+    with pytest.warns(UserWarning, match=r"resuming trials computed by other code \(1 by .+, 1 by unrecorded\)"
+                                         r"; this run computes the rest with git:0123456789ab"):
+        summary = run_eval(OPT, folder, progress=False)
+    assert summary["trials_run"] == 1
+    assert summary["code"] == {code: 1, "git:0123456789ab": 1, "unrecorded": 1}
+    assert _strict_json((folder / "summary.json").read_text())["code"] == summary["code"]
+    assert _strict_json(log.read_text().splitlines()[2])["code"] == "git:0123456789ab"
+    with warnings.catch_warnings(record=True) as caught:  # a finished folder only recomputes its summary
+        warnings.simplefilter("always")
+        run_eval(OPT, folder, progress=False)
+    assert not [w for w in caught if "other code" in str(w.message)]
 
 
 def test_a_damaged_line_before_the_last_is_an_error(reference, tmp_path):

@@ -3,8 +3,10 @@
     python eval/compare_learned.py [--tables eval/results/tables] [--out eval/results/tables/COMPARISON_learned.md]
 
 Reads the finished cells of ``eval/run_tables.py`` (each cell's ``summary.json``):
-``mrrd/<predictor>/safety_<on|off>_k16_ucy_walk_smooth/`` (the walk-in replay with the planner as it
-is) and ``mrrd/<predictor>/safety_<on|off>_k16_ucy/`` (the recorded-entry replay, history) for the
+``after_bounds_fix/mrrd/<predictor>/safety_<on|off>_k16_ucy_walk_smooth_relief_yield/`` (the walk-in
+replay with today's default planner), ``mrrd/<predictor>/safety_<on|off>_k16_ucy_walk_smooth/`` (the
+same before the arrival aids and the workspace fix) and ``mrrd/<predictor>/safety_<on|off>_k16_ucy/``
+(the recorded-entry replay, history) for the
 learned, constant-velocity and perfect predictors, and marks for each learned cell whether the
 issue's planning target holds there (R-H lower than with constant velocity and SR not lower). A
 cell not run yet prints "-".
@@ -23,14 +25,23 @@ COLUMNS = (("rh", "R-H", 2), ("rh_full", "R-H full", 2), ("rh_seen", "R-H seen",
            ("ro", "R-O", 2), ("gr", "GR (m)", 2), ("arrival", "arrived", 2), ("tp", "T_P (s)", 2),
            ("frac_over_budget", "over budget", 2))
 PREDICTORS = ("learned", "constant_velocity", "perfect")
+# (variant suffix, heading, about, sub-folder of --tables holding the sets)
 SECTIONS = (
-    ("ucy_walk_smooth", "Walk-in replay, the planner as it is",
+    ("ucy_walk_smooth_relief_yield", "Walk-in replay, today's default planner",
+     "The walk-in replay with the planner as it is now: the smooth motion, the final approach, the side step, "
+     "the goal relief and the parked yield (the arrival aids, default since 2026-12-25) and the workspace fix "
+     "(5ecf1d6). Folders under `after_bounds_fix/`: `python eval/run_tables.py --predictor "
+     "{learned,constant_velocity,perfect} --replay-entry walk [--safety off] --out "
+     "eval/results/tables/after_bounds_fix` (perfect prediction was run with the layer on only).",
+     "after_bounds_fix"),
+    ("ucy_walk_smooth", "Walk-in replay, the planner before the arrival aids",
      "`--replay-entry walk` (walkers enter from beyond the map's bounds or from behind an obstacle), the smooth "
-     "motion, the final approach and the side step (the defaults since December 2026): "
-     "`python eval/run_tables.py --predictor {learned,constant_velocity,perfect} --replay-entry walk [--safety off]`."),
+     "motion, the final approach and the side step, without the arrival aids and before the workspace fix "
+     "(the default until 2026-12-25): `python eval/run_tables.py --predictor {learned,constant_velocity,perfect} "
+     "--replay-entry walk --goal-relief off --parked-yield off [--safety off]`.", ""),
     ("ucy", "Recorded-entry replay (history)",
      "Walkers appear where the recording first saw them; the sharp motion, before the final approach and the "
-     "side step (folders `safety_{on,off}_k16_ucy`)."),
+     "side step (folders `safety_{on,off}_k16_ucy`).", ""),
 )
 
 
@@ -80,10 +91,10 @@ def main() -> None:
             "last robot arrives), R-H full over the whole timeline, R-H seen: collisions with humans seen for more "
             "than 0.2 s. Target met: R-H lower than with constant velocity and SR not lower (issue 13). T_P grows "
             "with the machine's load (each folder's machine_load.json).", ""]
-    for crowd, heading, about in SECTIONS:
+    for crowd, heading, about, sub in SECTIONS:
         text += [f"## {heading}", "", about, ""]
         for safety in ("on", "off"):
-            lines, met, done = table(tables, safety, crowd)
+            lines, met, done = table(tables / sub if sub else tables, safety, crowd)
             text += [f"### Safety layer {safety}", "", f"Target met in {met} of {done} cells run.", ""] + lines + [""]
     text += ["Regenerate: `python eval/compare_learned.py`."]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -432,7 +432,7 @@ def trials_by_code(records) -> dict:
 def _warn_other_code(out: Path, done: dict, code: str) -> None:
     """Warn where the trials a resume keeps were computed by code other than ``code`` (this run's)."""
     other = {c: n for c, n in trials_by_code(done.values()).items() if c != code}
-    if other and len(done) > 0:
+    if other:
         kept = ", ".join(f"{n} by {c}" for c, n in other.items())
         warnings.warn(f"{out}: resuming trials computed by other code ({kept}); this run computes the rest with "
                       f"{code}. The options and the plan configuration match; summary.json's \"code\" counts "

@@ -66,16 +66,18 @@ def code_revision() -> str:
     package = Path(__file__).resolve().parent
 
     def git(*args: str) -> str | None:
+        # --no-optional-locks: `status` must not take the index lock from a git command the user runs
+        # meanwhile (results are often committed while an evaluation writes more)
         try:
-            done = subprocess.run(["git", "-C", str(package.parent), *args], capture_output=True, text=True,
-                                  timeout=20, check=False)
+            done = subprocess.run(["git", "--no-optional-locks", "-C", str(package.parent), *args],
+                                  capture_output=True, text=True, timeout=20, check=False)
         except (OSError, subprocess.SubprocessError):
             return None
         return done.stdout.strip() if done.returncode == 0 else None
 
-    top = git("rev-parse", "--show-toplevel")
-    commit = git("rev-parse", "HEAD") if top is not None and Path(top).resolve() == package.parent else None
-    if not commit:
+    top_and_head = (git("rev-parse", "--show-toplevel", "HEAD") or "").splitlines()
+    if len(top_and_head) != 2 or Path(top_and_head[0]).resolve() != package.parent:
         return f"mrrd-jax {__version__}"
+    commit = top_and_head[1]
     changed = git("status", "--porcelain", "--untracked-files=no", "--", str(package))
     return f"git:{commit[:12]}" + ("+modified" if changed else "")

@@ -15,7 +15,9 @@ step) at the waypoints (sub-step-only contacts are reported as such), the horizo
 segment status then, whether the human was present when that segment was planned, and (for the
 constant-velocity predictor) how far the human was from its straight-line extrapolation at the
 contact. ``acceleration`` groups |second difference| / dt^2 of the executed positions (up to
-each robot's arrival) by the step's phase t mod K. ``acceleration-floor`` splits Acc into the speed
+each robot's arrival) by the step's phase t mod K, and splits it into the steps the safety
+layer changed, the untouched join phases and the rest (share, mean and 99th percentile of each).
+``acceleration-floor`` splits Acc into the speed
 floor no path with the same top speed, first-step speed and arrival speed can go below, and the
 excess above it (with the humans' own, and each folder's mean top speed and trip), for one or more
 folders. ``arrivals`` sorts every robot that never
@@ -105,7 +107,8 @@ def acceleration(cell: Path) -> dict:
     of its absolute value, the part of the mean |acc| that changes the speed, not the heading;
     ``turn_part``: the mean |component across the mean velocity|, the part that turns it; the
     share of steps the layer changed, the mean of the others) and ``split`` (steps the layer changed; join phases JOIN_PHASES untouched; every other untouched
-    step: each with its share of the steps, of sum |acc|, its mean and its speed and turn parts), both
+    step: each with its share of the steps, of sum |acc|, its mean, its 99th percentile (None without
+    steps) and its speed and turn parts), both
     None where unknown, and ``acc``, ``speed_part``, ``turn_part``: the same over every step pooled (not
     Acc's per-robot, per-trial average, so a little different from the table's)."""
     world = recorded_world(cell)
@@ -159,17 +162,22 @@ def acceleration(cell: Path) -> dict:
         split = {}
         for name, sel in (("layer", layer), ("join", join & ~layer), ("other", ~join & ~layer)):
             split[name] = {"steps": float(sel.mean()), "sum_abs_acc": float(a[sel].sum() / a.sum()),
-                           "mean": float(a[sel].mean()), "speed_part": float(np.abs(tangential[sel]).mean()),
+                           "mean": float(a[sel].mean()), "p99": float(np.percentile(a[sel], 99)) if sel.any() else None,
+                           "speed_part": float(np.abs(tangential[sel]).mean()),
                            "turn_part": float(normal[sel].mean())}
         print(overall + "; of its steps and its sum |acc|: "
               + "; ".join(f"{label} {split[name]['steps']:.0%} of the steps, {split[name]['sum_abs_acc']:.0%} of |acc|, "
-                          f"mean {split[name]['mean']:.2f} (speed part {split[name]['speed_part']:.2f}, "
+                          f"mean {split[name]['mean']:.2f}, p99 {_fmt(split[name]['p99'])} (speed part {split[name]['speed_part']:.2f}, "
                           f"turn part {split[name]['turn_part']:.2f})"
                           for name, label in (("layer", "the layer changed"),
                                               ("join", f"join phases {JOIN_PHASES[0]}-{JOIN_PHASES[-1]} untouched"),
                                               ("other", "every other step"))))
     return {"phases": rows, "split": split, "acc": float(a.mean()), "speed_part": float(np.abs(tangential).mean()),
             "turn_part": float(normal.mean())}
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 def _speed_floor(p: np.ndarray, dt: float) -> tuple[float, float, float] | None:

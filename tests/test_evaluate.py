@@ -482,6 +482,8 @@ def test_diagnose_splits_the_acceleration_by_phase_and_by_the_layer(tmp_path, mo
     assert split["layer"]["steps"] == pytest.approx(2 / (steps - 2)) and split["layer"]["mean"] == pytest.approx(2.0, rel=1e-3)
     assert split["join"]["sum_abs_acc"] == pytest.approx(3.0 / 7.0, rel=1e-3)  # the kink; the layer's 2 + 2
     assert split["other"]["mean"] == pytest.approx(0.0, abs=1e-3)
+    assert split["layer"]["p99"] == pytest.approx(2.0, rel=1e-3) and split["other"]["p99"] == pytest.approx(0.0, abs=1e-3)
+    assert 0.0 < split["join"]["p99"] <= 3.0 + 1e-3  # the kink is the largest of the join phases' steps
     # the kink's part along the mean velocity of its two steps, (1, 0.15) m/s: the speed grows
     along = 3.0 * 0.15 / np.hypot(1.0, 0.15)  # m/s^2
     assert phase1["speed_change"] == pytest.approx(along / 3, rel=1e-3)

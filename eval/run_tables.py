@@ -4,7 +4,7 @@
                               [--safety on|off] [--execute 4|8|16] [--crowd ucy|social_force]
                               [--scene eth,hotel,univ,zara1,zara2] [--motion smooth|sharp|continuous]
                               [--replay-entry recorded|walk] [--finish on|off] [--side-step on|off]
-                              [--model DIR] [--join-blend STEPS]
+                              [--model DIR] [--join-blend STEPS] [--gentle-acceleration A]
                               [--out eval/results/tables]
 
 Results go to <out>/<planner>/<predictor>/<variant>/ (one folder per cell, RESULTS.md,
@@ -163,7 +163,7 @@ def machine_line(summaries: dict, loads: dict) -> str:
 def variant_name(planner: str, safety: str | None, execute: int, crowd: str, scene: str | None = None,
                  motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
                  side_step: str = "on", goal_relief: str = "on", parked_yield: str = "on",
-                 model: str | None = None, join_blend: int = 0) -> str:
+                 model: str | None = None, join_blend: int = 0, gentle_acceleration: float | None = None) -> str:
     """The folder of one table set under <out>/<planner>/<predictor>/ (``scene``: the --scene of a
     replay, None for the evaluation mix; ``motion``: the MRRD planners' --motion, named unless sharp (the
     motion of every table made before the smooth one became the default, named as they were then);
@@ -172,14 +172,16 @@ def variant_name(planner: str, safety: str | None, execute: int, crowd: str, sce
     --goal-relief, named ``_relief`` when on (the default since 2026-12-25; every folder before it ran without);
     ``parked_yield``: their --parked-yield, named ``_yield`` when on (the same);
     ``model``: their --model, named by the directory's own name when given; ``join_blend``: their
-    --join-blend, named ``_blend<N>`` when on)."""
+    --join-blend, named ``_blend<N>`` when on; ``gentle_acceleration``: their --gentle-acceleration, named
+    ``_gentle<A>`` when set)."""
     crowd = crowd if scene is None else f"{crowd}_{'+'.join(replay_scenes(scene))}"
     crowd += "" if replay_entry == "recorded" else f"_{replay_entry}"
     if planner.startswith("mrrd"):
         return (f"safety_{safety or 'on'}_k{execute}_{crowd}" + ("" if motion in ("sharp", None) else f"_{motion}")
                 + ("" if finish == "on" else "_finishoff") + ("" if side_step == "on" else "_sidestepoff")
                 + ("_relief" if goal_relief == "on" else "") + ("_yield" if parked_yield == "on" else "")
-                + ("" if model is None else f"_{Path(model).name}") + (f"_blend{join_blend}" if join_blend else ""))
+                + ("" if model is None else f"_{Path(model).name}") + (f"_blend{join_blend}" if join_blend else "")
+                + ("" if gentle_acceleration is None else f"_gentle{gentle_acceleration:g}"))
     return crowd
 
 
@@ -202,7 +204,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                   safety: str | None = None, execute: int = 16, crowd: str = "ucy", scene: str | None = None,
                   motion: str | None = "smooth", replay_entry: str = "recorded", finish: str = "on",
                   side_step: str = "on", goal_relief: str = "on", parked_yield: str = "on",
-                  model: str | None = None, join_blend: int = 0) -> None:
+                  model: str | None = None, join_blend: int = 0, gentle_acceleration: float | None = None) -> None:
     import numpy as np
 
     load_file = out / "machine_load.json"
@@ -225,6 +227,8 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
                + (f", side step {side_step}" if (safety or "on") == "on" else "")
                + f", goal relief {goal_relief}, parked yield {parked_yield}"
                + (f", the join blended over {join_blend} steps (--join-blend)" if join_blend else "")
+               + (f", the layer's gentle acceleration {gentle_acceleration:g} m/s^2 (--gentle-acceleration)"
+                  if gentle_acceleration is not None else "")
                + "." if planner.startswith("mrrd") else "")
     lines += [
              f"{trials} trials per cell, {crowd_text}, seed 0, "
@@ -292,6 +296,8 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
     flags += "" if parked_yield == "on" or not planner.startswith("mrrd") else f" --parked-yield {parked_yield}"
     flags += "" if model is None or not planner.startswith("mrrd") else f" --model {model}"
     flags += f" --join-blend {join_blend}" if join_blend and planner.startswith("mrrd") else ""
+    flags += (f" --gentle-acceleration {gentle_acceleration:g}"
+              if gentle_acceleration is not None and planner.startswith("mrrd") else "")
     lines += ["Reproduce: `python eval/run_tables.py --trials %d --predictor %s --planner %s%s`." % (
         trials, predictor, planner, flags), ""]
     (out / "RESULTS.md").write_text("\n".join(lines))
@@ -330,6 +336,9 @@ def main() -> None:
     ap.add_argument("--join-blend", type=int, default=0, metavar="STEPS",
                     help="MRRD planners: a new segment's first STEPS waypoints follow a cubic Hermite curve from the "
                          "robot's velocity into the plan (WorldConfig.join_blend; folders end in _blend<STEPS>)")
+    ap.add_argument("--gentle-acceleration", type=float, default=None, metavar="A",
+                    help="MRRD planners: the safety layer's gentle acceleration limit, m/s^2 (SafetyConfig."
+                         "gentle_acceleration; default off; folders end in _gentle<A>)")
     ap.add_argument("--out", default=str(common.RESULTS / "tables"))
     ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the finished cells' summary.json")
     args = ap.parse_args()
@@ -350,14 +359,14 @@ def main() -> None:
     try:
         variant = variant_name(args.planner, safety, args.execute, args.crowd, args.scene, motion,
                                args.replay_entry, args.finish, side_step, goal_relief, parked_yield,
-                               args.model, args.join_blend)
+                               args.model, args.join_blend, args.gentle_acceleration)
     except EvalError as exc:
         ap.error(str(exc))
     out = Path(args.out) / args.planner / args.predictor / variant
     report = dict(safety=safety, execute=args.execute, crowd=args.crowd, scene=args.scene, motion=motion,
                   replay_entry=args.replay_entry, finish=args.finish, side_step=side_step,
                   goal_relief=goal_relief, parked_yield=parked_yield, model=args.model,
-                  join_blend=args.join_blend)
+                  join_blend=args.join_blend, gentle_acceleration=args.gentle_acceleration)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {}
     loads_file = out / "machine_load.json"
@@ -373,7 +382,8 @@ def main() -> None:
                           planner=args.planner, seed=0, safety=safety, execute=args.execute, scene=args.scene,
                           motion=args.motion, replay_entry=args.replay_entry, finish=args.finish,
                           side_step=args.side_step, goal_relief=args.goal_relief,
-                          parked_yield=args.parked_yield, model=args.model, join_blend=args.join_blend)
+                          parked_yield=args.parked_yield, model=args.model, join_blend=args.join_blend,
+                          gentle_acceleration=args.gentle_acceleration)
         load_before = common.load_average()
         t0 = time.perf_counter()
         try:

@@ -183,6 +183,10 @@ def _add_eval(sub) -> None:
                    help="MRRD planners: a new segment's first STEPS waypoints follow a cubic Hermite curve from "
                         "the robot's velocity into the plan, spreading the join's velocity jump "
                         "(WorldConfig.join_blend; 0, the default, is off; else 2 .. --execute; needs the safety layer)")
+    p.add_argument("--gentle-acceleration", type=float, default=None, metavar="A",
+                   help="MRRD planners: the safety layer solves each step with an acceleration limit of A m/s^2 "
+                        "first and uses its hard limit (8) only where that cannot keep the robot safe "
+                        "(SafetyConfig.gentle_acceleration; default off)")
     p.add_argument("--side-step", default=None, choices=("on", "off"),
                    help="the safety layer's side step: a robot a walker comes at steps out of his path instead "
                         "of being pushed ahead of him (default on; off: the layer before it)")
@@ -218,7 +222,8 @@ def cmd_eval(args) -> int:
                       reactive=None if args.reactive is None else args.reactive == "on", scene=args.scene,
                       motion=args.motion, replay_entry=args.replay_entry,
                       finish=args.finish, side_step=args.side_step, goal_relief=args.goal_relief,
-                      parked_yield=args.parked_yield, model=args.model, join_blend=args.join_blend)
+                      parked_yield=args.parked_yield, model=args.model, join_blend=args.join_blend,
+                      gentle_acceleration=args.gentle_acceleration)
     summary = run_eval(opt, args.out, progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text())
     keys = ("rr", "rh", "ro", "sr", "rh_full", "sr_full", "gr", "tp", "tt", "acc", "arrival", "trials")

@@ -505,6 +505,12 @@ class SafetyConfig:
     #                                prediction, 20 trials; eval/results/tune_safety.json): R-H 0.70 without the layer,
     #                                0.40 at 5 m/s^2, 0.30 at 8; collisions with a human seen for more than 0.2 s
     #                                (rh_seen) 0.65 -> 0.05 -> 0.00. The plans themselves reach ~4 m/s^2 at their joins
+    gentle_acceleration: float | None = None  # m/s^2 (None: off). Each step is first solved with this acceleration
+    #                                           limit instead of max_acceleration; that answer is taken where every
+    #                                           constraint holds within it, else the one with max_acceleration.
+    #                                           A reaction then uses the hard limit only where the gentle one cannot
+    #                                           keep the robot safe, and a plan step that kinks harder (a join) is
+    #                                           eased in over a few steps
     max_speed: float | None = 1.8  # m/s, the fastest the layer moves a robot (the plans keep to a walking
     #                                1.3, SamplerConfig.max_speed; the layer's side step and return are what
     #                                went faster, up to the robot's 2.5 m/s). None: SamplerConfig.speed_limit
@@ -542,6 +548,10 @@ class SafetyConfig:
         for name in ("look_ahead", "obstacle_time", "max_acceleration", "return_speed"):
             if not float(getattr(self, name)) > 0.0:
                 raise ConfigError(f"safety.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.gentle_acceleration is not None and (isinstance(self.gentle_acceleration, bool) or not (
+                0.0 < self.gentle_acceleration <= self.max_acceleration)):
+            raise ConfigError(f"safety.gentle_acceleration must be None (off) or in (0, max_acceleration = "
+                              f"{self.max_acceleration}] m/s^2, got {self.gentle_acceleration!r}")
         for name in ("human_margin", "robot_margin", "obstacle_margin"):
             if not float(getattr(self, name)) >= 0.0:
                 raise ConfigError(f"safety.{name} must be >= 0 m, got {getattr(self, name)!r}")

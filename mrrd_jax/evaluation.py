@@ -55,7 +55,7 @@ from mrrd_jax import jsonl
 
 # JAX-free: the CLI's --help reads them
 from mrrd_jax.config import (CROWDS, FORMER_ARRIVAL, MOTIONS, MRRD_PLANNERS, PLANNERS, REPLAY_ENTRIES, SHARP_MOTION,
-                             SOLVERS, ConfigError, continuous_motion, sharp_motion)
+                             SOLVERS, ConfigError, SafetyConfig, continuous_motion, sharp_motion)
 
 
 def _predictor_names() -> tuple:
@@ -116,6 +116,10 @@ class EvalOptions:
     join_blend: int = 0  # the MRRD planners' execution: a new segment's first waypoints follow a cubic Hermite
     #                      curve from the robot's velocity into the plan over this many steps
     #                      (WorldConfig.join_blend; 0: off, the plan executed as it is, the default)
+    gentle_acceleration: float | None = None  # m/s^2, the MRRD planners' safety layer solves each step with this
+    #                                           acceleration limit first and keeps the hard one (max_acceleration)
+    #                                           for what it cannot keep safe (SafetyConfig.gentle_acceleration;
+    #                                           None: off, the default)
 
 
 SAFETY_CHOICES = ("on", "off")
@@ -132,7 +136,7 @@ _LEGACY_OPTIONS = {"safety": lambda opts: "off" if opts.get("planner", "mrrd") i
                    "replay_entry": lambda opts: "recorded",
                    "finish": lambda opts: "off" if opts.get("planner", "mrrd") in MRRD_PLANNERS else "on",
                    "goal_relief": lambda opts: "off", "parked_yield": lambda opts: "off",
-                   "join_blend": lambda opts: 0,
+                   "join_blend": lambda opts: 0, "gentle_acceleration": lambda opts: None,
                    "side_step": lambda opts: ("off" if opts.get("planner", "mrrd") in MRRD_PLANNERS
                                               and opts.get("safety") == "on" else None)}
 # values a result folder's options.json may hold that now have another name: option -> (old value -> rule)
@@ -284,6 +288,15 @@ def check_options(opt: EvalOptions, out: Path):
     if opt.join_blend and opt.safety == "off":
         raise EvalError("--join-blend needs the safety layer: the blended steps are not the plan the search "
                         "checked, and --safety off executes them unchecked")
+    if opt.gentle_acceleration is not None:
+        if opt.planner not in MRRD_PLANNERS or opt.safety == "off":
+            raise EvalError("--gentle-acceleration sets the MRRD planners' safety layer; it needs --safety on "
+                            "and an MRRD planner")
+        try:  # SafetyConfig's own rule, named here by the flag
+            dataclasses.replace(SafetyConfig(), gentle_acceleration=opt.gentle_acceleration)
+        except ConfigError:
+            raise EvalError(f"--gentle-acceleration {opt.gentle_acceleration!r}: a number of m/s^2 in (0, "
+                            f"{SafetyConfig().max_acceleration}] (the layer's max_acceleration)") from None
     if opt.reactive and (opt.crowd != "social_force" or opt.planner not in MRRD_PLANNERS):
         raise EvalError("a reactive crowd needs --crowd social_force and an MRRD planner (a replay cannot react; "
                         "the baselines run the precomputed crowd)")
@@ -368,7 +381,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
     ``--side-step off`` (``SafetyConfig.side_step_speed`` = 0), ``--goal-relief on`` / ``off``
     (``SamplerConfig.goal_relief`` = ``SafetyConfig.human_margin``, the layer's clearance / None; None keeps
     ``base``'s, on by default), ``--parked-yield on`` / ``off`` (``SamplerConfig.parked_yield``; None keeps
-    ``base``'s) and ``--join-blend N`` (``WorldConfig.join_blend``)."""
+    ``base``'s), ``--join-blend N`` (``WorldConfig.join_blend``) and ``--gentle-acceleration A``
+    (``SafetyConfig.gentle_acceleration``)."""
     from mrrd_jax.config import PlanConfig
 
     base = PlanConfig() if base is None else base
@@ -388,6 +402,8 @@ def eval_plan_config(opt: EvalOptions, base=None):
         sampler = dataclasses.replace(sampler, parked_yield=opt.parked_yield == "on")
     if opt.side_step == "off":
         safety = dataclasses.replace(safety, side_step_speed=0.0)
+    if opt.gentle_acceleration is not None:
+        safety = dataclasses.replace(safety, gentle_acceleration=float(opt.gentle_acceleration))
     world = base.world if opt.execute == base.world.execute else execution_world(opt.execute, base.world)
     if opt.join_blend:
         world = dataclasses.replace(world, join_blend=opt.join_blend)
@@ -724,6 +740,7 @@ def run_eval(opt: EvalOptions, out: str | Path, *, config=None, progress: bool =
         "safety": opt.safety, "execute": opt.execute, "reactive_crowd": opt.reactive, "scene": opt.scene,
         "replay_entry": opt.replay_entry, "finish": opt.finish, "side_step": opt.side_step,
         "goal_relief": opt.goal_relief, "parked_yield": opt.parked_yield, "join_blend": opt.join_blend,
+        "gentle_acceleration": opt.gentle_acceleration,
         "config": ({"sampler": dataclasses.asdict(config.sampler), "cbs": dataclasses.asdict(config.cbs),
                     "world": dataclasses.asdict(world), "safety": dataclasses.asdict(config.safety)}
                    if config is not None else

@@ -42,6 +42,10 @@ next position is ``p_i + v dt``)::
   admissible velocity nearest their weighted mean), so a constraint that switches on moves the
   robot less in one step; an admissible nominal is still taken as it is. Objective only, like
   the side step.
+* Gentle acceleration (``gentle_acceleration``, opt-in): the QP is solved twice, with that
+  acceleration limit and with ``max_acceleration``; the gentle answer is taken where every
+  constraint holds within it. The hard limit is then used only where nothing gentler keeps the
+  robot safe; the constraints are the same, only the limit changes.
 * Obstacles: a discrete-time control-barrier condition (A. Agrawal, K. Sreenath,
   "Discrete control barrier functions for safety-critical control of discrete systems with
   application to bipedal robot navigation", RSS 2017) on the signed distance, linearised at the
@@ -78,6 +82,7 @@ from mrrd_jax.world.predictors import observed_now
 __all__ = ["Observation", "observe_crowd", "orca_half_plane", "safe_step", "safe_velocity", "side_step"]
 
 _EPS = 1e-9
+_GENTLE_TOLERANCE = 1e-6  # m/s: a constraint violated by less than this holds (SafetyConfig.gentle_acceleration)
 _TOL = 1e-4  # m/s: a constraint violated by less than this counts as met (float32 round-off)
 _BIG = 1e6  # m/s: stands in for an invalid candidate's violation
 # rad: a human's bearing is turned this much clockwise before its half-plane is built. ORCA has no
@@ -359,11 +364,20 @@ def safe_step(positions: jax.Array, velocities: jax.Array, nominal: jax.Array, r
         else:
             robots = (jnp.zeros((0, 2)), jnp.zeros((0,)), jnp.zeros((0,), bool))
         obstacles = _obstacle_lines(world_map, p, cfg, world, cfg.obstacle_neighbours)
-        v, viol, changed = safe_velocity(vn, vc, human, robots, obstacles, v_max, cfg.max_acceleration, dt)
-        if cfg.inertia > 0:  # an inadmissible nominal: the admissible velocity nearest the blend with v_now
-            blend = (vn + cfg.inertia * vc) / (1.0 + cfg.inertia)
-            v_in, viol_in, _ = safe_velocity(blend, vc, human, robots, obstacles, v_max, cfg.max_acceleration, dt)
-            v, viol = jnp.where(changed, v_in, v), jnp.where(changed, viol_in, viol)
+        def solve(a_max):
+            v, viol, changed = safe_velocity(vn, vc, human, robots, obstacles, v_max, a_max, dt)
+            if cfg.inertia > 0:  # an inadmissible nominal: the admissible velocity nearest the blend with v_now
+                blend = (vn + cfg.inertia * vc) / (1.0 + cfg.inertia)
+                v_in, viol_in, _ = safe_velocity(blend, vc, human, robots, obstacles, v_max, a_max, dt)
+                v, viol = jnp.where(changed, v_in, v), jnp.where(changed, viol_in, viol)
+            return v, viol, changed
+
+        v, viol, changed = solve(cfg.max_acceleration)
+        if cfg.gentle_acceleration is not None:  # the hard limit only where the gentle one cannot keep it safe
+            v_g, viol_g, changed_g = solve(cfg.gentle_acceleration)
+            gentle = jnp.all(viol_g <= _GENTLE_TOLERANCE)
+            v, viol, changed = (jnp.where(gentle, v_g, v), jnp.where(gentle, viol_g, viol),
+                                jnp.where(gentle, changed_g, changed))
         return v, viol, changed | stepped  # a side step is a change even where the stepped nominal is admissible
 
     v, viol, changed = jax.vmap(per_robot)(jnp.arange(n))

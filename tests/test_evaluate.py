@@ -684,6 +684,34 @@ def test_join_blend_sets_the_world_and_old_folders_resume_without_it(tmp_path, m
     assert "--motion continuous" in reproduce and "--join-blend 8`" in reproduce
 
 
+def test_gentle_acceleration_sets_the_layer_and_old_folders_resume_without_it(tmp_path, monkeypatch):
+    """--gentle-acceleration A sets SafetyConfig.gentle_acceleration (None: off, the default); a folder
+    written before the option ran without it and resumes as such; a value above the layer's hard limit,
+    --safety off and a baseline are refused; the tables get their own folder and Reproduce line."""
+    from pathlib import Path
+
+    from mrrd_jax.evaluation import eval_plan_config
+
+    off, on = EvalOptions(crowd="social_force"), EvalOptions(crowd="social_force", gentle_acceleration=3.0)
+    assert eval_plan_config(off).safety.gentle_acceleration is None
+    assert eval_plan_config(on).safety.gentle_acceleration == 3.0
+    _legacy_folder_resumes_only_as_before(tmp_path, on, off, "gentle_acceleration", "safety", "gentle_acceleration")
+    with pytest.raises(EvalError, match=r"--gentle-acceleration 9.0: a number of m/s\^2 in \(0, 8.0\]"):
+        check_options(EvalOptions(crowd="social_force", gentle_acceleration=9.0), tmp_path / "x")
+    with pytest.raises(EvalError, match="--gentle-acceleration sets the MRRD planners' safety layer"):
+        check_options(EvalOptions(crowd="social_force", gentle_acceleration=3.0, safety="off"), tmp_path / "x")
+    with pytest.raises(EvalError, match="--gentle-acceleration sets the MRRD planners' safety layer"):
+        check_options(EvalOptions(planner="orca", crowd="social_force", gentle_acceleration=3.0), tmp_path / "y")
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    import run_tables
+
+    assert run_tables.variant_name("mrrd", "on", 16, "ucy", replay_entry="walk", gentle_acceleration=3.0) == \
+        "safety_on_k16_ucy_walk_smooth_relief_yield_gentle3"
+    run_tables.write_results(tmp_path, {}, "perfect", 50, gentle_acceleration=2.5)
+    reproduce = (tmp_path / "RESULTS.md").read_text().split("Reproduce: ")[1]
+    assert "--gentle-acceleration 2.5`" in reproduce
+
+
 def test_goal_relief_is_on_by_default_at_the_layers_clearance_and_old_folders_resume_without_it(tmp_path,
                                                                                                   monkeypatch):
     """The MRRD planners' goal relief is on by default (SamplerConfig.goal_relief, since 2026-12-25) at

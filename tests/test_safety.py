@@ -271,6 +271,51 @@ def test_inertia_changes_only_the_objective_and_never_a_larger_velocity_change()
     np.testing.assert_array_equal(out3[~changed], out0[~changed])  # an admissible nominal, as it is
 
 
+def test_gentle_acceleration_keeps_every_constraint_and_falls_back_to_the_hard_limit():
+    """SafetyConfig.gentle_acceleration on random scenes: where the gentle answer keeps every
+    constraint it is taken, so the velocity changes by at most the gentle limit; elsewhere the
+    answer is exactly the hard limit's (the layer without it). Every constraint that holds without
+    it holds with it too (the same constraints), both cases occur, and a plan kink of 5 m/s^2 with
+    nobody near is eased to the gentle 3 m/s^2, along the kink."""
+    import dataclasses
+
+    rng = np.random.default_rng(2)
+    scenes, n, m = 300, 3, 5
+    p = rng.uniform(-3.0, 3.0, (scenes, n, 2)).astype(np.float32)
+    v = rng.normal(0.0, 0.6, (scenes, n, 2)).astype(np.float32)
+    nominal = p + (v + rng.normal(0.0, 0.4, (scenes, n, 2)).astype(np.float32)) * DT
+    humans = rng.uniform(-3.5, 3.5, (scenes, m, 2)).astype(np.float32)
+    hvel = rng.normal(0.0, 1.0, (scenes, m, 2)).astype(np.float32)
+    hard = SAFETY
+    gentle = dataclasses.replace(SAFETY, gentle_acceleration=3.0)
+
+    def run(cfg):
+        def one(p, v, nom, h, hv):
+            seen = Observation(positions=h, velocities=hv, present=jnp.ones(m, bool))
+            return safe_step(p, v, nom, jnp.ones(n, bool), seen, EMPTY, cfg, WORLD, cfg.max_speed)
+
+        nxt, viol = jax.jit(jax.vmap(one))(p, v, nominal, humans, hvel)
+        return np.asarray(nxt), np.asarray(viol)
+
+    (out8, viol8), (out3, viol3) = run(hard), run(gentle)
+    dv3 = np.linalg.norm((out3 - p) / DT - v, axis=-1) / DT  # m/s^2
+    took_gentle = np.all(viol3 <= 1e-6, axis=-1) & (dv3 <= 3.0 + 1e-3)
+    same = np.all(np.abs(out3 - out8) <= 1e-6, axis=-1)
+    assert np.all(took_gentle | same)  # gentle where it is safe, else the hard limit's answer
+    assert (took_gentle & ~same).sum() > 30 and (~took_gentle).sum() > 10  # both cases are exercised
+    assert np.all(viol3[np.all(viol8 <= 1e-6, axis=-1)] <= 1e-6)
+
+    kink = jax.jit(lambda cfg_p: safe_step(jnp.zeros((1, 2)), jnp.asarray([[1.0, 0.0]]),
+                                           jnp.asarray([[0.1, 0.05]]), jnp.ones(1, bool),
+                                           Observation(positions=jnp.asarray([[9.0, 9.0]]), velocities=jnp.zeros((1, 2)),
+                                                       present=jnp.ones(1, bool)), EMPTY, gentle, WORLD, 1.8)[0])(0)
+    np.testing.assert_allclose(np.asarray(kink) / DT, [[1.0, 0.3]], atol=1e-4)  # 0.5 m/s of kink -> 0.3 in one step
+    with pytest.raises(ConfigError, match="gentle_acceleration"):
+        SafetyConfig(gentle_acceleration=9.0)
+    with pytest.raises(ConfigError, match="gentle_acceleration"):
+        SafetyConfig(gentle_acceleration=0.0)
+
+
 def test_orca_half_plane_geometry():
     """A neighbour 2 m ahead, R = 0.5, tau = 1: closing at 1.8 m/s, contact comes within tau and the
     closest exit of the velocity obstacle is slowing to 1.5 m/s (the cut-off disc, normal -p); closing

@@ -9,7 +9,10 @@ constant-velocity prediction:
   (the planner as it is), ``mrrd/<predictor>/safety_on_k16_ucy_walk_continuous/`` (``--motion continuous``:
   the velocity-context model), ``mrrd/<predictor>/safety_on_k16_ucy_walk_continuous_blend8/`` (the same with
   ``--join-blend 8``), ``mrrd/<predictor>/safety_on_k16_ucy_walk/`` (the same cells and trials with
-  ``--motion sharp``, :func:`mrrd_jax.config.sharp_motion`, the motion before) and ``orca/perfect/ucy_walk/``,
+  ``--motion sharp``, :func:`mrrd_jax.config.sharp_motion`, the motion before), today's default
+  (``after_bounds_fix/mrrd/<predictor>/safety_on_k16_ucy_walk_smooth_relief_yield/``: the arrival aids and the
+  workspace fix), the same with ``--gentle-acceleration 2.5`` (``..._gentle2.5/``, the safety layer's gentle
+  acceleration limit) and ``orca/perfect/ucy_walk/``,
   with issue 14's acceptance checked cell by cell (Acc <= 0.25 m/s^2 and <= ORCA's, p99 <= 3 m/s^2, max
   speed <= 1.8 m/s; R-H and SR no worse than the sharp motion's by more than 0.02, GR no more than
   0.02 m higher);
@@ -80,6 +83,7 @@ def table(runs, cells=CELLS) -> list[str]:
 
 
 SMOOTH, CONTINUOUS, BLENDED = "smooth (default)", "continuous", "continuous, join blend 8"
+TODAY, GENTLE = "today's default", "today's, gentle layer 2.5"
 
 
 def walk_runs(tables: Path, predictor: str):
@@ -87,6 +91,8 @@ def walk_runs(tables: Path, predictor: str):
     return ((SMOOTH, mrrd / "safety_on_k16_ucy_walk_smooth"),
             (CONTINUOUS, mrrd / "safety_on_k16_ucy_walk_continuous"),
             (BLENDED, mrrd / "safety_on_k16_ucy_walk_continuous_blend8"),
+            (TODAY, tables / "after_bounds_fix" / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief_yield"),
+            (GENTLE, tables / "after_bounds_fix" / "mrrd" / predictor / "safety_on_k16_ucy_walk_smooth_relief_yield_gentle2.5"),
             ("sharp", mrrd / "safety_on_k16_ucy_walk"), ("ORCA", tables / "orca" / "perfect" / "ucy_walk"))
 
 
@@ -95,7 +101,7 @@ def _yes(text: str, ok: bool) -> str:
 
 
 def acceptance(tables: Path, predictor: str, run: str = SMOOTH) -> tuple[list[str], dict]:
-    """Issue 14's targets per cell on the walk-in replay for ``run`` (SMOOTH, CONTINUOUS or BLENDED), against the
+    """Issue 14's targets per cell on the walk-in replay for ``run`` (SMOOTH, CONTINUOUS, BLENDED, TODAY or GENTLE), against the
     sharp motion (before issue 14) and ORCA; (table lines, {target: cells met})."""
     folders = dict(walk_runs(tables, predictor))
     smooth_dir, sharp_dir, orca_dir = folders[run], folders["sharp"], folders["ORCA"]
@@ -181,7 +187,11 @@ def main() -> None:
             "`mrrd_jax/assets/model_velocity`, whose samples continue the robot's velocity, and the finish's "
             "pass-by rule; `mrrd_jax.config.continuous_motion`); continuous, join blend 8: the same with "
             "`--join-blend 8` (each new segment's first 8 waypoints executed along a cubic Hermite curve from the "
-            "robot's velocity into the plan, `mrrd_jax.rolling.blend_join`). "
+            "robot's velocity into the plan, `mrrd_jax.rolling.blend_join`); today's default: the planner as it is "
+            "after the arrival aids (goal relief, parked yield) and the workspace fix (tables/after_bounds_fix); "
+            "today's, gentle layer 2.5: the same with `--gentle-acceleration 2.5` (the safety layer solves each step "
+            "with a 2.5 m/s^2 limit first and uses its 8 m/s^2 only where that cannot keep the robot safe, "
+            "SafetyConfig.gentle_acceleration). "
             "Acc: mean |a| in m/s^2 (the humans' own: "
             f"{HUMANS_ACC}); Acc/step: mean |v_(t+1) - v_t| per step, the paper's code convention (the paper "
             f"reports {PAPER_ACC_STEP}); p99: 99th percentile of per-step |a| (per trial, then the mean); max speed: "
@@ -191,7 +201,7 @@ def main() -> None:
     text += ["## Walk-in replay (`--replay-entry walk`): issue 14's acceptance tables", ""]
     for predictor in ("perfect", "constant_velocity"):
         text += [f"### {predictor.replace('_', ' ')} prediction", ""] + table(walk_runs(tables, predictor)) + [""]
-        for run in (SMOOTH, CONTINUOUS, BLENDED):
+        for run in (SMOOTH, CONTINUOUS, BLENDED, TODAY, GENTLE):
             lines, met = acceptance(tables, predictor, run)
             text += [f"Issue 14's targets, {predictor.replace('_', ' ')} prediction ({run} against sharp and ORCA; "
                      "within 0.02: R-H no more than 0.02 above the sharp motion's, SR no more than 0.02 below, GR no "

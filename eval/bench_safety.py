@@ -2,13 +2,14 @@
 
     python eval/bench_safety.py [--robots 15] [--humans 40] [--repeats 200]
                                 [--execute 4 8 16] [--cadence-trials 6] [--cadence-robots 10] [--seed 1000]
-                                [--out eval/results/bench_safety.json]
+                                [--gentle-acceleration A] [--out eval/results/bench_safety.json]
 
 1. Layer cost: :func:`mrrd_jax.safety.safe_step` for ``--robots`` robots among ``--humans``
    observed walkers on the spheres map (random positions and velocities, robots heading to random
    nominal steps), jitted once; the median / p95 wall time of ``--repeats`` calls, compile apart.
    Also the K = 16 executed steps of one horizon as the rollout runs them (one ``lax.scan``
-   inside :func:`mrrd_jax.rolling.execute`), per step.
+   inside :func:`mrrd_jax.rolling.execute`), per step. With ``--gentle-acceleration A`` the same
+   again with ``SafetyConfig.gentle_acceleration = A`` (two QPs per step), in the same process.
 2. Cadence: for each ``--execute`` K, ``run_eval`` of ``--cadence-trials`` UCY trials with
    ``--cadence-robots`` robots on the empty map, constant-velocity prediction, safety on, on the
    tuning seed ``--seed`` (never 0): the per-horizon planning-time distribution and the share of
@@ -49,9 +50,11 @@ def _times(fn, repeats: int) -> np.ndarray:
     return np.asarray(out)
 
 
-def layer_cost(robots: int, humans: int, repeats: int, seed: int) -> dict:
+def layer_cost(robots: int, humans: int, repeats: int, seed: int, gentle_acceleration: float | None = None) -> dict:
+    import dataclasses
+
     world = WorldConfig()
-    safety = resolved_safety(PlanConfig())
+    safety = dataclasses.replace(resolved_safety(PlanConfig()), gentle_acceleration=gentle_acceleration)
     world_map = get_map("spheres")
     rng = np.random.default_rng(seed)
     p = jnp.asarray(rng.uniform(-8, 8, (robots, 2)), jnp.float32)
@@ -85,6 +88,7 @@ def layer_cost(robots: int, humans: int, repeats: int, seed: int) -> dict:
     per_horizon = _times(lambda: run(carry, paths), max(repeats // 4, 10))
     return {
         "robots": robots, "humans": humans, "map": "spheres", "repeats": repeats,
+        "gentle_acceleration": gentle_acceleration,
         "safe_step_compile_s": compile_step,
         "safe_step_ms_median": 1e3 * float(np.median(per_step)),
         "safe_step_ms_p95": 1e3 * float(np.percentile(per_step, 95)),
@@ -131,6 +135,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--cadence-trials", type=int, default=6)
     ap.add_argument("--cadence-robots", type=int, default=10)
     ap.add_argument("--seed", type=int, default=1000, help="tuning seed of the cadence runs (0 is the evaluation seed)")
+    ap.add_argument("--gentle-acceleration", type=float, default=None, metavar="A",
+                    help="also time the layer with SafetyConfig.gentle_acceleration = A (m/s^2), same process")
     ap.add_argument("--out", default=str(common.RESULTS / "bench_safety.json"))
     args = ap.parse_args(argv)
     if args.seed == 0:
@@ -138,6 +144,9 @@ def main(argv=None) -> dict:
     info = common.machine_info()
     result = {"layer": layer_cost(args.robots, args.humans, args.repeats, args.seed)}
     print(json.dumps(result["layer"]), flush=True)
+    if args.gentle_acceleration is not None:
+        result["layer_gentle"] = layer_cost(args.robots, args.humans, args.repeats, args.seed, args.gentle_acceleration)
+        print(json.dumps(result["layer_gentle"]), flush=True)
     result["cadence"] = cadence(args.execute, args.cadence_trials, args.cadence_robots, args.seed) if args.execute else []
     result["machine"] = common.machine_with_load(info)
     result["command"] = "python eval/bench_safety.py " + " ".join(sys.argv[1:] if argv is None else argv)

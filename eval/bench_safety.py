@@ -22,6 +22,7 @@ Run alone on the machine; the JSON records the load before and after.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -51,8 +52,6 @@ def _times(fn, repeats: int) -> np.ndarray:
 
 
 def layer_cost(robots: int, humans: int, repeats: int, seed: int, gentle_acceleration: float | None = None) -> dict:
-    import dataclasses
-
     world = WorldConfig()
     safety = dataclasses.replace(resolved_safety(PlanConfig()), gentle_acceleration=gentle_acceleration)
     world_map = get_map("spheres")

@@ -234,22 +234,16 @@ def test_robot_robot_and_obstacle_clearance_are_never_made_worse():
     assert np.all(accel[np.linalg.norm(v, axis=-1) <= SAFETY.max_speed] <= SAFETY.max_acceleration + 1e-2)
 
 
-def test_inertia_changes_only_the_objective_and_never_a_larger_velocity_change():
-    """SafetyConfig.inertia: on random scenes where every constraint can hold, the layer with inertia
-    keeps them all too (the same constraints), changes the robot's velocity by no more than without
-    it (it minimises |v - v_nom|^2 + inertia |v - v_now|^2 over the same convex set), and leaves an
-    admissible nominal exactly as it is."""
-    import dataclasses
-
-    rng = np.random.default_rng(1)
-    scenes, n, m = 200, 3, 5
+def _random_scenes(seed: int, scenes: int, n: int = 3, m: int = 5):
+    """Random layer scenes: ``scenes`` x ``n`` robots (positions, velocities, nominal next positions with
+    a random velocity change) among ``m`` walkers on the empty map. Returns (p, v, nominal, run), where
+    run(cfg) -> (next positions, violations) of the jitted, vmapped safe_step over all scenes."""
+    rng = np.random.default_rng(seed)
     p = rng.uniform(-3.0, 3.0, (scenes, n, 2)).astype(np.float32)
     v = rng.normal(0.0, 0.6, (scenes, n, 2)).astype(np.float32)
     nominal = p + (v + rng.normal(0.0, 0.4, (scenes, n, 2)).astype(np.float32)) * DT
     humans = rng.uniform(-3.5, 3.5, (scenes, m, 2)).astype(np.float32)
     hvel = rng.normal(0.0, 1.0, (scenes, m, 2)).astype(np.float32)
-    plain = dataclasses.replace(SAFETY, side_step_speed=0.0, inertia=0.0)
-    heavy = dataclasses.replace(plain, inertia=3.0)
 
     def run(cfg):
         def one(p, v, nom, h, hv):
@@ -259,6 +253,19 @@ def test_inertia_changes_only_the_objective_and_never_a_larger_velocity_change()
         nxt, viol = jax.jit(jax.vmap(one))(p, v, nominal, humans, hvel)
         return np.asarray(nxt), np.asarray(viol)
 
+    return p, v, nominal, run
+
+
+def test_inertia_changes_only_the_objective_and_never_a_larger_velocity_change():
+    """SafetyConfig.inertia: on random scenes where every constraint can hold, the layer with inertia
+    keeps them all too (the same constraints), changes the robot's velocity by no more than without
+    it (it minimises |v - v_nom|^2 + inertia |v - v_now|^2 over the same convex set), and leaves an
+    admissible nominal exactly as it is."""
+    import dataclasses
+
+    p, v, nominal, run = _random_scenes(seed=1, scenes=200)
+    plain = dataclasses.replace(SAFETY, side_step_speed=0.0, inertia=0.0)
+    heavy = dataclasses.replace(plain, inertia=3.0)
     (out0, viol0), (out3, viol3) = run(plain), run(heavy)
     feasible = np.all(viol0 <= 1e-4, axis=-1)  # (scenes, n)
     changed = np.linalg.norm(out0 - nominal, axis=-1) > 1e-5
@@ -279,25 +286,9 @@ def test_gentle_acceleration_keeps_every_constraint_and_falls_back_to_the_hard_l
     nobody near is eased to the gentle 3 m/s^2, along the kink."""
     import dataclasses
 
-    rng = np.random.default_rng(2)
-    scenes, n, m = 300, 3, 5
-    p = rng.uniform(-3.0, 3.0, (scenes, n, 2)).astype(np.float32)
-    v = rng.normal(0.0, 0.6, (scenes, n, 2)).astype(np.float32)
-    nominal = p + (v + rng.normal(0.0, 0.4, (scenes, n, 2)).astype(np.float32)) * DT
-    humans = rng.uniform(-3.5, 3.5, (scenes, m, 2)).astype(np.float32)
-    hvel = rng.normal(0.0, 1.0, (scenes, m, 2)).astype(np.float32)
-    hard = SAFETY
+    p, v, _, run = _random_scenes(seed=2, scenes=300)
     gentle = dataclasses.replace(SAFETY, gentle_acceleration=3.0)
-
-    def run(cfg):
-        def one(p, v, nom, h, hv):
-            seen = Observation(positions=h, velocities=hv, present=jnp.ones(m, bool))
-            return safe_step(p, v, nom, jnp.ones(n, bool), seen, EMPTY, cfg, WORLD, cfg.max_speed)
-
-        nxt, viol = jax.jit(jax.vmap(one))(p, v, nominal, humans, hvel)
-        return np.asarray(nxt), np.asarray(viol)
-
-    (out8, viol8), (out3, viol3) = run(hard), run(gentle)
+    (out8, viol8), (out3, viol3) = run(SAFETY), run(gentle)
     dv3 = np.linalg.norm((out3 - p) / DT - v, axis=-1) / DT  # m/s^2
     took_gentle = np.all(viol3 <= 1e-6, axis=-1) & (dv3 <= 3.0 + 1e-3)
     same = np.all(np.abs(out3 - out8) <= 1e-6, axis=-1)
@@ -305,10 +296,9 @@ def test_gentle_acceleration_keeps_every_constraint_and_falls_back_to_the_hard_l
     assert (took_gentle & ~same).sum() > 30 and (~took_gentle).sum() > 10  # both cases are exercised
     assert np.all(viol3[np.all(viol8 <= 1e-6, axis=-1)] <= 1e-6)
 
-    kink = jax.jit(lambda cfg_p: safe_step(jnp.zeros((1, 2)), jnp.asarray([[1.0, 0.0]]),
-                                           jnp.asarray([[0.1, 0.05]]), jnp.ones(1, bool),
-                                           Observation(positions=jnp.asarray([[9.0, 9.0]]), velocities=jnp.zeros((1, 2)),
-                                                       present=jnp.ones(1, bool)), EMPTY, gentle, WORLD, 1.8)[0])(0)
+    far = Observation(positions=jnp.asarray([[9.0, 9.0]]), velocities=jnp.zeros((1, 2)), present=jnp.ones(1, bool))
+    kink, _ = safe_step(jnp.zeros((1, 2)), jnp.asarray([[1.0, 0.0]]), jnp.asarray([[0.1, 0.05]]), jnp.ones(1, bool),
+                        far, EMPTY, gentle, WORLD, 1.8)
     np.testing.assert_allclose(np.asarray(kink) / DT, [[1.0, 0.3]], atol=1e-4)  # 0.5 m/s of kink -> 0.3 in one step
     with pytest.raises(ConfigError, match="gentle_acceleration"):
         SafetyConfig(gentle_acceleration=9.0)

@@ -1,6 +1,7 @@
 """Diagnostics behind the evaluation notes, from a finished `mrrd-jax eval` folder.
 
     python eval/diagnose.py collisions CELL       # first robot-human collision of every R-H trial
+    python eval/diagnose.py collision-causes CELL ... [--out F]  # why the safety layer did not keep it away
     python eval/diagnose.py acceleration CELL     # mean |acc| by step within the 16-step execution
     python eval/diagnose.py acceleration-floor CELL ... [--out F]  # Acc = speed floor + excess
     python eval/diagnose.py arrivals CELL         # why each robot that never arrived did not
@@ -14,7 +15,10 @@
 step) at the waypoints (sub-step-only contacts are reported as such), the horizon and the robot's
 segment status then, whether the human was present when that segment was planned, and (for the
 constant-velocity predictor) how far the human was from its straight-line extrapolation at the
-contact. ``acceleration`` groups |second difference| / dt^2 of the executed positions (up to
+contact. ``collision-causes`` rebuilds the safety layer's problem in the second before each trial's
+first contact (over the whole recorded timeline) and says whether a velocity could have kept every
+constraint, or would have without the other robots or the obstacles, or not even against the
+humans alone (trapped). ``acceleration`` groups |second difference| / dt^2 of the executed positions (up to
 each robot's arrival) by the step's phase t mod K, and splits it into the steps the safety
 layer changed, the untouched join phases and the rest (share, mean and 99th percentile of each).
 ``acceleration-floor`` splits Acc into the speed
@@ -92,6 +96,122 @@ def collisions(cell: Path) -> None:
               f"status {STATUS_NAMES[int(status[it, i])]} arrived_at {int(d['arrival_step'][i])} "
               f"human_present_at_plan {seen} cv_extrapolation_error_m {err:.2f} min_distance_m {dist[i, j].min():.2f}")
     print(f"{len(rows)} trials with a waypoint contact; human absent when planned: {rows.count(False)}")
+
+
+CAUSES = ("trapped", "robots", "obstacles", "robots and obstacles", "kept")  # collision_causes' step kinds
+
+
+def recorded_safety(cell: Path):
+    """The SafetyConfig a folder's layer ran with (``config.safety`` of its summary.json, ``max_speed``
+    resolved as the rollout does); None where the layer was off."""
+    import dataclasses
+
+    from mrrd_jax.config import SafetyConfig, _from_dict
+
+    config = json.loads((cell / "summary.json").read_text())["config"]
+    safety = _from_dict(SafetyConfig, config["safety"], f"{cell}/summary.json: config.safety")
+    if not safety.enabled:
+        return None
+    if safety.max_speed is None:
+        safety = dataclasses.replace(safety, max_speed=float(config["sampler"]["speed_limit"]))
+    return safety
+
+
+def _layer_checks(world, safety):
+    """jitted (positions (N, 2), velocities (N, 2), robot_mask (N,), robot i, humans (M, S, 2), present
+    (M, S), step, map) -> (4,) bool: can the layer's QP keep every constraint at that step for robot i
+    with everything, without the other robots, without the obstacles, and with the humans alone?"""
+    import jax
+    import jax.numpy as jnp
+
+    from mrrd_jax.safety import observe_crowd, safe_step
+
+    def check(positions, velocities, robot_mask, i, humans, present, step, world_map):
+        seen = observe_crowd(humans, present, step, world.dt)
+        alone = jnp.arange(positions.shape[0]) == i
+        no_obstacles = world_map.replace(circle_mask=jnp.zeros_like(world_map.circle_mask),
+                                         box_mask=jnp.zeros_like(world_map.box_mask))
+        kept = []
+        for mask, m in ((robot_mask, world_map), (alone, world_map), (robot_mask, no_obstacles),
+                        (alone, no_obstacles)):
+            _, viol = safe_step(positions, velocities, positions + velocities * world.dt, mask, seen, m, safety,
+                                world, safety.max_speed)
+            kept.append(jnp.all(viol[i] <= 1e-4))
+        return jnp.stack(kept)
+
+    return jax.jit(check)
+
+
+def collision_causes(cell: Path, window: int = 10) -> dict:
+    """Why the safety layer did not keep each robot-human collision of a folder away.
+
+    For every trial with a robot-human contact at the waypoints of its recorded timeline, the first
+    one (robot i, human j, step t) is taken, and the layer's problem is rebuilt for robot i at each of
+    the ``window`` steps before it, from the recorded state: every robot's position and its velocity
+    over the last step, the humans as the layer observed them, the map, and the folder's
+    SafetyConfig. Each step is sorted into the first of: "kept" (a velocity keeps every constraint),
+    "robots" (one does once the other robots are taken away), "obstacles" (once the obstacles are),
+    "robots and obstacles" (only with both gone), "trapped" (not even against the humans alone,
+    within the speed and acceleration limits), with the number of steps it had been trapped right
+    before the contact. A trial is labelled by its most frequent kind (ties:
+    the order of :data:`CAUSES`), with ``appeared`` when the human was absent at a step of the window.
+    """
+    import jax.numpy as jnp
+
+    from mrrd_jax.world.maps import Map
+
+    world, safety = recorded_world(cell), recorded_safety(cell)
+    if safety is None:
+        raise SystemExit(f"{cell}: the safety layer was off (no layer to diagnose)")
+    check = _layer_checks(world, safety)
+    d = np.load(cell / "trials.npz")
+    in_window = {rec["trial"]: bool(rec["rh"]) for rec in _records(cell)}
+    rows = []
+    for trial in range(d["positions"].shape[0]):
+        pos, hp, pres, mask = (d[k][trial] for k in ("positions", "human_positions", "human_present", "robot_mask"))
+        steps = pos.shape[1]
+        dist = np.linalg.norm(pos[:, None] - hp[None, :, :steps], axis=-1)
+        hits = np.argwhere((dist < world.robot_human_distance) & pres[None, :, :steps] & mask[:, None, None])
+        if len(hits) == 0:
+            continue
+        i, j, t = (int(x) for x in hits[np.argmin(hits[:, 2])])
+        world_map = Map(circles=jnp.asarray(d["circles"][trial]), circle_mask=jnp.asarray(d["circle_mask"][trial]),
+                        boxes=jnp.asarray(d["boxes"][trial]), box_mask=jnp.asarray(d["box_mask"][trial]),
+                        bounds=jnp.asarray(d["bounds"][trial]))
+        kinds = []
+        for s in range(max(1, t - window), t):
+            vel = (pos[:, s] - pos[:, s - 1]) / world.dt
+            everything, no_robots, no_obstacles, humans_alone = np.asarray(check(
+                pos[:, s], vel, mask, i, hp, pres, s, world_map))
+            kinds.append("kept" if everything else "robots" if no_robots else "obstacles" if no_obstacles
+                         else "robots and obstacles" if humans_alone else "trapped")
+        counts = {k: kinds.count(k) for k in CAUSES}
+        trapped_run = next((n for n, k in enumerate(reversed(kinds)) if k != "trapped"), len(kinds))
+        label = (max(CAUSES, key=lambda k: (counts[k] > 0 and k != "kept", counts[k], -CAUSES.index(k)))
+                 if kinds else "at the start")  # a contact at step 0 or 1 has no step before it to rebuild
+        rows.append({"trial": trial, "robot": i, "human": j, "step": t, "in_paper_window": in_window.get(trial),
+                     "label": label, "steps": counts, "trapped_before_contact": trapped_run,
+                     "appeared": bool(not pres[j, max(0, t - window):t].all())})
+    return {"cell": str(cell), "window_steps": window, "trials": rows,
+            "labels": {k: sum(r["label"] == k for r in rows) for k in CAUSES}}
+
+
+def print_collision_causes(cells: list[Path], out: Path | None = None, window: int = 10) -> None:
+    results = []
+    for cell in cells:
+        r = collision_causes(cell, window)
+        results.append(r)
+        for row in r["trials"]:
+            kinds = ", ".join(f"{k} {v}" for k, v in row["steps"].items() if v)
+            print(f"{cell.name} trial {row['trial']}: robot {row['robot']} human {row['human']} step {row['step']} "
+                  f"{row['label']} (steps {kinds}; trapped for the last {row['trapped_before_contact']})"
+                  + (" human appeared in the window" if row["appeared"] else "")
+                  + ("" if row["in_paper_window"] else " after the paper's window"))
+        labels = ", ".join(f"{k} {v}" for k, v in r["labels"].items())
+        print(f"{cell}: {len(r['trials'])} trials with a contact; {labels}")
+    if out is not None:
+        command = f"python eval/diagnose.py collision-causes --window {window} " + " ".join(map(str, cells))
+        out.write_text(json.dumps({"command": command, "cells": results}, indent=1) + "\n")
 
 
 JOIN_PHASES = (1, 2, 3)  # phases of the execution counted as the join in acceleration()'s split
@@ -588,12 +708,13 @@ def print_join_speeds(seed: int, trials: int, robots: int, map_name: str, predic
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("collisions", "acceleration", "acceleration-floor", "arrivals", "stalls",
-                                     "sample-acceleration", "window-acceleration", "goal-reach", "join-speed"))
+    ap.add_argument("what", choices=("collisions", "collision-causes", "acceleration", "acceleration-floor", "arrivals",
+                                     "stalls", "sample-acceleration", "window-acceleration", "goal-reach", "join-speed"))
     ap.add_argument("cell", nargs="*", help="a finished eval folder (trials.jsonl and trials.npz); "
-                                            "acceleration-floor takes several")
-    ap.add_argument("--out", default=None, help="acceleration-floor, sample-acceleration: also write the rows to "
-                                                "this JSON file")
+                                            "acceleration-floor and collision-causes take several")
+    ap.add_argument("--out", default=None, help="acceleration-floor, collision-causes, sample-acceleration: also "
+                                                "write the rows to this JSON file")
+    ap.add_argument("--window", type=int, default=10, help="collision-causes: steps before the contact to rebuild")
     ap.add_argument("--model", default=None, help="sample-acceleration, goal-reach: a planner directory (default: the "
                                                   "bundled model)")
     ap.add_argument("--data", default=None, help="window-acceleration: the ETH/UCY folder (default: MRRD_DATA or "
@@ -603,7 +724,7 @@ def main() -> None:
     ap.add_argument("--robots", type=int, default=10, help="join-speed: robots per trial")
     ap.add_argument("--map", default="empty", help="join-speed: the map")
     ap.add_argument("--predictor", default="constant_velocity", help="join-speed: the planner's predictor")
-    args = ap.parse_args()
+    args = ap.parse_intermixed_args()  # options may come before the folders too
     if args.what == "join-speed":
         print_join_speeds(args.seed, args.trials, args.robots, args.map, args.predictor)
         return
@@ -621,8 +742,9 @@ def main() -> None:
     if args.what == "sample-acceleration":
         sample_acceleration(args.model, None if args.out is None else Path(args.out))
         return
-    if not args.cell or (len(args.cell) > 1 and args.what != "acceleration-floor"):
-        wanted = "one or more eval folders" if args.what == "acceleration-floor" else "one eval folder"
+    several = ("acceleration-floor", "collision-causes")
+    if not args.cell or (len(args.cell) > 1 and args.what not in several):
+        wanted = "one or more eval folders" if args.what in several else "one eval folder"
         ap.error(f"{args.what} needs {wanted}")
     cells = [Path(c) for c in args.cell]
     for cell in cells:
@@ -630,6 +752,11 @@ def main() -> None:
             ap.error(f"{cell}: no trials.npz (not a finished eval folder)")
     if args.what == "acceleration-floor":
         print_acceleration_floor(cells, None if args.out is None else Path(args.out))
+        return
+    if args.what == "collision-causes":
+        if args.window < 1:
+            ap.error(f"--window must be >= 1 step, got {args.window}")
+        print_collision_causes(cells, None if args.out is None else Path(args.out), args.window)
         return
     {"collisions": collisions, "acceleration": acceleration, "arrivals": arrivals,
      "stalls": print_stalls}[args.what](cells[0])

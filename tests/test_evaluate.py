@@ -448,6 +448,55 @@ def test_diagnose_splits_acc_into_the_speed_floor_and_the_excess(tmp_path, monke
     assert f["humans"]["acc"] == pytest.approx(0.0, abs=1e-3) and f["humans"]["count"] == 1
 
 
+def test_diagnose_says_why_the_layer_did_not_keep_a_collision_away(tmp_path, monkeypatch):
+    """eval/diagnose.py's collision_causes on a hand-made folder of 4 trials, robot 0 standing at the
+    origin and a human stepping from 0.5 m (1 m in trial 0) to 0.4 m at step 12: trial 0's human stood
+    1 m off (the layer could keep clear: "kept", and he appeared in the window), trial 1's robot stands
+    amid three humans 0.5 m off, 120 degrees apart (no velocity gets it out of all three: "trapped"),
+    trial 2 has robot 1 0.32 m behind it (clear without the robots: "robots"), trial 3 an obstacle
+    0.25 m behind it ("obstacles"). A trial without a contact is not listed."""
+    import dataclasses
+    from pathlib import Path
+
+    from mrrd_jax.config import PlanConfig, WorldConfig
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    from diagnose import collision_causes
+
+    steps, trials = 15, 5
+    robots = np.zeros((trials, 2, steps, 2), np.float32)
+    robots[:, 1] = [5.0, 5.0]
+    robots[2, 1] = [-0.32, 0.0]
+    humans = np.full((trials, 3, steps, 2), 50.0, np.float32)
+    present = np.ones((trials, 3, steps), bool)
+    humans[:4, 0, :12] = [0.5, 0.0]
+    humans[:4, 0, 12:] = [0.4, 0.0]
+    humans[0, 0, :12] = [1.0, 0.0]
+    present[0, 0, :5] = False
+    for k, angle in ((1, 2 * np.pi / 3), (2, -2 * np.pi / 3)):
+        humans[1, k] = [0.5 * np.cos(angle), 0.5 * np.sin(angle)]
+    circles = np.zeros((trials, 16, 3), np.float32)
+    circle_mask = np.zeros((trials, 16), bool)
+    circles[3, 0], circle_mask[3, 0] = [-0.6, 0.0, 0.35], True
+    np.savez(tmp_path / "trials.npz", positions=robots, robot_mask=np.ones((trials, 2), bool),
+             human_positions=humans, human_present=present, circles=circles, circle_mask=circle_mask,
+             boxes=np.zeros((trials, 4, 4), np.float32), box_mask=np.zeros((trials, 4), bool),
+             bounds=np.tile(np.float32([-10, -10, 10, 10]), (trials, 1)))
+    config = PlanConfig()
+    (tmp_path / "summary.json").write_text(json.dumps({"config": {
+        "world": dataclasses.asdict(WorldConfig()), "safety": dataclasses.asdict(config.safety),
+        "sampler": dataclasses.asdict(config.sampler)}}))
+    (tmp_path / "trials.jsonl").write_text("".join(json.dumps({"trial": t, "rh": t < 4}) + "\n" for t in range(trials)))
+    out = collision_causes(tmp_path)
+    rows = out["trials"]
+    assert [(r["trial"], r["robot"], r["human"], r["step"]) for r in rows] == [(t, 0, 0, 12) for t in range(4)]
+    assert [r["label"] for r in rows] == ["kept", "trapped", "robots", "obstacles"]
+    assert [r["appeared"] for r in rows] == [True, False, False, False]
+    assert [r["trapped_before_contact"] for r in rows] == [0, 10, 0, 0]
+    assert all(r["steps"][r["label"]] == 10 and r["in_paper_window"] for r in rows)
+    assert out["labels"] == {"trapped": 1, "robots": 1, "obstacles": 1, "robots and obstacles": 0, "kept": 1}
+
+
 def test_diagnose_splits_the_acceleration_by_phase_and_by_the_layer(tmp_path, monkeypatch):
     """eval/diagnose.py's acceleration on a hand-made folder: one robot at 1 m/s along x turns by a
     velocity step of 0.3 m/s at the start of its second segment (second difference centred at

@@ -155,6 +155,8 @@ def collision_causes(cell: Path, window: int = 10) -> dict:
     within the speed and acceleration limits), with the number of steps it had been trapped right
     before the contact. A trial is labelled by its most frequent kind (ties:
     the order of :data:`CAUSES`), with ``appeared`` when the human was absent at a step of the window.
+    Among a reactive social-force crowd the layer saw the simulator's velocities; the rebuild takes the
+    recorded track's last-step velocities instead (``reactive_crowd`` in the result says which).
     """
     import jax.numpy as jnp
 
@@ -192,7 +194,8 @@ def collision_causes(cell: Path, window: int = 10) -> dict:
         rows.append({"trial": trial, "robot": i, "human": j, "step": t, "in_paper_window": in_window.get(trial),
                      "label": label, "steps": counts, "trapped_before_contact": trapped_run,
                      "appeared": bool(not pres[j, max(0, t - window):t].all())})
-    return {"cell": str(cell), "window_steps": window, "trials": rows,
+    reactive = bool(json.loads((cell / "summary.json").read_text()).get("reactive_crowd", False))
+    return {"cell": str(cell), "window_steps": window, "reactive_crowd": reactive, "trials": rows,
             "labels": {k: sum(r["label"] == k for r in rows) for k in CAUSES}}
 
 
@@ -208,7 +211,8 @@ def print_collision_causes(cells: list[Path], out: Path | None = None, window: i
                   + (" human appeared in the window" if row["appeared"] else "")
                   + ("" if row["in_paper_window"] else " after the paper's window"))
         labels = ", ".join(f"{k} {v}" for k, v in r["labels"].items())
-        print(f"{cell}: {len(r['trials'])} trials with a contact; {labels}")
+        print(f"{cell}: {len(r['trials'])} trials with a contact; {labels}"
+              + ("; reactive crowd: velocities from the recorded track, not the simulator's" if r["reactive_crowd"] else ""))
     if out is not None:
         command = f"python eval/diagnose.py collision-causes --window {window} " + " ".join(map(str, cells))
         out.write_text(json.dumps({"command": command, "cells": results}, indent=1) + "\n")

@@ -68,12 +68,12 @@ def collisions(cell: Path) -> None:
     world = recorded_world(cell)
     k, dt = world.execute, world.dt
     rows = []
-    stacked = np.load(cell / "trials.npz")  # every trial, stacked in trial order (trials/ is not committed)
+    with np.load(cell / "trials.npz") as npz:  # every trial, stacked in trial order (trials/ is not committed)
+        stacked = {k: npz[k] for k in ("positions", "human_positions", "human_present", "status", "arrival_step")}
     for rec in _records(cell):
         if not rec["rh"]:
             continue
-        d = {k: stacked[k][rec["trial"]] for k in ("positions", "human_positions", "human_present", "status",
-                                                  "arrival_step")}
+        d = {k: v[rec["trial"]] for k, v in stacked.items()}
         pos, hp, pres, status = d["positions"], d["human_positions"], d["human_present"], d["status"]
         steps = pos.shape[1]
         dist = np.linalg.norm(pos[:, None] - hp[None, :, :steps], axis=-1)
@@ -102,19 +102,14 @@ CAUSES = ("trapped", "robots", "obstacles", "robots and obstacles", "kept")  # c
 
 
 def recorded_safety(cell: Path):
-    """The SafetyConfig a folder's layer ran with (``config.safety`` of its summary.json, ``max_speed``
-    resolved as the rollout does); None where the layer was off."""
-    import dataclasses
+    """The SafetyConfig a folder's layer ran with: its summary.json's config read as the run that wrote it
+    (:func:`mrrd_jax.evaluation.upgraded_plan_config`: a field it predates has the value of its time) and
+    resolved as the rollout does (:func:`mrrd_jax.rolling.resolved_safety`); None where the layer was off."""
+    from mrrd_jax.evaluation import upgraded_plan_config
+    from mrrd_jax.rolling import resolved_safety
 
-    from mrrd_jax.config import SafetyConfig, _from_dict
-
-    config = json.loads((cell / "summary.json").read_text())["config"]
-    safety = _from_dict(SafetyConfig, config["safety"], f"{cell}/summary.json: config.safety")
-    if not safety.enabled:
-        return None
-    if safety.max_speed is None:
-        safety = dataclasses.replace(safety, max_speed=float(config["sampler"]["speed_limit"]))
-    return safety
+    summary = cell / "summary.json"
+    return resolved_safety(upgraded_plan_config(json.loads(summary.read_text())["config"], str(summary)))
 
 
 def _layer_checks(world, safety):
@@ -166,7 +161,9 @@ def collision_causes(cell: Path, window: int = 10) -> dict:
     if safety is None:
         raise SystemExit(f"{cell}: the safety layer was off (no layer to diagnose)")
     check = _layer_checks(world, safety)
-    d = np.load(cell / "trials.npz")
+    with np.load(cell / "trials.npz") as stacked:  # read each array once, not once per trial
+        d = {k: stacked[k] for k in ("positions", "human_positions", "human_present", "robot_mask", "circles",
+                                     "circle_mask", "boxes", "box_mask", "bounds")}
     in_window = {rec["trial"]: bool(rec["rh"]) for rec in _records(cell)}
     rows = []
     for trial in range(d["positions"].shape[0]):

@@ -22,7 +22,6 @@ evaluation scenes to choose it:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -56,13 +55,10 @@ def blend_scores(cfg, params, ex) -> dict:
 
 def held_out_model(data: str, runs: Path, scene: str, steps: int):
     """A predictor trained on the planner protocol's other training scenes, and its config."""
-    from mrrd_jax.predictor_train import train_predictor
+    from mrrd_jax.predictor_train import train_config, train_predictor
 
     model = protocol_model("planner")
-    tc = PredictorConfig().train
-    if steps != tc.steps:
-        tc = dataclasses.replace(tc, steps=steps)
-    cfg = PredictorConfig(model=model, train=tc)
+    cfg = PredictorConfig(model=model, train=train_config(steps))  # as `mrrd-jax train-predictor --steps`
     others = [s for s in PLANNER_TRAIN_SCENES if s != scene]
     train = scene_examples(data, others, "train", model)
     val = scene_examples(data, others, "val", model)

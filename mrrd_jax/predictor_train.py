@@ -32,7 +32,7 @@ from flax import nnx, struct
 
 from mrrd_jax.checkpoint import (CHECKPOINT_DIR, checkpoint_manager, restore_ema_params, restore_training_state,
                                  save_training_state)
-from mrrd_jax.config import PredictorConfig
+from mrrd_jax.config import PredictorConfig, PredictorTrainConfig
 from mrrd_jax.data.motion import Examples
 from mrrd_jax.world.learned import CONFIG_FILE, Observation, create_predictor, predictor_graphdef, to_frame
 
@@ -305,6 +305,23 @@ def _plot_history(history: list, path: Path) -> None:
     plt.close(fig)
 
 
+def train_config(steps: int | None = None, seed: int | None = None) -> PredictorTrainConfig:
+    """The default optimisation settings, run for ``steps`` (None: the default) with warm-up, logging,
+    validation and checkpoints scaled down to fit a short run, and ``seed`` (None: the default)."""
+    import dataclasses
+
+    tc = PredictorConfig().train
+    if steps is not None:
+        if steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {steps}")
+        tc = dataclasses.replace(tc, steps=steps, warmup_steps=min(tc.warmup_steps, max(steps // 10, 1)),
+                                 log_every=min(tc.log_every, max(steps // 20, 1)), val_every=min(tc.val_every, max(steps // 4, 1)),
+                                 checkpoint_every=min(tc.checkpoint_every, max(steps // 4, 1)))
+    if seed is not None:
+        tc = dataclasses.replace(tc, seed=seed)
+    return tc
+
+
 def run_training(data: str | Path | None, out: str | Path, *, protocol: str = "planner", test_scene: str | None = None,
                  decoder: str = "latent", steps: int | None = None, seed: int | None = None,
                  export: str | Path | None = None, resume: bool = True, progress: bool = True) -> dict:
@@ -323,16 +340,7 @@ def run_training(data: str | Path | None, out: str | Path, *, protocol: str = "p
                         "shared/data/eth_ucy) or set MRRD_DATA")
     splits = protocol_splits(protocol, test_scene)  # checks protocol / test scene first
     model = dataclasses.replace(protocol_model(protocol), decoder=decoder)
-    tc = PredictorConfig().train
-    if steps is not None:
-        if steps < 1:
-            raise ValueError(f"--steps must be >= 1, got {steps}")
-        tc = dataclasses.replace(tc, steps=steps, warmup_steps=min(tc.warmup_steps, max(steps // 10, 1)),
-                                 log_every=min(tc.log_every, max(steps // 20, 1)), val_every=min(tc.val_every, max(steps // 4, 1)),
-                                 checkpoint_every=min(tc.checkpoint_every, max(steps // 4, 1)))
-    if seed is not None:
-        tc = dataclasses.replace(tc, seed=seed)
-    cfg = PredictorConfig(model=model, train=tc)
+    cfg = PredictorConfig(model=model, train=train_config(steps, seed))
     train = examples_for(root, protocol, "train", model, test_scene)
     val = examples_for(root, protocol, "val", model, test_scene)
     info = {"protocol": protocol, "test_scene": test_scene, "data_root": str(root),

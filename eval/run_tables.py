@@ -306,7 +306,8 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=50)
-    ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity", "learned", "learned_samples"))
+    ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity", "learned", "learned_samples",
+                                                                  "learned_blend"))
     ap.add_argument("--planner", default="mrrd")
     ap.add_argument("--tables", type=int, nargs="+", default=[1, 3])
     ap.add_argument("--safety", default=None, choices=("on", "off"), help="MRRD planners' safety layer (default on)")

@@ -22,9 +22,10 @@ PLANNERS = ("mrrd", "mrrd_sequential", "cobl", "orca")  # --planner (baselines: 
 MRRD_PLANNERS = ("mrrd", "mrrd_sequential")  # the planners that run the diffusion model
 CROWDS = ("ucy", "social_force")  # --crowd
 # the predictors mrrd_jax.world.predictors ships (its registry may hold more: register_predictor)
-# ("learned", "learned_samples": the bundled ETH/UCY predictor of mrrd_jax.world.learned, its point
-# prediction and its 6 hypotheses per human; the weights are loaded on first use)
-BUILTIN_PREDICTORS = ("perfect", "constant_velocity", "learned", "learned_samples")
+# ("learned", "learned_samples", "learned_blend": the bundled ETH/UCY predictor of mrrd_jax.world.learned,
+# its point prediction, its 6 hypotheses per human, and constant velocity plus half its correction; the
+# weights are loaded on first use)
+BUILTIN_PREDICTORS = ("perfect", "constant_velocity", "learned", "learned_samples", "learned_blend")
 # --scene: the ETH/UCY recordings a --crowd ucy replay can use (registered in mrrd_jax.data.eth_ucy.SCENES;
 # the default evaluation mix is its EVAL_SCENES: zara1, zara2, univ)
 REPLAY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")

@@ -433,7 +433,7 @@ def test_constant_velocity_entry_and_absence():
 
 def test_get_predictor():
     assert get_predictor("perfect") is predict_perfect
-    assert set(PREDICTORS) == {"perfect", "constant_velocity", "learned", "learned_samples"}
+    assert set(PREDICTORS) == {"perfect", "constant_velocity", "learned", "learned_samples", "learned_blend"}
     with pytest.raises(ValueError, match="unknown predictor 'oracle'"):
         get_predictor("oracle")
     with pytest.raises(ValueError, match="horizon"):

@@ -215,6 +215,33 @@ def test_first_step_uses_the_next_step_as_history_like_constant_velocity():
 
 def test_learned_is_a_builtin_predictor():
     assert "learned" in PREDICTORS and get_predictor("learned") is PREDICTORS["learned"]
+    assert "learned_blend" in PREDICTORS
+
+
+def test_blend_runs_from_constant_velocity_to_the_point_prediction():
+    from mrrd_jax.world.predictors import predict_constant_velocity
+
+    crowd = walkers()
+    point, _ = make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, rule="point")(crowd, 22, 12)
+
+    def blend(a):
+        return make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, rule="blend", blend=a)(crowd, 22, 12)
+
+    (none, present), (full, _), (half, _) = blend(0.0), blend(1.0), blend(0.5)
+    cv, cv_present = predict_constant_velocity(crowd, 22, 12)
+    np.testing.assert_array_equal(np.asarray(present), np.asarray(cv_present))
+    here = np.asarray(present[:, 0])  # human 2 appeared at step 20 (2 steps seen), human 3 is absent
+    np.testing.assert_allclose(np.asarray(none)[here], np.asarray(cv)[here], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(full), np.asarray(point), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(half), 0.5 * (np.asarray(cv) + np.asarray(point)), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(half[3]), np.asarray(crowd.positions[3, 22])[None].repeat(12, 0))
+    just_seen = Crowd(positions=crowd.positions, present=crowd.present.at[2, :22].set(False))
+    once, _ = make_learned_predictor(TINY_CFG, jax.tree.map(jnp.zeros_like, tiny_params()), key=KEY, rule="blend",
+                                     blend=0.5)(just_seen, 22, 6)
+    np.testing.assert_allclose(np.asarray(once[2]), np.asarray(crowd.positions[2, 22])[None].repeat(6, 0), atol=1e-5)
+    for bad in (-0.1, 1.5, float("nan"), True, "half"):
+        with pytest.raises(ValueError, match="blend must be a number in"):
+            make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, rule="blend", blend=bad)
 
 
 # ---------------------------------------------------------------------------------------------- bundled weights
@@ -384,6 +411,9 @@ def test_the_evaluation_plans_each_learned_predictor_with_its_rule():
     assert on.sampler.prediction_margin_rate == 0.0
     samples = eval_plan_config(EvalOptions(predictor="learned_samples", safety="off"))
     assert samples.sampler.human_hypotheses == 6 and samples.sampler.human_collision_share == 0.0
+    blend_off = eval_plan_config(EvalOptions(predictor="learned_blend", safety="off"))
+    assert blend_off.sampler.prediction_margin_rate == 0.2 and blend_off.sampler.human_hypotheses == 1
+    assert eval_plan_config(EvalOptions(predictor="learned_blend")).sampler.prediction_margin_rate == 0.0
     assert eval_plan_config(EvalOptions(predictor="constant_velocity")).sampler.human_hypotheses == 1
 
 
@@ -416,3 +446,5 @@ def test_the_builtin_learned_predictors_drive_a_rollout():
     assert 0.5 * 1.2 * 3.2 < moved < 1.5 * 1.2 * 3.2
     rollout_host(scenario, stand_in, KEY, world, "learned_samples", max_iterations=1)
     assert seen[-1] == (24, world.horizon, 2)  # 6 hypotheses x 4 human slots
+    rollout_host(scenario, stand_in, KEY, world, "learned_blend", max_iterations=1)
+    assert seen[-1] == (4, world.horizon, 2)

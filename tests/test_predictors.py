@@ -105,7 +105,8 @@ def test_the_rollout_plans_on_exactly_what_the_predictor_returns_and_overwrite_r
 def test_unknown_names_list_the_registered_ones():
     register_predictor("stand_still", stand_still)
     for call in (lambda: get_predictor("nope"), lambda: make_rollout(follow_human_zero, WORLD, "nope")):
-        with pytest.raises(ValueError, match=r"unknown predictor 'nope'; registered: constant_velocity, learned, learned_samples, perfect, "
+        with pytest.raises(ValueError, match=r"unknown predictor 'nope'; registered: constant_velocity, learned, learned_blend, learned_samples, "
+                                             r"perfect, "
                                              r"stand_still \(add one with"):
             call()
     unregister_predictor("stand_still")
@@ -129,7 +130,7 @@ def test_bad_registrations_are_refused():
                                                                crowd.present[:, int(t0):int(t0) + h]))
     with pytest.raises(ValueError, match="built-in"):
         unregister_predictor("constant_velocity")
-    assert set(PREDICTORS) == {"perfect", "constant_velocity", "learned", "learned_samples"}
+    assert set(PREDICTORS) == {"perfect", "constant_velocity", "learned", "learned_samples", "learned_blend"}
 
 
 def test_hypotheses_as_rows_are_accepted():

@@ -39,8 +39,14 @@ sample-major (row ``s * M + i`` is sample s of human i): guidance costs a plan a
 hypothesis, and feasibility refuses a plan that comes within the collision distance of more than
 ``SamplerConfig.human_collision_share`` of a human's hypotheses (0: any one, the union; the
 planner needs ``SamplerConfig.human_hypotheses = K`` for a share above 0). Rule ``"point"`` gives
-the point prediction only. Registered: ``"learned"`` (rule "point", the one the tuning seed
-chose) and ``"learned_samples"`` (6 hypotheses).
+the point prediction only. Rule ``"blend"`` gives ``constant velocity + blend x (point - constant
+velocity)``, (M, H, 2): part of the learned correction, the share that carried to scenes the model
+never saw (``eval/predictor_holdout.py``: trained on three of the four training scenes, scored on the
+fourth, mean ADE 0.292 / 0.277 / 0.289 m at a share of 0 / 0.5 / 1; ``BLEND_WEIGHT``). The constant
+velocity is the last observed step's (0 for a human seen once), as in
+:func:`mrrd_jax.world.predictors.predict_constant_velocity`. Registered: ``"learned"`` (rule "point",
+the one the tuning seed chose), ``"learned_samples"`` (6 hypotheses) and ``"learned_blend"`` (rule
+"blend" at ``BLEND_WEIGHT``).
 """
 
 from __future__ import annotations
@@ -58,7 +64,11 @@ from flax import nnx
 from mrrd_jax.config import ConfigError, PredictorConfig, PredictorModelConfig, WorldConfig
 from mrrd_jax.world.crowds import Crowd
 
-RULES = ("samples", "point")  # how the planner uses the prediction (make_learned_predictor)
+RULES = ("samples", "point", "blend")  # how the planner uses the prediction (make_learned_predictor)
+# the bundled "learned_blend" predictor's share of the learned correction over constant velocity: the
+# lowest mean held-out ADE of eval/predictor_holdout.py (leave one training scene out; chosen without
+# the evaluation scenes), eval/results/predictor_holdout.json
+BLEND_WEIGHT = 0.5
 DEFAULT_PLAN_SAMPLES = 6  # hypotheses per human the bundled "learned" predictor gives the planner
 BUNDLED_KEY_SEED = 0  # the bundled "learned" predictor draws its hypotheses with fold_in(PRNGKey(0), t0)
 
@@ -293,12 +303,14 @@ def _start_backfill(obs: Observation, positions, present, t0, cfg: PredictorMode
 
 
 def make_learned_predictor(cfg: PredictorConfig, params: Any, *, key: jax.Array,
-                           samples: int = DEFAULT_PLAN_SAMPLES, rule: str = "samples", dt: float = WorldConfig.dt):
+                           samples: int = DEFAULT_PLAN_SAMPLES, rule: str = "samples", blend: float = BLEND_WEIGHT,
+                           dt: float = WorldConfig.dt):
     """A predictor ``predict(crowd, t0, horizon) -> (positions, present)`` (pure, jittable) for the
     rollouts and :func:`mrrd_jax.world.predictors.register_predictor`.
 
     rule "samples": rows (samples * M, H, 2), sample-major, each hypothesis drawn with
-    ``fold_in(key, t0)``; rule "point": the point prediction, (M, H, 2). Index 0 is the current
+    ``fold_in(key, t0)``; rule "point": the point prediction, (M, H, 2); rule "blend": constant
+    velocity + ``blend`` x (point - constant velocity), (M, H, 2), blend in [0, 1]. Index 0 is the current
     position; steps past the model's ``pred_steps`` continue at the last predicted velocity.
     dt: s, the step of the crowds it will read (the rollouts' ``WorldConfig.dt``); a model trained
     on another step is refused. key: a raw ``PRNGKey`` or a typed ``jax.random.key``.
@@ -307,6 +319,9 @@ def make_learned_predictor(cfg: PredictorConfig, params: Any, *, key: jax.Array,
         raise ValueError(f"make_learned_predictor: rule must be one of {RULES}, got {rule!r}")
     if rule == "samples" and (isinstance(samples, bool) or not isinstance(samples, int) or samples < 1):
         raise ValueError(f"make_learned_predictor: samples must be an int >= 1, got {samples!r}")
+    if rule == "blend" and (isinstance(blend, bool) or not isinstance(blend, (int, float))
+                            or not np.isfinite(blend) or not 0.0 <= blend <= 1.0):
+        raise ValueError(f"make_learned_predictor: blend must be a number in [0, 1], got {blend!r}")
     mc = cfg.model
     if abs(mc.dt - dt) > 1e-9:
         raise ValueError(f"make_learned_predictor: the model predicts at dt = {mc.dt} s, the crowds are on "
@@ -328,7 +343,12 @@ def make_learned_predictor(cfg: PredictorConfig, params: Any, *, key: jax.Array,
                               samples=samples if rule == "samples" else 0)
         here = obs.history_mask[:, -1]  # (M,)
         now = crowd.positions[:, t0]  # (M, 2)
-        paths = many.reshape((-1,) + many.shape[2:]) if rule == "samples" else point  # (R, T, 2)
+        if rule == "samples":
+            paths = many.reshape((-1,) + many.shape[2:])  # (R, T, 2)
+        elif rule == "blend":
+            paths = _blend_with_constant_velocity(obs, point, float(blend), mc.dt)
+        else:
+            paths = point
         reps = paths.shape[0] // now.shape[0]
         start = jnp.tile(now, (reps, 1))
         full = jnp.concatenate([start[:, None], paths], axis=1)  # (R, T + 1, 2)
@@ -338,6 +358,18 @@ def make_learned_predictor(cfg: PredictorConfig, params: Any, *, key: jax.Array,
         return full.astype(crowd.positions.dtype), present
 
     return fn
+
+
+def _blend_with_constant_velocity(obs: Observation, point: jax.Array, weight: float, dt: float) -> jax.Array:
+    """constant velocity + weight x (point - constant velocity): (P, T, 2) m, steps 1 .. T ahead.
+
+    The velocity is the last observed step's, 0 where the human was seen only now."""
+    last, prev = obs.history[:, -1], obs.history[:, -2]  # (P, 2)
+    moving = obs.history_mask[:, -1] & obs.history_mask[:, -2]
+    velocity = jnp.where(moving[:, None], (last - prev) / dt, 0.0)  # m/s
+    ahead = dt * jnp.arange(1, point.shape[1] + 1, dtype=point.dtype)  # s
+    straight = last[:, None] + ahead[None, :, None] * velocity[:, None]
+    return straight + weight * (point - straight)
 
 
 def _fit_horizon(paths: jax.Array, horizon: int) -> jax.Array:
@@ -434,7 +466,7 @@ def bundled_predictor() -> tuple[PredictorConfig, Any]:
     return load_predictor(BUNDLED_DIR)
 
 
-@functools.lru_cache(maxsize=2)
+@functools.lru_cache(maxsize=3)
 def _bundled_fn(rule: str):
     cfg, params = bundled_predictor()
     with jax.ensure_compile_time_eval():  # first called inside a traced rollout: build concrete values
@@ -453,6 +485,12 @@ def predict_learned_samples(crowd: Crowd, t0, horizon: int) -> tuple[jax.Array, 
     """The bundled predictor's ``DEFAULT_PLAN_SAMPLES`` hypotheses per human (rule "samples"):
     rows (6 M, H, 2), sample-major."""
     return _bundled_fn("samples")(crowd, t0, horizon)
+
+
+def predict_learned_blend(crowd: Crowd, t0, horizon: int) -> tuple[jax.Array, jax.Array]:
+    """The bundled predictor's point prediction blended with constant velocity at ``BLEND_WEIGHT``
+    (rule "blend"): rows (M, H, 2)."""
+    return _bundled_fn("blend")(crowd, t0, horizon)
 
 
 def write_predictor_card(path: str | Path) -> None:

@@ -8,8 +8,9 @@ row s * M + i is hypothesis s of human i; the planner treats every row as a huma
 Only information up to step t0 is used, except by the oracle `predict_perfect`.
 
 Built in: "perfect" (the oracle), "constant_velocity", "learned" (the point prediction of the
-bundled ETH/UCY predictor of :mod:`mrrd_jax.world.learned`) and "learned_samples" (its 6
-hypotheses per human as rows); the weights are read on first use.
+bundled ETH/UCY predictor of :mod:`mrrd_jax.world.learned`), "learned_samples" (its 6
+hypotheses per human as rows) and "learned_blend" (constant velocity plus half the learned
+correction, the share that carried to unseen scenes); the weights are read on first use.
 
 Rollouts look predictors up by name in ``PREDICTORS``; :func:`register_predictor` adds your own
 (pure and jittable, same signature) and :func:`get_predictor` lists the registered names when a
@@ -117,11 +118,20 @@ def predict_learned_samples(crowd: Crowd, t0: jax.Array | int, horizon: int) -> 
     return bundled(crowd, t0, horizon)
 
 
+def predict_learned_blend(crowd: Crowd, t0: jax.Array | int, horizon: int) -> tuple[jax.Array, jax.Array]:
+    """Constant velocity + 0.5 x (learned point - constant velocity), rows (M, H, 2)
+    (:func:`mrrd_jax.world.learned.predict_learned_blend`)."""
+    from mrrd_jax.world.learned import predict_learned_blend as bundled
+
+    return bundled(crowd, t0, horizon)
+
+
 PREDICTORS: dict[str, Predictor] = {
     "perfect": predict_perfect,
     "constant_velocity": predict_constant_velocity,
     "learned": predict_learned,
     "learned_samples": predict_learned_samples,
+    "learned_blend": predict_learned_blend,
 }
 BUILTIN = tuple(PREDICTORS)  # cannot be replaced ("perfect" also names the reactive crowd's exact forecast)
 

@@ -27,7 +27,7 @@ import common
 import jax
 
 import mrrd_jax.evaluation as ev
-from mrrd_jax.world.learned import BUNDLED_DIR, load_predictor, make_learned_predictor
+from mrrd_jax.world.learned import BLEND_WEIGHT, BUNDLED_DIR, load_predictor, make_learned_predictor
 from mrrd_jax.world.predictors import register_predictor
 
 FIGURES = ("rr", "rh", "rh_full", "rh_seen", "ro", "sr", "sr_full", "gr", "arrival", "tp", "acc", "max_speed")
@@ -38,10 +38,10 @@ DEFAULT_VARIANTS = ("constant_velocity", "point:rule=point", "samples6:rule=samp
 def parse_variant(text: str) -> tuple[str, dict]:
     name, _, body = text.partition(":")
     fields = dict(item.partition("=")[::2] for item in filter(None, body.split(",")))
-    unknown = set(fields) - {"rule", "samples", "model", "seed", "share", "margin"}
+    unknown = set(fields) - {"rule", "samples", "model", "seed", "share", "margin", "blend"}
     if not name or unknown:
-        raise SystemExit(f"--variant {text}: expected NAME:rule=samples|point[,samples=K][,share=S][,margin=M]"
-                         "[,model=DIR][,seed=S]")
+        raise SystemExit(f"--variant {text}: expected NAME:rule=samples|point|blend[,samples=K][,blend=A][,share=S]"
+                         "[,margin=M][,model=DIR][,seed=S]")
     return name, fields
 
 
@@ -51,7 +51,8 @@ def register(name: str, fields: dict) -> str:
         return name
     cfg, params = load_predictor(fields.get("model", BUNDLED_DIR))
     fn = make_learned_predictor(cfg, params, key=jax.random.PRNGKey(int(fields.get("seed", 0))),
-                                samples=int(fields.get("samples", 6)), rule=fields.get("rule", "samples"))
+                                samples=int(fields.get("samples", 6)), rule=fields.get("rule", "samples"),
+                                blend=float(fields.get("blend", BLEND_WEIGHT)))
     registered = f"learned_{name}"
     register_predictor(registered, fn, overwrite=True)
     return registered

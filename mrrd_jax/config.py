@@ -23,8 +23,8 @@ MRRD_PLANNERS = ("mrrd", "mrrd_sequential")  # the planners that run the diffusi
 CROWDS = ("ucy", "social_force")  # --crowd
 # the predictors mrrd_jax.world.predictors ships (its registry may hold more: register_predictor)
 # ("learned", "learned_samples", "learned_blend": the bundled ETH/UCY predictor of mrrd_jax.world.learned,
-# its point prediction, its 6 hypotheses per human, and constant velocity plus half its correction; the
-# weights are loaded on first use)
+# its point prediction, its 6 hypotheses per human, and constant velocity plus the share
+# mrrd_jax.world.learned.BLEND_WEIGHT of its correction; the weights are loaded on first use)
 BUILTIN_PREDICTORS = ("perfect", "constant_velocity", "learned", "learned_samples", "learned_blend")
 # --scene: the ETH/UCY recordings a --crowd ucy replay can use (registered in mrrd_jax.data.eth_ucy.SCENES;
 # the default evaluation mix is its EVAL_SCENES: zara1, zara2, univ)

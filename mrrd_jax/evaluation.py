@@ -362,14 +362,14 @@ def _check_scene_files(root: Path, scenes) -> None:
 # off, eval/results/tune_learned.json): margin 0 / 0.1 / 0.2 gave R-H 0.75 / 0.70 / 0.55 (constant velocity at
 # 0.2: 0.50). "learned_samples" (6 hypotheses as rows): 0, its hypotheses carry the uncertainty.
 # "learned_blend" (between the two point predictions): 0.2, theirs, not tuned apart.
-PREDICTION_MARGIN_RATE = {"perfect": 0.0, "constant_velocity": 0.2, "learned": 0.2, "learned_samples": 0.0,
-                          "learned_blend": 0.2}
+PREDICTION_MARGIN_RATE = {"perfect": 0.0, "constant_velocity": 0.2, "learned": 0.2, "learned_samples": 0.0}
+PREDICTION_MARGIN_RATE["learned_blend"] = PREDICTION_MARGIN_RATE["learned"]
 # With the reactive safety layer on, the layer keeps the clearance the margin bought, and the margin
 # only costs goal reaching: on the same tuning seed (15 robots, 20 trials, eval/results/tune_safety.json)
 # margin 0.2 / 0.1 / 0.0 gave all robots arrived 0.10 / 0.65 / 0.75, GR 0.35 / 0.19 / 0.14 m, at
 # R-H 0.30 / 0.30 / 0.30 (collisions with humans seen for more than 0.2 s: 0.00 / 0.05 / 0.00).
-PREDICTION_MARGIN_RATE_WITH_SAFETY = {"perfect": 0.0, "constant_velocity": 0.0, "learned": 0.0, "learned_samples": 0.0,
-                                     "learned_blend": 0.0}
+PREDICTION_MARGIN_RATE_WITH_SAFETY = {"perfect": 0.0, "constant_velocity": 0.0, "learned": 0.0, "learned_samples": 0.0}
+PREDICTION_MARGIN_RATE_WITH_SAFETY["learned_blend"] = PREDICTION_MARGIN_RATE_WITH_SAFETY["learned"]
 # Predictors that give K hypotheses per human as rows: SamplerConfig.human_hypotheses for them (their
 # human_collision_share stays 0, the union: a majority rule measured no better, eval/results/tune_learned.json).
 PREDICTION_HYPOTHESES = {"learned_samples": 6}

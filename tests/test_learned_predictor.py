@@ -230,7 +230,7 @@ def test_blend_runs_from_constant_velocity_to_the_point_prediction():
     (none, present), (full, _), (half, _) = blend(0.0), blend(1.0), blend(0.5)
     cv, cv_present = predict_constant_velocity(crowd, 22, 12)
     np.testing.assert_array_equal(np.asarray(present), np.asarray(cv_present))
-    here = np.asarray(present[:, 0])  # human 2 appeared at step 20 (2 steps seen), human 3 is absent
+    here = np.asarray(present[:, 0])  # human 2 appeared at step 20 (3 steps seen), human 3 is absent
     np.testing.assert_allclose(np.asarray(none)[here], np.asarray(cv)[here], atol=1e-5)
     np.testing.assert_allclose(np.asarray(full), np.asarray(point), atol=1e-5)
     np.testing.assert_allclose(np.asarray(half), 0.5 * (np.asarray(cv) + np.asarray(point)), atol=1e-5)
@@ -239,9 +239,16 @@ def test_blend_runs_from_constant_velocity_to_the_point_prediction():
     once, _ = make_learned_predictor(TINY_CFG, jax.tree.map(jnp.zeros_like, tiny_params()), key=KEY, rule="blend",
                                      blend=0.5)(just_seen, 22, 6)
     np.testing.assert_allclose(np.asarray(once[2]), np.asarray(crowd.positions[2, 22])[None].repeat(6, 0), atol=1e-5)
+    # at a timeline's first step steps 0 and 1 stand in for the past, as for constant velocity
+    first, _ = make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, rule="blend", blend=0.0)(crowd, 0, 12)
+    cv0, cv0_present = predict_constant_velocity(crowd, 0, 12)
+    start = np.asarray(cv0_present[:, 0])
+    assert start.sum() >= 1
+    np.testing.assert_allclose(np.asarray(first)[start], np.asarray(cv0)[start], atol=1e-5)
     for bad in (-0.1, 1.5, float("nan"), True, "half"):
         with pytest.raises(ValueError, match="blend must be a number in"):
             make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, rule="blend", blend=bad)
+    make_learned_predictor(TINY_CFG, tiny_params(), key=KEY, rule="blend", blend=np.float32(0.5))  # a numpy scalar
 
 
 # ---------------------------------------------------------------------------------------------- bundled weights
@@ -415,6 +422,27 @@ def test_the_evaluation_plans_each_learned_predictor_with_its_rule():
     assert blend_off.sampler.prediction_margin_rate == 0.2 and blend_off.sampler.human_hypotheses == 1
     assert eval_plan_config(EvalOptions(predictor="learned_blend")).sampler.prediction_margin_rate == 0.0
     assert eval_plan_config(EvalOptions(predictor="constant_velocity")).sampler.human_hypotheses == 1
+    from mrrd_jax.config import BUILTIN_PREDICTORS
+    from mrrd_jax.evaluation import PREDICTION_MARGIN_RATE, PREDICTION_MARGIN_RATE_WITH_SAFETY
+
+    for table in (PREDICTION_MARGIN_RATE, PREDICTION_MARGIN_RATE_WITH_SAFETY):  # no built-in falls back to 0
+        assert set(BUILTIN_PREDICTORS) <= set(table)
+
+
+@pytest.mark.skipif(not BUNDLED_DIR.is_dir(), reason="no bundled predictor")
+def test_the_bundled_blend_is_halfway_between_constant_velocity_and_the_learned_point():
+    from mrrd_jax.world.learned import BLEND_WEIGHT, predict_learned, predict_learned_blend
+    from mrrd_jax.world.predictors import predict_constant_velocity
+
+    assert get_predictor("learned_blend") is PREDICTORS["learned_blend"]
+    crowd = walkers(steps=64)
+    blend, present = predict_learned_blend(crowd, 22, 16)
+    point, _ = predict_learned(crowd, 22, 16)
+    cv, _ = predict_constant_velocity(crowd, 22, 16)
+    here = np.asarray(present[:, 0])
+    expected = np.asarray(cv) + BLEND_WEIGHT * (np.asarray(point) - np.asarray(cv))
+    np.testing.assert_allclose(np.asarray(blend)[here], expected[here], atol=1e-4)
+    assert np.abs(np.asarray(point)[here] - np.asarray(cv)[here]).max() > 1e-3  # the two differ: the check can fail
 
 
 @pytest.mark.skipif(not BUNDLED_DIR.is_dir(), reason="no bundled predictor")

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import functools
 import json
+import numbers
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -319,7 +320,7 @@ def make_learned_predictor(cfg: PredictorConfig, params: Any, *, key: jax.Array,
         raise ValueError(f"make_learned_predictor: rule must be one of {RULES}, got {rule!r}")
     if rule == "samples" and (isinstance(samples, bool) or not isinstance(samples, int) or samples < 1):
         raise ValueError(f"make_learned_predictor: samples must be an int >= 1, got {samples!r}")
-    if rule == "blend" and (isinstance(blend, bool) or not isinstance(blend, (int, float))
+    if rule == "blend" and (isinstance(blend, bool) or not isinstance(blend, numbers.Real)
                             or not np.isfinite(blend) or not 0.0 <= blend <= 1.0):
         raise ValueError(f"make_learned_predictor: blend must be a number in [0, 1], got {blend!r}")
     mc = cfg.model
@@ -363,7 +364,9 @@ def make_learned_predictor(cfg: PredictorConfig, params: Any, *, key: jax.Array,
 def _blend_with_constant_velocity(obs: Observation, point: jax.Array, weight: float, dt: float) -> jax.Array:
     """constant velocity + weight x (point - constant velocity): (P, T, 2) m, steps 1 .. T ahead.
 
-    The velocity is the last observed step's, 0 where the human was seen only now."""
+    obs: the P humans' observed histories (``history`` (P, L, 2) m, ``history_mask`` (P, L)); point:
+    (P, T, 2) m, the point prediction; weight: the share of the learned correction, in [0, 1], no unit;
+    dt: s per step. The velocity is the last observed step's, 0 where the human was seen only now."""
     last, prev = obs.history[:, -1], obs.history[:, -2]  # (P, 2)
     moving = obs.history_mask[:, -1] & obs.history_mask[:, -2]
     velocity = jnp.where(moving[:, None], (last - prev) / dt, 0.0)  # m/s
@@ -467,11 +470,11 @@ def bundled_predictor() -> tuple[PredictorConfig, Any]:
 
 
 @functools.lru_cache(maxsize=3)
-def _bundled_fn(rule: str):
+def _bundled_fn(rule: str, blend: float = BLEND_WEIGHT):
     cfg, params = bundled_predictor()
     with jax.ensure_compile_time_eval():  # first called inside a traced rollout: build concrete values
         key = jax.random.PRNGKey(BUNDLED_KEY_SEED)
-    return make_learned_predictor(cfg, params, key=key, rule=rule)
+    return make_learned_predictor(cfg, params, key=key, rule=rule, blend=blend)
 
 
 def predict_learned(crowd: Crowd, t0, horizon: int) -> tuple[jax.Array, jax.Array]:
@@ -490,7 +493,7 @@ def predict_learned_samples(crowd: Crowd, t0, horizon: int) -> tuple[jax.Array, 
 def predict_learned_blend(crowd: Crowd, t0, horizon: int) -> tuple[jax.Array, jax.Array]:
     """The bundled predictor's point prediction blended with constant velocity at ``BLEND_WEIGHT``
     (rule "blend"): rows (M, H, 2)."""
-    return _bundled_fn("blend")(crowd, t0, horizon)
+    return _bundled_fn("blend", blend=BLEND_WEIGHT)(crowd, t0, horizon)
 
 
 def write_predictor_card(path: str | Path) -> None:

@@ -119,8 +119,8 @@ def predict_learned_samples(crowd: Crowd, t0: jax.Array | int, horizon: int) -> 
 
 
 def predict_learned_blend(crowd: Crowd, t0: jax.Array | int, horizon: int) -> tuple[jax.Array, jax.Array]:
-    """Constant velocity + 0.5 x (learned point - constant velocity), rows (M, H, 2)
-    (:func:`mrrd_jax.world.learned.predict_learned_blend`)."""
+    """Constant velocity + ``BLEND_WEIGHT`` x (learned point - constant velocity), rows (M, H, 2)
+    (:func:`mrrd_jax.world.learned.predict_learned_blend`, the weight in that module)."""
     from mrrd_jax.world.learned import predict_learned_blend as bundled
 
     return bundled(crowd, t0, horizon)

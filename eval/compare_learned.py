@@ -18,8 +18,13 @@ import argparse
 import json
 from pathlib import Path
 
-import common
-from compare_safety import CELLS
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+import common  # noqa: E402
+from compare_safety import CELLS  # noqa: E402
 
 COLUMNS = (("rh", "R-H", 2), ("rh_full", "R-H full", 2), ("rh_seen", "R-H seen", 2), ("sr", "SR", 2), ("rr", "R-R", 2),
            ("ro", "R-O", 2), ("gr", "GR (m)", 2), ("arrival", "arrived", 2), ("tp", "T_P (s)", 2),
@@ -80,11 +85,47 @@ def table(tables: Path, safety: str, crowd: str = "ucy") -> tuple[list[str], dic
     return lines, {p: tuple(c) for p, c in counts.items()}
 
 
-def main() -> None:
+def figure(tables: Path, path: Path, crowd: str) -> bool:
+    """Grouped bars: R-H (top) and all arrived (bottom), layer on (left) and off (right), one group per
+    cell, one bar per predictor run there. Returns False (and draws nothing) when no cell is run."""
+    metrics = (("rh", "R-H (paper's window)"), ("arrival", "all robots arrived"))
+    data = {(s, p): [load(tables, p, s, cell, crowd) for cell, _ in CELLS] for s in ("on", "off") for p in PREDICTORS}
+    if not any(r is not None for rows in data.values() for r in rows):
+        return False
+    fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True)
+    width = 0.8 / len(PREDICTORS)
+    for col, safety in enumerate(("on", "off")):
+        for row, (key, label) in enumerate(metrics):
+            ax = axes[row, col]
+            for i, p in enumerate(PREDICTORS):
+                values = [float("nan") if r is None or r.get(key) is None else r[key] for r in data[(safety, p)]]
+                if all(v != v for v in values):
+                    continue  # not run with this layer setting
+                ax.bar([c + (i - (len(PREDICTORS) - 1) / 2) * width for c in range(len(CELLS))], values, width,
+                       label=p.replace("_", " "))
+            ax.set_ylabel(label)
+            # R-H with the layer on is a few hundredths: its own scale, or the bars vanish
+            ax.set_ylim(0, 1 if key == "arrival" else max(0.1, ax.get_ylim()[1]))
+            ax.grid(axis="y", alpha=0.3)
+            if row == 0:
+                ax.set_title(f"safety layer {safety}")
+    for ax in axes[1]:
+        ax.set_xticks(range(len(CELLS)))
+        ax.set_xticklabels([label.replace(", ", "\n").replace("_", "\n") for _, label in CELLS], fontsize=8)
+    axes[0, 0].legend(fontsize=8, loc="upper left")
+    fig.suptitle("Seed 0, 50 trials per cell, walk-in UCY replay, today's default planner")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def main(argv: list[str] | None = None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tables", default=str(common.RESULTS / "tables"))
     ap.add_argument("--out", default=None)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     tables = Path(args.tables)
     out = Path(args.out) if args.out else tables / "COMPARISON_learned.md"
     text = ["# Learned vs constant-velocity prediction, cell by cell", "",
@@ -98,6 +139,10 @@ def main() -> None:
             "last robot arrives), R-H full over the whole timeline, R-H seen: collisions with humans seen for more "
             "than 0.2 s. Target met: R-H lower than with constant velocity and SR not lower (issue 13). T_P grows "
             "with the machine's load (each folder's machine_load.json).", ""]
+    crowd0, _, _, sub0 = SECTIONS[0]
+    picture = out.with_suffix(".png")
+    if figure(tables / sub0 if sub0 else tables, picture, crowd0):
+        text += [f"![R-H and all arrived per cell, today's default planner]({picture.name})", ""]
     for crowd, heading, about, sub in SECTIONS:
         text += [f"## {heading}", "", about, ""]
         for safety in ("on", "off"):
@@ -108,6 +153,7 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(text) + "\n")
     print(out)
+    return out
 
 
 if __name__ == "__main__":

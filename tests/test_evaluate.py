@@ -818,6 +818,35 @@ def test_upsert_row_replaces_its_row_and_keeps_the_files_other_keys(tmp_path, mo
     assert got["command"] == "cmd three" and "loadavg_after" in got["machine"]
 
 
+def test_compare_learned_marks_the_target_cell_by_cell_and_draws_the_figure(tmp_path, monkeypatch):
+    """eval/compare_learned.py on hand-made summaries of two cells: learned_blend meets the target where its R-H
+    is lower than constant velocity's and its SR not lower, not where R-H ties; a learned predictor not run is
+    not counted and prints "-"; the figure is written and linked, and not drawn when nothing was run."""
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "eval"))
+    from compare_learned import main
+
+    def write(predictor, safety, cell, rh, sr):
+        folder = tmp_path / "after_bounds_fix" / "mrrd" / predictor / f"safety_{safety}_k16_ucy_walk_smooth_relief_yield"
+        (folder / cell).mkdir(parents=True)
+        (folder / cell / "summary.json").write_text(json.dumps({"rh": rh, "sr": sr, "arrival": 0.8}))
+
+    write("constant_velocity", "on", "t1_empty_6", 0.04, 0.96)
+    write("learned_blend", "on", "t1_empty_6", 0.02, 0.98)  # lower R-H, SR not lower: met
+    write("constant_velocity", "on", "t1_empty_9", 0.02, 0.98)
+    write("learned_blend", "on", "t1_empty_9", 0.02, 0.98)  # a tie: not met
+    out = main(["--tables", str(tmp_path), "--out", str(tmp_path / "cmp.md")])
+    text = out.read_text()
+    on = text.split("### Safety layer on")[1].split("###")[0]
+    assert "Target met: learned blend: 1 of 2 cells run." in on  # learned was not run: not counted
+    assert "| empty, 6 robots | learned | - | - |" in on
+    assert "| empty, 6 robots | learned blend | 0.02 |" in on and on.count("| yes |") == 1 and on.count("| no |") == 1
+    assert (tmp_path / "cmp.png").stat().st_size > 1000 and "](cmp.png)" in text
+    empty = main(["--tables", str(tmp_path / "none"), "--out", str(tmp_path / "none.md")])
+    assert not (tmp_path / "none.png").exists() and "no cell run" in empty.read_text()
+
+
 def test_compare_paired_pairs_the_trials_and_tests_the_discordant_ones(tmp_path, monkeypatch):
     """eval/compare_paired.py on two hand-made table sets of two cells (10 trials each): in t1_empty_6, A
     collides in trials 0-5 and B in none (6 discordant, all one way: p = 2 / 2^6), and A's Acc is lower in

@@ -38,7 +38,7 @@ SECTIONS = (
      "the goal relief and the parked yield (the arrival aids, default since 2026-12-25) and the workspace fix "
      "(5ecf1d6). Folders under `after_bounds_fix/`: `python eval/run_tables.py --predictor "
      "{learned,learned_blend,constant_velocity,perfect} --replay-entry walk [--safety off] --out "
-     "eval/results/tables/after_bounds_fix` (perfect prediction was run with the layer on only).",
+     "eval/results/tables/after_bounds_fix` (perfect prediction: the oracle, for reference, layer on and off).",
      "after_bounds_fix"),
     ("ucy_walk_smooth", "Walk-in replay, the planner before the arrival aids",
      "`--replay-entry walk` (walkers enter from beyond the map's bounds or from behind an obstacle), the smooth "

@@ -98,9 +98,10 @@ def figure(tables: Path, path: Path, crowd: str) -> bool:
         for row, (key, label) in enumerate(metrics):
             ax = axes[row, col]
             for i, p in enumerate(PREDICTORS):
-                values = [float("nan") if r is None or r.get(key) is None else r[key] for r in data[(safety, p)]]
-                if all(v != v for v in values):
+                rows = data[(safety, p)]
+                if all(r is None or r.get(key) is None for r in rows):
                     continue  # not run with this layer setting
+                values = [float("nan") if r is None or r.get(key) is None else r[key] for r in rows]
                 ax.bar([c + (i - (len(PREDICTORS) - 1) / 2) * width for c in range(len(CELLS))], values, width,
                        label=p.replace("_", " "))
             ax.set_ylabel(label)

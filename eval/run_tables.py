@@ -49,7 +49,7 @@ import time
 from pathlib import Path
 
 import common
-from mrrd_jax.config import MOTIONS, REPLAY_ENTRIES, WorldConfig
+from mrrd_jax.config import BUILTIN_PREDICTORS, MOTIONS, REPLAY_ENTRIES, WorldConfig
 from mrrd_jax.evaluation import PREDICTOR_FREE_PLANNERS, EvalError, EvalOptions, replay_scenes, run_eval
 
 # the scenes the bundled model trained on (mrrd_jax/assets/model/MODEL_CARD.md): a replay of these is not unseen
@@ -306,8 +306,7 @@ def write_results(out: Path, summaries: dict, predictor: str, trials: int, plann
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=50)
-    ap.add_argument("--predictor", default="perfect", choices=("perfect", "constant_velocity", "learned", "learned_samples",
-                                                                  "learned_blend"))
+    ap.add_argument("--predictor", default="perfect", choices=BUILTIN_PREDICTORS)
     ap.add_argument("--planner", default="mrrd")
     ap.add_argument("--tables", type=int, nargs="+", default=[1, 3])
     ap.add_argument("--safety", default=None, choices=("on", "off"), help="MRRD planners' safety layer (default on)")
